@@ -1,0 +1,182 @@
+"""Consistency statistics: NIS, NEES and their chi-square acceptance bands.
+
+All functions are pure and vectorised. Shapes: ``n`` samples, ``k`` measurement axes.
+
+References
+----------
+Bar-Shalom, Li, Kirubarajan, *Estimation with Applications to Tracking and Navigation*,
+Wiley 2001, sections 5.4 (NEES/NIS tests) and 5.4.2 (time-average and Monte-Carlo bands).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+
+def nis_per_axis(innovation: np.ndarray, variance: np.ndarray) -> np.ndarray:
+    """Per-axis normalised innovation squared, ``eps_i = nu_i**2 / S_ii``.
+
+    Parameters
+    ----------
+    innovation : (n, k) array, nu = h(x) - z (the sign does not matter here)
+    variance : (n, k) array, the diagonal of the innovation covariance S
+
+    Returns
+    -------
+    (n, k) array. Each entry is chi-square with 1 degree of freedom, E = 1, when the filter is
+    consistent. Non-positive or non-finite variances give NaN.
+
+    >>> nis_per_axis(np.array([[2.0, 1.0]]), np.array([[4.0, 0.25]]))
+    array([[1., 4.]])
+    """
+    innovation = np.asarray(innovation, dtype=float)
+    variance = np.asarray(variance, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = innovation**2 / variance
+    out[~(variance > 0)] = np.nan
+    return out
+
+
+def nis(innovation: np.ndarray, variance: np.ndarray) -> np.ndarray:
+    """Normalised innovation squared per sample, ``eps = nu^T S^-1 nu``.
+
+    Only the diagonal of S is logged by PX4 and ArduPilot, so this is the sum of the per-axis
+    NIS, ``eps = sum_i nu_i**2 / S_ii``, which ignores cross-covariance. Its expected value is
+    still k = dim(z); it is exactly chi-square(k) when the axes are uncorrelated.
+
+    Parameters
+    ----------
+    innovation, variance : (n, k) or (n,) arrays
+
+    Returns
+    -------
+    (n,) array, NaN where any axis variance is unusable.
+
+    >>> nis(np.array([[2.0, 1.0]]), np.array([[4.0, 0.25]]))
+    array([5.])
+    """
+    per_axis = nis_per_axis(np.atleast_2d(np.asarray(innovation, float).T).T,
+                            np.atleast_2d(np.asarray(variance, float).T).T)
+    return per_axis.sum(axis=1)
+
+
+@dataclass(frozen=True)
+class Band:
+    """A two-sided acceptance interval for the mean of a chi-square statistic."""
+
+    low: float
+    high: float
+    samples: int      # N samples averaged (or M runs for Monte-Carlo NEES)
+    dof: int          # k degrees of freedom per sample
+    alpha: float      # total two-sided false-alarm probability
+
+    def as_list(self) -> list[float]:
+        return [self.low, self.high]
+
+
+def chi2_band(samples: int, dof: int, alpha: float = 0.05) -> Band:
+    """Two-sided band for the mean of N independent chi-square(k) values.
+
+    Under H0 (consistent filter) ``N * mean(eps) ~ chi2(N*k)``, so the mean lies in
+
+        [ chi2_{alpha/2}(N k) / N ,  chi2_{1-alpha/2}(N k) / N ]
+
+    with probability 1 - alpha. This is the time-average NIS test of Bar-Shalom (5.4.2-6).
+
+    >>> b = chi2_band(50, 2); round(b.low, 3), round(b.high, 3)
+    (1.484, 2.591)
+    """
+    if samples < 1 or dof < 1:
+        return Band(float("nan"), float("nan"), samples, dof, alpha)
+    nk = samples * dof
+    return Band(float(stats.chi2.ppf(alpha / 2, nk) / samples),
+                float(stats.chi2.ppf(1 - alpha / 2, nk) / samples), samples, dof, alpha)
+
+
+def nees_band(runs: int, dim: int, alpha: float = 0.05) -> Band:
+    """Monte-Carlo NEES band: the mean over M runs of an n-state NEES at one time step.
+
+    ``M * mean(NEES) ~ chi2(M n)``, so the band is ``[chi2_{a/2}(M n)/M, chi2_{1-a/2}(M n)/M]``.
+
+    >>> b = nees_band(50, 4); round(b.low, 3), round(b.high, 3)
+    (3.255, 4.821)
+    """
+    return chi2_band(runs, dim, alpha)
+
+
+def chi2_gate(dof: int, probability: float = 0.99) -> float:
+    """Chi-square gate: the NIS value a consistent sample stays below with ``probability``.
+
+    >>> round(chi2_gate(2, 0.99), 2)
+    9.21
+    """
+    return float(stats.chi2.ppf(probability, dof))
+
+
+def nees(error: np.ndarray, variance: np.ndarray) -> np.ndarray:
+    """Normalised estimation error squared with a diagonal covariance.
+
+    ``NEES = e^T P^-1 e = sum_i e_i**2 / P_ii`` where e = estimate - truth. Both autopilots log
+    only the diagonal of P, so cross-covariances are ignored. E[NEES] = n for a consistent filter.
+    """
+    return nis(error, variance)
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Non-overlapping windows over a sample sequence."""
+
+    start: np.ndarray   # (w,) index of first sample in each window
+    stop: np.ndarray    # (w,) index one past the last sample
+    mean: np.ndarray    # (w,) mean statistic in the window
+
+
+def windowed_means(values: np.ndarray, window: int, segment_id: np.ndarray | None = None) -> Windows:
+    """Means of ``values`` over consecutive, non-overlapping windows of ``window`` samples.
+
+    Windows never straddle a change of ``segment_id`` (an in-air phase or a data gap); a tail
+    shorter than ``window`` at the end of a segment is dropped, so every window has exactly
+    ``window`` samples and the same band applies to all of them. NaN values are excluded by the
+    caller beforehand.
+    """
+    values = np.asarray(values, dtype=float)
+    n = len(values)
+    if segment_id is None:
+        segment_id = np.zeros(n, dtype=int)
+    starts, stops = [], []
+    if n:
+        bounds = np.flatnonzero(np.diff(segment_id)) + 1
+        seg_starts = np.concatenate([[0], bounds])
+        seg_stops = np.concatenate([bounds, [n]])
+        for a, b in zip(seg_starts, seg_stops):
+            count = (b - a) // window
+            s = a + window * np.arange(count)
+            starts.append(s)
+            stops.append(s + window)
+    start = np.concatenate(starts).astype(int) if starts else np.zeros(0, int)
+    stop = np.concatenate(stops).astype(int) if stops else np.zeros(0, int)
+    csum = np.concatenate([[0.0], np.cumsum(values)])
+    mean = (csum[stop] - csum[start]) / window if len(start) else np.zeros(0)
+    return Windows(start, stop, mean)
+
+
+def binomial_excess_pvalue(outside: int, windows: int, rate: float) -> float:
+    """P-value that ``outside`` of ``windows`` fall beyond one side of a band by chance.
+
+    Under H0 each window is outside one side with probability ``rate`` (alpha/2 for a
+    two-sided band), independently, so the count is Binomial(W, rate) and the p-value is
+    ``P(X >= outside) = binom.sf(outside - 1, W, rate)``. Testing this count instead of
+    each window controls the family-wise false alarm: a healthy flight with 5 % of its
+    windows outside a 95 % band is *expected*, not a finding.
+
+    >>> round(binomial_excess_pvalue(0, 10, 0.025), 3)
+    1.0
+    """
+    if windows <= 0:
+        return 1.0
+    return float(stats.binom.sf(outside - 1, windows, rate))
+
+
