@@ -1,0 +1,266 @@
+"""The audit: a pure function of a :class:`FlightLog`, returning plain serialisable data.
+
+``audit(log)`` selects the samples each statistic may use (in air, active, de-duplicated: the
+parsers already removed repeats and resets), computes the windowed NIS test per stream, runs
+every registered check and returns a dict (JSON-ready: only str, int, float, bool, None,
+lists and dicts). The CLI, the terminal table, the rerun timeline and fleet screening all
+render this one result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from parsers.model import FlightLog, InnovationStream
+
+from .stats.consistency import binomial_excess_pvalue, chi2_band, nis, windowed_means
+
+SCHEMA_VERSION = 1
+
+# Pseudo-measurements are assumptions, not sensors: their "innovation" is vehicle motion or a
+# constraint, so a chi-square test of them says nothing about the filter's honesty.
+PSEUDO_MEASUREMENTS = {
+    "gravity": "pseudo-measurement (accelerometer assumed to read gravity): its innovation is vehicle "
+               "acceleration, not sensor noise",
+    "fake_pos": "pseudo-measurement (fake position while no aiding source is active)",
+    "fake_hgt": "pseudo-measurement (fake height while no height source is active)",
+}
+
+
+@dataclass
+class AuditConfig:
+    """Knobs of the audit; defaults are what the tests and the accuracy benchmark use."""
+
+    alpha: float = 0.05            # two-sided false-alarm probability of each window's band
+    family_alpha: float = 0.01     # per-flight false-alarm probability of a consistency verdict
+    target_window: int = 50        # samples per window when the stream is long enough
+    min_window: int = 10           # floor on samples per window (low-rate logging)
+    min_windows: int = 3           # fewer windows than this: not evaluated
+    min_samples: int = 30          # fewer in-air samples than this: not evaluated
+    min_effect: float = 1.5        # NIS mean / dim beyond which a significant excess is a verdict
+    include_ground: bool = False   # evaluate on-ground samples too (bench tests)
+    gap_factor: float = 10.0       # a gap > gap_factor x median spacing starts a new segment
+
+
+@dataclass
+class StreamResult:
+    """Per-stream evaluation shared by all stream checks (arrays stay out of the JSON)."""
+
+    stream: InnovationStream
+    mask: np.ndarray                    # rows used (in air, finite NIS)
+    nis: np.ndarray                     # per-sample NIS of the used rows
+    segment: np.ndarray                 # segment id per used row
+    record: dict                        # the JSON sensor record
+    window: int = 0
+    win_start: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    win_stop: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    win_mean: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def evaluated(self) -> bool:
+        return self.record["verdict"] != "not_evaluated"
+
+    @property
+    def time_s(self) -> np.ndarray:
+        return self.stream.time_us[self.mask] * 1e-6
+
+    def window_spans(self, which: np.ndarray) -> list[list[float]]:
+        """Merge flagged consecutive windows into [t_start, t_end] spans (seconds)."""
+        t = self.time_s
+        spans: list[list[float]] = []
+        for i in np.flatnonzero(which):
+            a, b = float(t[self.win_start[i]]), float(t[self.win_stop[i] - 1])
+            if spans and i - 1 >= 0 and which[i - 1] and self.segment[self.win_start[i]] == \
+                    self.segment[self.win_start[i - 1]]:
+                spans[-1][1] = b
+            else:
+                spans.append([a, b])
+        return spans
+
+
+@dataclass
+class LogContext:
+    log: FlightLog
+    config: AuditConfig
+    results: list[StreamResult]
+
+
+@dataclass
+class StreamContext:
+    log: FlightLog
+    config: AuditConfig
+    result: StreamResult
+    stream_alpha: float               # family alpha split over the evaluated streams (Bonferroni)
+
+    @property
+    def stream(self) -> InnovationStream:
+        return self.result.stream
+
+    @property
+    def record(self) -> dict:
+        return self.result.record
+
+
+def _segments(time_us: np.ndarray, in_air: list[tuple[int, int]], gap_factor: float) -> np.ndarray:
+    """Segment id per sample: a new segment at each in-air phase and at each data gap."""
+    if len(time_us) < 2:
+        return np.zeros(len(time_us), dtype=int)
+    dt = np.diff(time_us)
+    med = np.median(dt) if len(dt) else 0
+    new = np.concatenate([[False], dt > gap_factor * max(med, 1)])
+    if in_air:
+        starts = np.array([a for a, _ in in_air])
+        phase = np.searchsorted(starts, time_us, side="right")
+        new |= np.concatenate([[False], phase[1:] != phase[:-1]])
+    return np.cumsum(new)
+
+
+def _window_length(n: int, cfg: AuditConfig) -> int:
+    """Samples per window: the target if there is room for 5 windows, else n/5, floored."""
+    if n >= 5 * cfg.target_window:
+        return cfg.target_window
+    return max(cfg.min_window, n // 5)
+
+
+def _base_record(log: FlightLog, s: InnovationStream) -> dict:
+    return {
+        "sensor": s.sensor, "instance": s.instance, "primary": False, "dim": s.dim,
+        "samples": 0, "logged_samples": s.n, "rate_hz": None, "nis_mean": None, "nis_ratio": None,
+        "nis_band": None, "window": None, "windows": 0, "windows_high": 0, "windows_low": 0,
+        "p_high": None, "p_low": None, "verdict": "not_evaluated", "reason": None,
+        "rejected": int(s.rejected.sum()), "nis_kind": s.nis_kind, "source": s.provenance.topic,
+        "gate": s.gate, "gate_param": s.gate_param, "noise_param": s.noise_param,
+        "delay_param": s.delay_param, "units": s.units, "axes": list(s.axes), "notes": list(s.provenance.notes),
+        "diagnoses": [],
+    }
+
+
+def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> StreamResult:
+    """Select the usable samples of one stream and compute its windowed NIS (no verdict yet)."""
+    rec = _base_record(log, s)
+    if s.n:
+        dt = np.diff(s.time_us)
+        if len(dt) and np.median(dt) > 0:
+            rec["rate_hz"] = round(float(1e6 / np.median(dt)), 3)
+    per_sample = nis(s.innovation, s.innovation_variance)
+    finite = np.isfinite(per_sample)
+    air_unknown = log.in_air_source.startswith("unknown")
+    if cfg.include_ground or air_unknown:
+        in_air = np.ones(s.n, bool)  # unknown in-air state: the whole log, said in a LOG finding
+    else:
+        in_air = log.in_air_mask(s.time_us)
+    mask = finite & in_air
+    result = StreamResult(stream=s, mask=mask, nis=per_sample[mask], segment=np.zeros(0, int), record=rec)
+    n = int(mask.sum())
+    rec["samples"] = n
+    prim = log.primary_at(s.time_us[mask]) if n else np.zeros(0)
+    rec["primary"] = bool(n and np.mean(prim == s.instance) > 0.5) if n else \
+        bool(log.primary_at(s.time_us[:1])[0] == s.instance) if s.n else False
+
+    reason = None
+    if s.sensor in PSEUDO_MEASUREMENTS:
+        reason = PSEUDO_MEASUREMENTS[s.sensor]
+    elif not finite.any():
+        reason = "no innovation variance logged" if np.all(np.isnan(s.innovation_variance)) else \
+            "innovation variance could not be rebuilt from the log"
+    elif not log.in_air and not in_air.any():
+        reason = "the vehicle never left the ground in this log (use --include-ground for bench logs)"
+    elif not in_air.any():
+        reason = "no samples while in air"
+    elif n < cfg.min_samples:
+        reason = f"only {n} in-air samples (need {cfg.min_samples})"
+    if reason:
+        rec["reason"] = reason
+        return result
+
+    result.segment = _segments(s.time_us[mask], log.in_air, cfg.gap_factor)
+    window = _window_length(n, cfg)
+    w = windowed_means(result.nis, window, result.segment)
+    if len(w.mean) < cfg.min_windows:
+        rec["reason"] = (f"only {len(w.mean)} windows of {window} samples fit in the in-air data "
+                         f"(need {cfg.min_windows})")
+        return result
+    band = chi2_band(window, s.dim, cfg.alpha)
+    result.window, result.win_start, result.win_stop, result.win_mean = window, w.start, w.stop, w.mean
+    rec.update({
+        "nis_mean": round(float(np.mean(result.nis)), 4),
+        "nis_ratio": round(float(np.mean(result.nis) / s.dim), 4),
+        "nis_band": [round(band.low, 4), round(band.high, 4)],
+        "window": window, "windows": int(len(w.mean)),
+        "windows_high": int(np.sum(w.mean > band.high)), "windows_low": int(np.sum(w.mean < band.low)),
+    })
+    rec["p_high"] = binomial_excess_pvalue(rec["windows_high"], rec["windows"], cfg.alpha / 2)
+    rec["p_low"] = binomial_excess_pvalue(rec["windows_low"], rec["windows"], cfg.alpha / 2)
+    return result
+
+
+def decide_verdict(rec: dict, stream_alpha: float, cfg: AuditConfig) -> None:
+    """Verdict from the windows' binomial excess (false-alarm controlled) and the effect size.
+
+    A stream is *overconfident* when significantly more windows than the band's alpha/2 lie above
+    the band (p < stream_alpha) **and** its NIS mean is at least ``min_effect`` times dim(z);
+    *underconfident* symmetrically below; otherwise *consistent*.
+    """
+    if rec["verdict"] != "not_evaluated" or rec["reason"]:
+        return
+    ratio = rec["nis_ratio"]
+    high = rec["p_high"] < stream_alpha and ratio >= cfg.min_effect
+    low = rec["p_low"] < stream_alpha and ratio <= 1 / cfg.min_effect
+    if high:
+        rec["verdict"] = "overconfident"
+    elif low:
+        rec["verdict"] = "underconfident"
+    else:
+        rec["verdict"] = "consistent"
+
+
+def audit(log: FlightLog, config: AuditConfig | None = None) -> dict:
+    """Audit one flight log. Returns the report as plain data (see module docstring)."""
+    from .checks import all_checks
+
+    cfg = config or AuditConfig()
+    results = [evaluate_stream(log, s, cfg) for s in log.streams]
+    candidates = [r for r in results if r.record["reason"] is None]
+    stream_alpha = cfg.family_alpha / max(1, len(candidates))
+    for r in results:
+        decide_verdict(r.record, stream_alpha, cfg)
+        if r.record["verdict"] in ("overconfident", "underconfident"):
+            r.record["diagnoses"].append(r.record["verdict"])
+
+    checks = all_checks()
+    findings = []
+    log_ctx = LogContext(log, cfg, results)
+    for check in checks:
+        if check.scope == "log":
+            findings += check.run(log_ctx)
+    for r in results:
+        ctx = StreamContext(log, cfg, r, stream_alpha)
+        for check in checks:
+            if check.scope == "stream":
+                findings += check.run(ctx)
+
+    severities = {f.severity for f in findings}
+    status = "fail" if "fail" in severities else "warn" if "warn" in severities else "pass"
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "log": {
+            "path": log.path, "format": log.format, "autopilot": log.autopilot, "firmware": log.firmware,
+            "vehicle": log.vehicle, "estimator": log.estimator, "duration_s": round(log.duration_s, 3),
+            "start_s": log.start_us * 1e-6, "sha256": log.sha256,
+        },
+        "status": status,
+        "config": asdict(cfg),
+        "in_air": {"intervals_s": [[a * 1e-6, b * 1e-6] for a, b in log.in_air], "source": log.in_air_source},
+        "instances": log.instances,
+        "sensors": [r.record for r in results],
+        "findings": [f.to_dict() for f in findings],
+        "warnings": list(log.warnings),
+    }
+
+
+def error_report(path: str, message: str) -> dict:
+    """The report of a log that could not be read (``status: error``)."""
+    return {"schema_version": SCHEMA_VERSION, "log": {"path": path}, "status": "error", "error": message,
+            "sensors": [], "findings": [], "warnings": []}

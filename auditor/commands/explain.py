@@ -1,0 +1,24 @@
+"""``ekf-audit explain CODE``: print a rule's documentation (from the check's docstring)."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser("explain", help="show what a finding code means and how to fix it")
+    p.add_argument("code", nargs="?", help="rule code (EKF101) or name (nis-overconfident); omit to list all")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..checks import all_checks, explain
+
+    if not args.code:
+        for c in all_checks():
+            print(f"{c.code}  {c.name}")
+        return 0
+    text = explain(args.code)
+    if text is None:
+        print(f"ekf-audit: unknown rule {args.code!r} (see `ekf-audit explain` for the list)")
+        return 2
+    print(text)
+    return 0

@@ -1,0 +1,81 @@
+"""Rendering of an audit report: the rich terminal table and JSON. Reads only the report dict."""
+
+from __future__ import annotations
+
+import json
+import math
+
+VERDICT_STYLE = {"consistent": "green", "overconfident": "bold red", "underconfident": "yellow",
+                 "not_evaluated": "dim"}
+SEVERITY_STYLE = {"fail": "bold red", "warn": "yellow", "info": "cyan"}
+STATUS_STYLE = {"pass": "bold green", "warn": "bold yellow", "fail": "bold red", "error": "bold red"}
+
+
+def _clean(obj):
+    """Make the report strict JSON: NaN/inf become null."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def to_json(reports, *, indent: int | None = 2) -> str:
+    return json.dumps(_clean(reports), indent=indent, allow_nan=False)
+
+
+def _fmt(x, nd=2):
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.{nd}f}"
+    return str(x)
+
+
+def render_terminal(report: dict, console) -> None:
+    """Print one report: header, per-sensor table, findings."""
+    from rich.table import Table
+
+    log = report["log"]
+    status = report["status"]
+    if status == "error":
+        console.print(f"[bold red]error[/] {report.get('error', log.get('path'))}")
+        return
+    console.print(f"[bold]{log['path']}[/]  {log['autopilot']} {log['firmware']} · {log['vehicle']} · "
+                  f"{log['estimator']} · {log['duration_s']:.1f} s · status "
+                  f"[{STATUS_STYLE.get(status, '')}]{status}[/]")
+    console.print(f"[dim]in air: {len(report['in_air']['intervals_s'])} phase(s) from "
+                  f"{report['in_air']['source']}[/]")
+    table = Table(show_lines=False, header_style="bold")
+    for col in ("EKF", "sensor", "dim", "samples", "rate Hz", "NIS mean", "NIS/dim", "band", "windows",
+                "high", "low", "verdict", "diagnoses / reason"):
+        table.add_column(col, justify="right" if col in ("dim", "samples", "rate Hz", "NIS mean", "NIS/dim",
+                                                         "windows", "high", "low") else "left")
+    for s in report["sensors"]:
+        band = "-" if not s["nis_band"] else f"[{s['nis_band'][0]:.3f}, {s['nis_band'][1]:.3f}]"
+        ekf = f"{s['instance']}{'*' if s['primary'] else ''}"
+        extra = ", ".join(s.get("diagnoses") or []) if s["verdict"] != "not_evaluated" else (s["reason"] or "")
+        table.add_row(ekf, s["sensor"], str(s["dim"]), str(s["samples"]), _fmt(s["rate_hz"], 1),
+                      _fmt(s["nis_mean"], 3), _fmt(s["nis_ratio"], 2), band,
+                      str(s["windows"]), str(s["windows_high"]), str(s["windows_low"]),
+                      f"[{VERDICT_STYLE.get(s['verdict'], '')}]{s['verdict']}[/]", extra)
+    console.print(table)
+    console.print("[dim]* primary EKF instance; band: two-sided 95 % chi-square band for the mean NIS of one "
+                  "window[/]")
+    findings = report["findings"]
+    if not findings:
+        console.print("No findings.")
+    for f in findings:
+        where = f" [{f['sensor']}/EKF {f['instance']}]" if f.get("sensor") else ""
+        console.print(f"[{SEVERITY_STYLE.get(f['severity'], '')}]{f['severity']:>4}[/] {f['code']}{where} "
+                      f"{f['message']}", highlight=False)
+        fix = f.get("fix")
+        if fix and fix.get("param"):
+            cur = _fmt(fix.get("current"), 3)
+            sug = _fmt(fix.get("suggested"), 3)
+            console.print(f"       fix: set {fix['param']} {cur} -> {sug}  ({fix['why']})", highlight=False)
+        elif fix:
+            console.print(f"       fix: {fix['why']}", highlight=False)
+    console.print()

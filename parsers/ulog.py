@@ -1,0 +1,603 @@
+"""PX4 ULog → :class:`FlightLog`, for every EKF2 logging generation.
+
+Source ladder per sensor and EKF instance (the first that has data wins, see px4-ulog.md §6):
+
+1. ``estimator_aid_src_<src>`` (v1.14+): per-axis innovation, variance, test ratio, ``fused``
+   and ``innovation_rejected``; published only for new samples, de-duplicated on
+   ``timestamp_sample``.
+2. ``estimator_innovations`` + ``estimator_innovation_variances`` (+ ``_test_ratios``)
+   (v1.11–v1.13, and v1.14+ for sources without an aid-source topic such as ``heading``):
+   snapshots that repeat the last innovation of every source, de-duplicated on value.
+3. ``ekf2_innovations`` (≤ v1.10) with the square-root, max-over-axes ratios of
+   ``estimator_status`` joined on the exact publication timestamp.
+
+Version detection is by field presence, never by version string.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+
+import numpy as np
+
+from .model import (
+    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, StateHistory, Truth,
+)
+
+# --------------------------------------------------------------------------------------------
+# Field maps (data, not code paths)
+
+AID_SRC_SENSOR = {  # topic suffix -> our sensor name
+    "baro_hgt": "baro_hgt", "ev_hgt": "ev_hgt", "gnss_hgt": "gnss_hgt", "rng_hgt": "rng_hgt",
+    "airspeed": "airspeed", "sideslip": "sideslip", "fake_hgt": "fake_hgt",
+    "mag_heading": "heading", "gnss_yaw": "gnss_yaw", "ev_yaw": "ev_yaw",
+    "terrain_range_finder": "hagl", "ranging_beacon": "ranging_beacon",
+    "ev_pos": "ev_pos", "fake_pos": "fake_pos", "gnss_pos": "gnss_pos", "aux_vel": "aux_vel",
+    "optical_flow": "optical_flow", "terrain_optical_flow": "terrain_optical_flow",
+    "aux_global_position": "aux_global_position", "drag": "drag",
+    "ev_vel": "ev_vel", "gnss_vel": "gnss_vel", "gravity": "gravity", "mag": "mag",
+}
+
+# Snapshot topic fields: sensor -> list of field names (in axis order).
+SNAPSHOT_FIELDS = {
+    "gnss_vel": ["gps_hvel[0]", "gps_hvel[1]", "gps_vvel"],
+    "gnss_pos": ["gps_hpos[0]", "gps_hpos[1]"],
+    "gnss_hgt": ["gps_vpos"],
+    "ev_vel": ["ev_hvel[0]", "ev_hvel[1]", "ev_vvel"],
+    "ev_pos": ["ev_hpos[0]", "ev_hpos[1]"],
+    "ev_hgt": ["ev_vpos"],
+    "rng_hgt": ["rng_vpos"],
+    "baro_hgt": ["baro_vpos"],
+    "aux_vel": ["aux_hvel[0]", "aux_hvel[1]"],
+    "optical_flow": ["flow[0]", "flow[1]"],
+    "heading": ["heading"],
+    "mag": ["mag_field[0]", "mag_field[1]", "mag_field[2]"],
+    "gravity": ["gravity[0]", "gravity[1]", "gravity[2]"],
+    "drag": ["drag[0]", "drag[1]"],
+    "airspeed": ["airspeed"],
+    "sideslip": ["beta"],
+    "hagl": ["hagl"],
+    "fake_pos": ["fake_hpos[0]", "fake_hpos[1]"],
+    "fake_hgt": ["fake_vpos"],
+}
+
+# ekf2_innovations (<= v1.10): sensor -> (innovation fields, variance fields)
+LEGACY_FIELDS = {
+    "gnss_vel": (["vel_pos_innov[0]", "vel_pos_innov[1]", "vel_pos_innov[2]"],
+                 ["vel_pos_innov_var[0]", "vel_pos_innov_var[1]", "vel_pos_innov_var[2]"]),
+    "gnss_pos": (["vel_pos_innov[3]", "vel_pos_innov[4]"],
+                 ["vel_pos_innov_var[3]", "vel_pos_innov_var[4]"]),
+    "_height": (["vel_pos_innov[5]"], ["vel_pos_innov_var[5]"]),
+    "mag": (["mag_innov[0]", "mag_innov[1]", "mag_innov[2]"],
+            ["mag_innov_var[0]", "mag_innov_var[1]", "mag_innov_var[2]"]),
+    "heading": (["heading_innov"], ["heading_innov_var"]),
+    "airspeed": (["airspeed_innov"], ["airspeed_innov_var"]),
+    "sideslip": (["beta_innov"], ["beta_innov_var"]),
+    "optical_flow": (["flow_innov[0]", "flow_innov[1]"], ["flow_innov_var[0]", "flow_innov_var[1]"]),
+    "hagl": (["hagl_innov"], ["hagl_innov_var"]),
+    "drag": (["drag_innov[0]", "drag_innov[1]"], ["drag_innov_var[0]", "drag_innov_var[1]"]),
+}
+# Which sqrt ratio of the old estimator_status applies to which sensor (max over axes/sources).
+LEGACY_STATUS_RATIO = {
+    "gnss_vel": "vel_test_ratio", "gnss_pos": "pos_test_ratio", "baro_hgt": "hgt_test_ratio",
+    "gnss_hgt": "hgt_test_ratio", "rng_hgt": "hgt_test_ratio", "ev_hgt": "hgt_test_ratio",
+    "mag": "mag_test_ratio", "heading": "mag_test_ratio", "airspeed": "tas_test_ratio",
+    "sideslip": "beta_test_ratio", "hagl": "hagl_test_ratio",
+}
+# EKF2_HGT_MODE (<= v1.13): 0 baro, 1 GNSS, 2 range, 3 vision
+LEGACY_HEIGHT_SENSOR = {0: "baro_hgt", 1: "gnss_hgt", 2: "rng_hgt", 3: "ev_hgt"}
+
+# sensor -> (axes, units, gate params (first present wins), hard-coded gate, noise param, delay param)
+SENSOR_INFO = {
+    "gnss_pos": (("N", "E"), "m", ["EKF2_GPS_P_GATE"], None, "EKF2_GPS_P_NOISE", "EKF2_GPS_DELAY"),
+    "gnss_vel": (("N", "E", "D"), "m/s", ["EKF2_GPS_V_GATE"], None, "EKF2_GPS_V_NOISE", "EKF2_GPS_DELAY"),
+    "gnss_hgt": (("D",), "m", ["EKF2_GPS_P_GATE"], None, "EKF2_GPS_P_NOISE", "EKF2_GPS_DELAY"),
+    "gnss_yaw": (("yaw",), "rad", ["EKF2_HDG_GATE"], None, "EKF2_GPS_HEAD_NOISE", "EKF2_GPS_DELAY"),
+    "baro_hgt": (("D",), "m", ["EKF2_BARO_GATE"], None, "EKF2_BARO_NOISE", "EKF2_BARO_DELAY"),
+    "rng_hgt": (("D",), "m", ["EKF2_RNG_GATE"], None, "EKF2_RNG_NOISE", "EKF2_RNG_DELAY"),
+    "mag": (("X", "Y", "Z"), "gauss", ["EKF2_MAG_GATE"], None, "EKF2_MAG_NOISE", "EKF2_MAG_DELAY"),
+    "heading": (("yaw",), "rad", ["EKF2_HDG_GATE"], None, "EKF2_HEAD_NOISE", "EKF2_MAG_DELAY"),
+    "airspeed": (("tas",), "m/s", ["EKF2_TAS_GATE"], None, "EKF2_EAS_NOISE", "EKF2_ASP_DELAY"),
+    "sideslip": (("beta",), "rad", ["EKF2_BETA_GATE"], None, "EKF2_BETA_NOISE", None),
+    "optical_flow": (("X", "Y"), "rad/s", ["EKF2_OF_GATE", "EKF2_OF0_GATE"], None, "EKF2_OF_N_MIN",
+                     "EKF2_OF_DELAY"),
+    "terrain_optical_flow": (("X", "Y"), "rad/s", ["EKF2_OF_GATE", "EKF2_OF0_GATE"], None,
+                             "EKF2_OF_N_MIN", "EKF2_OF_DELAY"),
+    "ev_pos": (("N", "E"), "m", ["EKF2_EVP_GATE", "EKF2_EV_GATE"], None, "EKF2_EVP_NOISE", "EKF2_EV_DELAY"),
+    "ev_vel": (("N", "E", "D"), "m/s", ["EKF2_EVV_GATE", "EKF2_EV_GATE"], None, "EKF2_EVV_NOISE",
+               "EKF2_EV_DELAY"),
+    "ev_hgt": (("D",), "m", ["EKF2_EVP_GATE", "EKF2_EV_GATE"], None, "EKF2_EVP_NOISE", "EKF2_EV_DELAY"),
+    "ev_yaw": (("yaw",), "rad", ["EKF2_HDG_GATE"], None, "EKF2_EVA_NOISE", "EKF2_EV_DELAY"),
+    "gravity": (("X", "Y", "Z"), "g", [], 0.25, "EKF2_GRAV_NOISE", None),
+    "drag": (("X", "Y"), "m/s^2", [], 5.0, "EKF2_DRAG_NOISE", None),
+    "aux_vel": (("N", "E"), "m/s", ["EKF2_AVEL_GATE"], None, "EKF2_AVEL_NOISE", "EKF2_AVEL_DELAY"),
+    "aux_global_position": (("N", "E"), "m", ["EKF2_AGP_GATE", "EKF2_AGP0_GATE"], None,
+                            "EKF2_AGP_NOISE", "EKF2_AGP_DELAY"),
+    "fake_pos": (("N", "E"), "m", [], None, None, None),
+    "fake_hgt": (("D",), "m", [], None, None, None),
+    "hagl": (("D",), "m", ["EKF2_RNG_GATE"], None, "EKF2_RNG_NOISE", "EKF2_RNG_DELAY"),
+    "ranging_beacon": (("r",), "m", [], None, None, None),
+}
+
+CONTEXT_TOPICS = [
+    "estimator_status", "estimator_status_flags", "estimator_selector_status", "estimator_states",
+    "estimator_event_flags", "vehicle_land_detected", "vehicle_local_position",
+    "vehicle_angular_velocity", "vehicle_local_position_groundtruth", "vehicle_status",
+]
+INNOVATION_TOPICS = (["estimator_aid_src_" + s for s in AID_SRC_SENSOR]
+                     + ["estimator_innovations", "estimator_innovation_variances",
+                        "estimator_innovation_test_ratios", "ekf2_innovations"])
+TOPICS = INNOVATION_TOPICS + CONTEXT_TOPICS
+
+MAV_TYPES = {1: "fixed wing", 2: "quadrotor", 3: "coaxial", 4: "helicopter", 10: "ground rover",
+             11: "surface boat", 12: "submarine", 13: "hexarotor", 14: "octorotor",
+             15: "tricopter", 19: "VTOL tailsitter", 20: "VTOL tiltrotor", 21: "VTOL tiltrotor",
+             22: "VTOL standard"}
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+
+
+def _load(path: str):
+    """Parse the needed topics with pyulog; its warnings go to stdout, so capture them."""
+    from pyulog import ULog
+
+    captured = io.StringIO()
+    with contextlib.redirect_stdout(captured):
+        try:
+            ulog = ULog(path, message_name_filter_list=TOPICS, disable_str_exceptions=True)
+        except (IndexError, ValueError, KeyError, TypeError, AssertionError, EOFError) as exc:
+            raise LogError(path, f"corrupt ULog header or definitions ({type(exc).__name__}: {exc})")
+        except Exception as exc:
+            if "magic" in str(exc).lower() or "ULog" in str(exc):
+                raise LogError(path, f"not a valid ULog ({exc})")
+            raise
+    notes = [line.strip() for line in captured.getvalue().splitlines() if line.strip()]
+    return ulog, notes
+
+
+def read_ulog(path: str) -> FlightLog:
+    """Read a PX4 ULog into the normalised model (see module docstring for the source ladder)."""
+    from . import file_sha256
+
+    ulog, parser_notes = _load(path)
+    topics: dict[tuple[str, int], dict[str, np.ndarray]] = {}
+    for d in ulog.data_list:
+        topics[(d.name, d.multi_id)] = d.data
+    params = {k: float(v) for k, v in ulog.initial_parameters.items()}
+    warnings: list[str] = []
+    if ulog.file_corruption:
+        warnings.append("pyulog reports file corruption; data after corrupted sections may be missing")
+    for n in parser_notes[:3]:
+        warnings.append(f"pyulog: {n}")
+    changed = [(t, n, v) for t, n, v in ulog.changed_parameters if n.startswith("EKF2_")]
+    if changed:
+        names = sorted({n for _, n, _ in changed})
+        warnings.append(f"EKF2 parameters changed in flight ({', '.join(names[:6])}); gates and noise "
+                        "are taken from the values at start")
+
+    start_us = int(ulog.start_timestamp)
+    end_us = int(ulog.last_timestamp)
+
+    streams, stream_warnings = _streams(topics, params)
+    warnings += stream_warnings
+    if not streams:
+        present = sorted({name for name, _ in topics if name in INNOVATION_TOPICS})
+        if not present:
+            warnings.append("no estimator innovation topic in this log (estimator_aid_src_*, "
+                            "estimator_innovations or ekf2_innovations)")
+        else:
+            warnings.append("estimator innovation topics are present but hold no active source")
+
+    in_air, in_air_source = _in_air(topics, start_us, end_us)
+    info = ulog.msg_info_dict
+    firmware = _firmware(info)
+    mav_type = int(params.get("MAV_TYPE", -1))
+    vehicle = " ".join(x for x in [MAV_TYPES.get(mav_type, f"MAV_TYPE {mav_type}" if mav_type >= 0 else ""),
+                                   info.get("ver_hw", "")] if x).strip()
+    return FlightLog(
+        path=os.path.abspath(path), format="ulog", autopilot="PX4", firmware=firmware,
+        vehicle=vehicle or "unknown", start_us=start_us, end_us=end_us, sha256=file_sha256(path),
+        streams=streams, in_air=in_air, in_air_source=in_air_source, parameters=params,
+        primary=_primary(topics, start_us), motion=_motion(topics), states=_states(topics),
+        truth=_truth(topics), events=_events(topics, ulog), warnings=warnings, estimator="EKF2",
+        metadata={k: str(v) for k, v in info.items() if k.startswith(("ver_", "sys_", "time_ref"))},
+    )
+
+
+def _firmware(info: dict) -> str:
+    release = info.get("ver_sw_release")
+    if release:
+        r = int(release)
+        major, minor, patch, kind = (r >> 24) & 0xFF, (r >> 16) & 0xFF, (r >> 8) & 0xFF, r & 0xFF
+        suffix = {255: "", 192: "-rc", 128: "-beta", 64: "-alpha", 0: "-dev"}.get(kind, f"-{kind}")
+        text = f"PX4 v{major}.{minor}.{patch}{suffix}"
+    else:
+        text = "PX4 (version unknown)"
+    if info.get("ver_sw"):
+        text += f" ({str(info['ver_sw'])[:8]})"
+    return text
+
+
+def _gate(sensor: str, params: dict[str, float]) -> tuple[float | None, str | None]:
+    _, _, names, fixed, _, _ = SENSOR_INFO[sensor]
+    for name in names:
+        if name in params:
+            return max(params[name], 1.0), name  # firmware uses max(gate, 1)
+    if fixed is not None:
+        return fixed, "hard-coded in EKF2"
+    return None, None
+
+
+def _stack(data: dict[str, np.ndarray], fields: list[str]) -> np.ndarray:
+    return np.column_stack([np.asarray(data[f], dtype=float) for f in fields])
+
+
+def _make_stream(sensor, instance, params, t, innov, var, ratio, fused, rejected, prov, *,
+                 obs=None, obs_var=None, ratio_kind="per_axis") -> InnovationStream:
+    axes, units, _, _, noise, delay = SENSOR_INFO[sensor]
+    k = innov.shape[1]
+    if len(axes) != k:
+        axes = tuple(f"{i}" for i in range(k))
+    gate, gate_param = _gate(sensor, params)
+    return InnovationStream(
+        sensor=sensor, instance=instance, time_us=t.astype(np.int64), innovation=innov,
+        innovation_variance=var, test_ratio=ratio, gate=gate, fused=fused, rejected=rejected,
+        axes=axes, units=units, provenance=prov, nis_kind="per_axis", test_ratio_kind=ratio_kind,
+        gate_param=gate_param, noise_param=noise, delay_param=delay, observation=obs,
+        observation_variance=obs_var,
+    )
+
+
+def _dedup_aid_src(t_sample: np.ndarray) -> np.ndarray:
+    """Keep the first row of each new ``timestamp_sample`` (the logger may repeat a sample)."""
+    keep = np.ones(len(t_sample), dtype=bool)
+    keep[1:] = t_sample[1:] != t_sample[:-1]
+    return keep
+
+
+def _aid_src_stream(sensor, instance, data, params, topic) -> InnovationStream | None:
+    fields = [f for f in data if f == "innovation" or f.startswith("innovation[")]
+    k = len(fields)
+    if k == 0:
+        return None
+    names = lambda base: [base] if k == 1 and base in data else [f"{base}[{i}]" for i in range(k)]  # noqa: E731
+    t = np.asarray(data.get("timestamp_sample", data["timestamp"]), dtype=np.int64)
+    innov = _stack(data, names("innovation"))
+    var = _stack(data, names("innovation_variance"))
+    ratio = _stack(data, names("test_ratio"))
+    obs_var = _stack(data, names("observation_variance"))
+    obs = _stack(data, names("observation")) if all(f in data for f in names("observation")) else None
+    fused = np.asarray(data.get("fused", np.ones(len(t))), dtype=bool)
+    rejected = np.asarray(data.get("innovation_rejected", np.zeros(len(t))), dtype=bool)
+    prov = Provenance(topic=topic, fields=names("innovation") + names("innovation_variance")
+                      + names("test_ratio") + ["fused", "innovation_rejected", "timestamp_sample"])
+    keep = _dedup_aid_src(t)
+    prov.dropped_duplicates = int((~keep).sum())
+    # Resets write innovation = 0 with variance = observation variance (resetAidSourceStatusZeroInnovation).
+    reset = np.all(innov == 0, axis=1) & np.all(np.isclose(var, obs_var), axis=1)
+    # A sample that was neither fused nor rejected was not in use (source inactive): not an innovation
+    # the filter acted on.
+    inactive = ~fused & ~rejected
+    invalid = ~np.all(np.isfinite(innov), axis=1) | ~np.all(var > 0, axis=1)
+    prov.dropped_resets = int((reset & keep).sum())
+    prov.dropped_invalid = int(((inactive | invalid) & keep & ~reset).sum())
+    if prov.dropped_invalid:
+        prov.notes.append(f"{prov.dropped_invalid} samples neither fused nor rejected (source not in use) "
+                          "or with invalid variance were dropped")
+    m = keep & ~reset & ~inactive & ~invalid
+    if not m.any():
+        return None
+    return _make_stream(sensor, instance, params, t[m], innov[m], var[m], ratio[m], fused[m], rejected[m],
+                        prov, obs=None if obs is None else obs[m], obs_var=obs_var[m])
+
+
+JOIN_TOLERANCE_US = 50_000  # the three snapshot topics are logged separately, a few ms apart
+
+
+def _snapshot_stream(sensor, instance, innovs, variances, ratios, params, ecl_era) -> InnovationStream | None:
+    fields = SNAPSHOT_FIELDS[sensor]
+    if not all(f in innovs for f in fields) or not all(f in variances for f in fields):
+        return None
+    t_pub = np.asarray(innovs["timestamp"], dtype=np.int64)
+    t = np.asarray(innovs.get("timestamp_sample", innovs["timestamp"]), dtype=np.int64)
+    innov = _stack(innovs, fields)
+    # Variances and test ratios are separate topics, logged independently (at 2 Hz on hardware the
+    # logger may pick a different EKF update for each): join on the nearest publication time.
+    var, var_same = _join(t_pub, t, variances, fields)
+    if ratios is not None and all(f in ratios for f in fields):
+        ratio, ratio_same = _join(t_pub, t, ratios, fields)
+        # a ratio from another EKF update says nothing about this innovation
+        ratio[~ratio_same] = np.nan
+    else:
+        ratio = np.full_like(innov, np.nan)
+    ratio_kind = "per_axis"
+    if ecl_era and innov.shape[1] > 1:
+        # ECL era (v1.11-v1.13): the ratio of a vector field is the max over its axes, in element 0;
+        # gps_vvel has its own ratio, so velocity is [max(N,E), NaN, D].
+        ratio[:, 1] = np.nan
+        if sensor not in ("gnss_vel", "ev_vel"):
+            ratio[:, 2:] = np.nan
+        ratio_kind = "max_over_axes"
+    prov = Provenance(topic="estimator_innovations", fields=fields,
+                      notes=["variances from estimator_innovation_variances, test ratios from "
+                             "estimator_innovation_test_ratios, joined on the nearest publication time"])
+    # A source that is not active is logged as zeros; a held snapshot repeats the last fusion.
+    inactive = np.all(innov == 0, axis=1)
+    invalid = ~np.all(np.isfinite(innov), axis=1) | ~np.all(var > 0, axis=1)
+    same = np.zeros(len(t), dtype=bool)
+    same[1:] = np.all(innov[1:] == innov[:-1], axis=1)
+    m = ~inactive & ~invalid & ~same
+    prov.dropped_duplicates = int((same & ~inactive).sum())
+    prov.dropped_resets = int(inactive.sum())
+    prov.dropped_invalid = int((invalid & ~inactive & ~same).sum())
+    prov.notes.append("snapshot topic: repeated innovations dropped as held snapshots; exact zeros dropped "
+                      "as inactive source or reset; fused/rejected inferred from the test ratio")
+    if m.sum() == 0:
+        return None
+    other_update = int((~var_same[m]).sum())
+    if other_update:
+        prov.notes.append(f"{other_update} of {int(m.sum())} innovations were joined to a variance logged from "
+                          "a neighbouring EKF update (decimated logging)")
+    r, v, i = ratio[m], var[m], innov[m]
+    gate, _ = _gate(sensor, params)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        recomputed = i**2 / v / (gate**2 if gate else np.inf)
+    worst = np.nanmax(np.where(np.isfinite(r), r, recomputed), axis=1)
+    rej = worst > 1.0
+    return _make_stream(sensor, instance, params, t[m], i, v, r, ~rej, rej, prov, ratio_kind=ratio_kind)
+
+
+def _join(t_pub: np.ndarray, t_sample: np.ndarray, other: dict[str, np.ndarray] | None,
+          fields: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of ``other`` nearest in publication time (within tolerance), and whether they come
+    from the same EKF update (equal ``timestamp_sample``)."""
+    out = np.full((len(t_pub), len(fields)), np.nan)
+    same = np.zeros(len(t_pub), dtype=bool)
+    if other is None or not len(other["timestamp"]):
+        return out, same
+    t_other = np.asarray(other["timestamp"], dtype=np.int64)
+    idx = np.clip(np.searchsorted(t_other, t_pub), 0, len(t_other) - 1)
+    prev = np.clip(idx - 1, 0, len(t_other) - 1)
+    idx = np.where(np.abs(t_other[prev] - t_pub) < np.abs(t_other[idx] - t_pub), prev, idx)
+    ok = np.abs(t_other[idx] - t_pub) <= JOIN_TOLERANCE_US
+    out[ok] = _stack(other, fields)[idx[ok]]
+    if "timestamp_sample" in other:
+        same = ok & (np.asarray(other["timestamp_sample"], dtype=np.int64)[idx] == t_sample)
+    else:  # pre-v1.12 topics have no timestamp_sample: only an exact publication match is safe
+        same = ok & (t_other[idx] == t_pub)
+    return out, same
+
+
+def _legacy_streams(instance, innovs, status, params) -> list[InnovationStream]:
+    out = []
+    t = np.asarray(innovs["timestamp"], dtype=np.int64)
+    height_sensor = LEGACY_HEIGHT_SENSOR.get(int(params.get("EKF2_HGT_MODE", 0)), "baro_hgt")
+    for key, (ifields, vfields) in LEGACY_FIELDS.items():
+        sensor = height_sensor if key == "_height" else key
+        if not all(f in innovs for f in ifields + vfields):
+            continue
+        innov, var = _stack(innovs, ifields), _stack(innovs, vfields)
+        ratio = np.full_like(innov, np.nan)
+        ratio_field = LEGACY_STATUS_RATIO.get(sensor)
+        kind = "none"
+        if status is not None and ratio_field in status:
+            # sqrt ratio, max over the axes (and sources) -> square it, store in element 0
+            vals, same_update = _join(t, t, status, [ratio_field])
+            ratio[:, 0] = np.where(same_update, vals[:, 0], np.nan) ** 2
+            kind = "max_over_axes" if innov.shape[1] > 1 else "per_axis"
+        inactive = np.all(innov == 0, axis=1)
+        invalid = ~np.all(np.isfinite(innov), axis=1) | ~np.all(var > 0, axis=1)
+        same = np.zeros(len(t), dtype=bool)
+        same[1:] = np.all(innov[1:] == innov[:-1], axis=1) & np.all(var[1:] == var[:-1], axis=1)
+        m = ~inactive & ~invalid & ~same
+        if m.sum() == 0:
+            continue
+        prov = Provenance(topic="ekf2_innovations", fields=ifields + vfields,
+                          notes=["<= v1.10 topic: held values and zeros dropped; test ratio is the "
+                                 f"estimator_status.{ratio_field} (square root, max over axes/sources) "
+                                 "squared, joined on the exact timestamp" if kind != "none" else
+                                 "<= v1.10 topic: no test ratio for this source"],
+                          dropped_duplicates=int((same & ~inactive).sum()), dropped_resets=int(inactive.sum()),
+                          dropped_invalid=int((invalid & ~inactive).sum()))
+        if key == "_height":
+            prov.notes.append(f"vel_pos_innov[5] is the active height source; EKF2_HGT_MODE="
+                              f"{int(params.get('EKF2_HGT_MODE', 0))} -> {sensor}")
+        r = ratio[m]
+        rej = np.where(np.isfinite(r[:, 0]), r[:, 0], 0.0) > 1.0
+        out.append(_make_stream(sensor, instance, params, t[m], innov[m], var[m], r, ~rej, rej, prov,
+                                ratio_kind=kind))
+    return out
+
+
+def _streams(topics, params) -> tuple[list[InnovationStream], list[str]]:
+    streams: dict[tuple[int, str], InnovationStream] = {}
+    warnings: list[str] = []
+    for (name, multi_id), data in sorted(topics.items()):
+        if name.startswith("estimator_aid_src_"):
+            sensor = AID_SRC_SENSOR.get(name[len("estimator_aid_src_"):])
+            if sensor is None:
+                continue
+            inst = int(data["estimator_instance"][0]) if "estimator_instance" in data and len(
+                data["estimator_instance"]) else multi_id
+            s = _aid_src_stream(sensor, inst, data, params, name)
+            if s is not None:
+                streams[(inst, sensor)] = s
+    has_aid_src = any(n.startswith("estimator_aid_src_") for n, _ in topics)
+    for (name, multi_id), data in sorted(topics.items()):
+        if name == "estimator_innovations":
+            variances = topics.get(("estimator_innovation_variances", multi_id))
+            ratios = topics.get(("estimator_innovation_test_ratios", multi_id))
+            # v1.14+ copies per-axis aid-source ratios into the snapshot; the ECL era (v1.11-1.13,
+            # no gravity field, no aid-source topics) stored the max over axes in element 0.
+            ecl_era = not has_aid_src and "gravity[0]" not in data
+            if variances is None:
+                warnings.append(f"estimator_innovations instance {multi_id} has no innovation variances "
+                                "logged: NIS cannot be computed from it")
+                continue
+            for sensor in SNAPSHOT_FIELDS:
+                if (multi_id, sensor) in streams:
+                    continue  # the aid-source topic is better (real dedup, fused/rejected flags)
+                s = _snapshot_stream(sensor, multi_id, data, variances, ratios, params,
+                                     ecl_era=ecl_era)
+                if s is not None:
+                    streams[(multi_id, sensor)] = s
+        elif name == "ekf2_innovations":
+            status = topics.get(("estimator_status", multi_id))
+            for s in _legacy_streams(multi_id, data, status, params):
+                streams.setdefault((multi_id, s.sensor), s)
+    return [streams[k] for k in sorted(streams)], warnings
+
+
+# --------------------------------------------------------------------------------------------
+# Context: in-air, primary, motion, states, truth, events
+
+
+def _edges_to_intervals(t: np.ndarray, flying: np.ndarray, start_us: int, end_us: int):
+    intervals = []
+    if len(t) == 0:
+        return intervals
+    current = None
+    for ti, f in zip(t, flying):
+        if f and current is None:
+            current = int(ti)
+        elif not f and current is not None:
+            intervals.append((current, int(ti)))
+            current = None
+    if current is not None:
+        intervals.append((current, int(end_us)))
+    return intervals
+
+
+def _in_air(topics, start_us, end_us) -> tuple[list[tuple[int, int]], str]:
+    """In-air intervals from ``vehicle_land_detected.landed``; fallbacks documented in the source."""
+    land = topics.get(("vehicle_land_detected", 0))
+    if land is not None and "landed" in land and len(land["landed"]):
+        t = np.asarray(land["timestamp"], dtype=np.int64)
+        flying = ~np.asarray(land["landed"], dtype=bool)
+        return _edges_to_intervals(t, flying, start_us, end_us), "vehicle_land_detected.landed"
+    # Fallback 1: the estimator's own in-air flag.
+    flags = topics.get(("estimator_status_flags", 0))
+    if flags is not None and "cs_in_air" in flags:
+        t = np.asarray(flags["timestamp"], dtype=np.int64)
+        return (_edges_to_intervals(t, np.asarray(flags["cs_in_air"], bool), start_us, end_us),
+                "estimator_status_flags.cs_in_air (no vehicle_land_detected)")
+    # Fallback 2: control_mode_flags bit 7 (CS_IN_AIR) of estimator_status.
+    status = topics.get(("estimator_status", 0))
+    if status is not None and "control_mode_flags" in status:
+        t = np.asarray(status["timestamp"], dtype=np.int64)
+        bits = np.asarray(status["control_mode_flags"]).astype(np.uint64)
+        flying = (bits >> np.uint64(7)) & np.uint64(1) == 1
+        return (_edges_to_intervals(t, flying, start_us, end_us),
+                "estimator_status.control_mode_flags bit 7 (no vehicle_land_detected)")
+    return [], "unknown: no vehicle_land_detected, estimator_status_flags or control_mode_flags"
+
+
+def _primary(topics, start_us) -> list[tuple[int, int]]:
+    sel = topics.get(("estimator_selector_status", 0))
+    if sel is None or "primary_instance" not in sel or not len(sel["primary_instance"]):
+        return [(start_us, 0)]
+    t = np.asarray(sel["timestamp"], dtype=np.int64)
+    p = np.asarray(sel["primary_instance"], dtype=int)
+    change = np.concatenate([[True], p[1:] != p[:-1]])
+    out = [(int(ti), int(pi)) for ti, pi in zip(t[change], p[change])]
+    out[0] = (min(start_us, out[0][0]), out[0][1])
+    return out
+
+
+def _motion(topics) -> Motion | None:
+    lp = topics.get(("vehicle_local_position", 0))
+    if lp is None or "vx" not in lp:
+        return None
+    av = topics.get(("vehicle_angular_velocity", 0))
+    acc = (np.column_stack([lp["ax"], lp["ay"], lp["az"]]).astype(float) if "ax" in lp else None)
+    return Motion(
+        time_us=np.asarray(lp["timestamp"], dtype=np.int64),
+        velocity_ned=np.column_stack([lp["vx"], lp["vy"], lp["vz"]]).astype(float),
+        angular_rate=(np.column_stack([av["xyz[0]"], av["xyz[1]"], av["xyz[2]"]]).astype(float)
+                      if av is not None and "xyz[0]" in av else None),
+        angular_rate_time_us=(np.asarray(av["timestamp"], dtype=np.int64) if av is not None else None),
+        acceleration_ned=acc,
+        yaw=np.asarray(lp["heading"], dtype=float) if "heading" in lp else None,
+        source="vehicle_local_position, vehicle_angular_velocity",
+    )
+
+
+def _quat_yaw(q0, q1, q2, q3):
+    return np.arctan2(2 * (q0 * q3 + q1 * q2), 1 - 2 * (q2 * q2 + q3 * q3))
+
+
+def _states(topics) -> dict[int, StateHistory]:
+    """Filter state and covariance diagonal per instance, covariance layout by field count.
+
+    ``estimator_states`` (v1.12+) or ``estimator_status.states`` (older). Covariance index of
+    velocity/position: 4-6 / 7-9 when P has the same layout as the states (<= v1.14), 3-5 / 6-8
+    for the error-state EKF (v1.15+: 23 covariances with 24 states, or 24 with 25 states).
+    """
+    out = {}
+    for (name, inst), d in topics.items():
+        if name == "estimator_status" and ("estimator_states", inst) in topics:
+            continue
+        if name not in ("estimator_states", "estimator_status") or "states[7]" not in d:
+            continue
+        n_states = sum(1 for k in d if k.startswith("states["))
+        n_cov = sum(1 for k in d if k.startswith("covariances["))
+        if n_cov == 0:
+            continue
+        error_state = n_cov < n_states
+        vi, pi = (3, 6) if error_state else (4, 7)
+        cov = lambda i: np.asarray(d[f"covariances[{i}]"], dtype=float)  # noqa: E731
+        st = lambda i: np.asarray(d[f"states[{i}]"], dtype=float)  # noqa: E731
+        out[inst] = StateHistory(
+            instance=inst, time_us=np.asarray(d.get("timestamp_sample", d["timestamp"]), dtype=np.int64),
+            position_ned=np.column_stack([st(7), st(8), st(9)]),
+            velocity_ned=np.column_stack([st(4), st(5), st(6)]),
+            position_var=np.column_stack([cov(pi), cov(pi + 1), cov(pi + 2)]),
+            velocity_var=np.column_stack([cov(vi), cov(vi + 1), cov(vi + 2)]),
+            yaw=_quat_yaw(st(0), st(1), st(2), st(3)), source=name,
+            covariance_note="diagonal of P only (" + ("error-state layout" if error_state else
+                                                    "state layout") + f", {n_cov} entries)",
+        )
+    return out
+
+
+def _truth(topics) -> Truth | None:
+    gt = topics.get(("vehicle_local_position_groundtruth", 0))
+    if gt is None or "x" not in gt:
+        return None
+    return Truth(
+        time_us=np.asarray(gt["timestamp"], dtype=np.int64),
+        position_ned=np.column_stack([gt["x"], gt["y"], gt["z"]]).astype(float),
+        velocity_ned=np.column_stack([gt["vx"], gt["vy"], gt["vz"]]).astype(float),
+        yaw=np.asarray(gt["heading"], dtype=float) if "heading" in gt else None,
+        source="vehicle_local_position_groundtruth",
+        frame_note="simulator local NED; its origin may differ from the EKF origin",
+    )
+
+
+def _events(topics, ulog) -> list[Event]:
+    events = []
+    prim = topics.get(("estimator_selector_status", 0))
+    if prim is not None and "primary_instance" in prim:
+        p = np.asarray(prim["primary_instance"], dtype=int)
+        t = np.asarray(prim["timestamp"], dtype=np.int64)
+        for i in np.flatnonzero(p[1:] != p[:-1]) + 1:
+            events.append(Event(int(t[i]), "primary_change",
+                                f"primary EKF instance {p[i - 1]} -> {p[i]}", int(p[i])))
+    for (name, inst), d in topics.items():
+        if name != "estimator_event_flags":
+            continue
+        t = np.asarray(d["timestamp"], dtype=np.int64)
+        for field, vals in d.items():
+            if not (field.startswith("reset_") or field.startswith("starting_")):
+                continue
+            for i in np.flatnonzero(np.asarray(vals, dtype=bool)):
+                events.append(Event(int(t[i]), "reset" if field.startswith("reset_") else "aiding",
+                                    field, inst))
+    for m in getattr(ulog, "logged_messages", [])[:2000]:
+        events.append(Event(int(m.timestamp), "message", str(m.message)))
+    events.sort(key=lambda e: e.time_us)
+    return events
