@@ -1,0 +1,750 @@
+"""A lean, fast PX4 ULog reader: only the topics you ask for, as numpy arrays, pyulog-compatible.
+
+``read_ulog_topics(path, topic_names)`` returns a :class:`LeanULog` that mimics the part of
+``pyulog.ULog(path, message_name_filter_list=topic_names)`` that the auditor uses (``data_list`` with
+``name``/``multi_id``/``msg_id``/``field_data``/``timestamp_idx``/``data``, ``initial_parameters``,
+``changed_parameters``, ``msg_info_dict``, ``msg_info_multiple_dict``, ``logged_messages``,
+``logged_messages_tagged``, ``dropouts``, ``start_timestamp``, ``last_timestamp``, ``file_corruption``,
+``get_dataset``, ``get_default_parameters``).  Field names, field order, dtypes (``bool``/``char`` →
+``int8`` as pyulog does), the trailing-``_padding`` rule and the row sets are pyulog's exactly; the test
+suite checks this against pyulog on every real log.
+
+File-level properties follow pyulog's *full* parse ``ULog(path)``, whatever the topic filter:
+``last_timestamp`` (and so the timestamps of ``changed_parameters`` and ``dropouts``) is the largest
+timestamp of any valid data message, and ``file_corruption`` is set by a bad message of any topic.  (pyulog's
+filtered parse only looks at the filtered topics for these, so its ``last_timestamp`` can be earlier and a
+wrong-size message of an unwanted topic goes unnoticed.)
+
+How it is fast (measured on the 2-core dev VM, see benchmarks/bench_ulog.py)
+------------------------------------------------------------------------
+pyulog reads every message with two ``file.read`` calls and dispatches in Python: ~50 MB/s full,
+~80 MB/s filtered.  Even a bare pure-Python header walk (``size = b[p] | b[p+1] << 8; p += 3 + size``) runs
+at only ~0.5 µs/message ≈ 110 MB/s (PX4 messages average ~60 bytes), before any decoding — not enough for
+"the whole audit 2× faster than pyulog's full parse".  So the walk is vectorised where the file is regular:
+
+* A data message is ``uint16 size, 'D', uint16 msg_id, payload``, and for a subscribed msg_id the size is
+  fixed (``itemsize + 2``).  Per chunk of the file we find, with numpy, every byte position whose type byte
+  is ``'D'`` and whose ``(size, msg_id)`` pair matches a known subscription — a "candidate".  Subscriptions
+  (``'A'`` messages) can appear anywhere in the data section, so each chunk is first pre-scanned for
+  plausible ``'A'`` headers (type ``'A'``, small size, name equal to a known format name).
+* Candidates are not trusted by themselves (a payload can contain such a byte pattern).  Instead we follow
+  the real message chain: ``next = pos + 3 + size``.  Where candidate *i*'s next equals candidate *i+1*
+  the chain is verified in one vectorised comparison, so a whole run of consecutive data messages is
+  accepted at once; a Python step is taken only at run breaks (another message type, an unknown or
+  wrong-size message, a false candidate inside a payload, corruption).  Every position the chain visits is
+  exactly the position pyulog's sequential walk visits, so the row sets are identical by construction;
+  false candidates are simply never reached.
+* Rows of the wanted topics are gathered with one numpy fancy index per (chunk, topic) on a strided
+  ``(n, itemsize)`` view of the chunk and reinterpreted with the structured dtype.  Timestamps of all valid
+  data messages are gathered the same way (for ``last_timestamp``).
+* The file is read in chunks (8 MiB), so peak memory is the chunk plus the selected topics' data, well
+  below the file size.
+Alternatives measured and rejected: pointer doubling over a per-byte ``next`` array (8 bytes × file size of
+memory, and log2(N) passes), and mmap of the whole file (its pages count towards RSS, so peak RSS would be
+the file size).  No C extension, numba or compiler: pure Python + numpy.
+
+Non-data messages and everything irregular go through a step-by-step port of pyulog 1.3.0's
+``_read_file_data`` (same corruption rules: unknown msg_id or wrong size → row skipped and
+``file_corruption``; garbage header → advance one byte and search for the sync magic; truncated last message
+→ dropped; appended-data offsets → read up to each offset as pyulog does).  What it cannot reproduce
+faithfully it refuses with :class:`ULogReaderUnsupported` so the caller can fall back to pyulog:
+a msg_id subscribed twice, a subscribed format without a ``timestamp`` field, an unknown incompat flag.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from typing import Iterable
+
+import numpy as np
+from numpy.lib.stride_tricks import as_strided
+
+__all__ = ["read_ulog_topics", "LeanULog", "ULogReaderError", "ULogReaderUnsupported"]
+
+HEADER_BYTES = b"\x55\x4c\x6f\x67\x01\x12\x35"
+SYNC_BYTES = b"\x2F\x73\x13\x20\x25\x0C\xBB\x12"
+
+# type name -> (struct code, size, numpy dtype), exactly as pyulog's ULog._UNPACK_TYPES
+_UNPACK_TYPES = {
+    "int8_t": ("b", 1, np.int8),
+    "uint8_t": ("B", 1, np.uint8),
+    "int16_t": ("h", 2, np.int16),
+    "uint16_t": ("H", 2, np.uint16),
+    "int32_t": ("i", 4, np.int32),
+    "uint32_t": ("I", 4, np.uint32),
+    "int64_t": ("q", 8, np.int64),
+    "uint64_t": ("Q", 8, np.uint64),
+    "float": ("f", 4, np.float32),
+    "double": ("d", 8, np.float64),
+    "bool": ("?", 1, np.int8),
+    "char": ("c", 1, np.int8),
+}
+
+_T_FORMAT, _T_DATA, _T_INFO, _T_INFO_MULT = ord("F"), ord("D"), ord("I"), ord("M")
+_T_PARAM, _T_PARAM_DEF, _T_ADD, _T_SYNC = ord("P"), ord("Q"), ord("A"), ord("S")
+_T_DROPOUT, _T_LOG, _T_LOG_TAGGED, _T_FLAGS = ord("O"), ord("L"), ord("C"), ord("B")
+
+_U16 = struct.Struct("<H")
+_U64 = struct.Struct("<Q")
+_HDR = struct.Struct("<HB")
+
+CHUNK_SIZE = 8 << 20          # bytes per chunk of the data section (must be > 65535 + 3)
+_NO_SUB = np.iinfo(np.int64).max
+
+
+class ULogReaderError(Exception):
+    """The file is not a ULog this reader can open (bad magic, too short, unknown incompat flag)."""
+
+
+class ULogReaderUnsupported(ULogReaderError):
+    """A valid but unusual ULog feature this reader does not reproduce; fall back to pyulog."""
+
+
+def _parse_string(b) -> str:
+    return str(bytes(b), "utf-8", "ignore")
+
+
+# --------------------------------------------------------------------------- small pyulog-like records
+
+class FieldData:
+    __slots__ = ("field_name", "type_str")
+
+    def __init__(self, field_name: str, type_str: str):
+        self.field_name = field_name
+        self.type_str = type_str
+
+    def __eq__(self, other):
+        return (getattr(other, "field_name", None) == self.field_name
+                and getattr(other, "type_str", None) == self.type_str)
+
+    def __repr__(self):
+        return f"FieldData({self.field_name!r}, {self.type_str!r})"
+
+
+class MessageLogging:
+    __slots__ = ("log_level", "timestamp", "message")
+
+    def __init__(self, log_level: int, timestamp: int, message: str):
+        self.log_level, self.timestamp, self.message = log_level, timestamp, message
+
+    def log_level_str(self) -> str:
+        return {ord("0"): "EMERGENCY", ord("1"): "ALERT", ord("2"): "CRITICAL", ord("3"): "ERROR",
+                ord("4"): "WARNING", ord("5"): "NOTICE", ord("6"): "INFO",
+                ord("7"): "DEBUG"}.get(self.log_level, "UNKNOWN")
+
+
+class MessageLoggingTagged(MessageLogging):
+    __slots__ = ("tag",)
+
+    def __init__(self, log_level: int, tag: int, timestamp: int, message: str):
+        super().__init__(log_level, timestamp, message)
+        self.tag = tag
+
+
+class MessageDropout:
+    __slots__ = ("duration", "timestamp")
+
+    def __init__(self, duration: int, timestamp: int):
+        self.duration, self.timestamp = duration, timestamp
+
+
+class MessageFormat:
+    """A FORMAT message: ``name`` and ``fields`` as a list of (type, array_size, name), like pyulog."""
+
+    def __init__(self, data: bytes):
+        format_arr = _parse_string(data).split(":")
+        self.name = format_arr[0]
+        self.fields = []
+        for t in format_arr[1].split(";"):
+            if len(t) > 0:
+                self.fields.append(self._extract_type(t))
+
+    @staticmethod
+    def _extract_type(field_str):
+        field_str_split = field_str.split(" ")
+        type_str = field_str_split[0]
+        name_str = field_str_split[1]
+        a_pos = type_str.find("[")
+        if a_pos == -1:
+            return type_str, 0, name_str
+        b_pos = type_str.find("]")
+        array_size = int(type_str[a_pos + 1:b_pos])
+        if array_size < 0 or array_size > 0xFFFF:
+            raise ValueError("invalid array size: %d" % array_size)
+        return type_str[:a_pos], array_size, name_str
+
+
+class Data:
+    """One topic instance: ``name``, ``multi_id``, ``msg_id``, ``field_data``, ``timestamp_idx`` and
+    ``data`` (field name → numpy array, views into one structured array as in pyulog)."""
+
+    def __init__(self, sub: "_Subscription", raw: np.ndarray):
+        self.multi_id = sub.multi_id
+        self.msg_id = sub.msg_id
+        self.name = sub.name
+        self.field_data = sub.field_data
+        self.timestamp_idx = sub.timestamp_idx
+        arr = raw.view(sub.dtype)
+        self.data = {name: arr[name] for name in arr.dtype.names}
+
+    def list_value_changes(self, field_name):
+        t = self.data["timestamp"]
+        x = self.data[field_name]
+        keep = t != 0
+        t, x = t[keep], x[keep]
+        if len(t) == 0:
+            return []
+        ret = [(t[0], x[0])]
+        idx = np.where(x[:-1] != x[1:])[0] + 1
+        ret.extend(zip(t[idx], x[idx]))
+        return ret
+
+    def __repr__(self):
+        n = len(next(iter(self.data.values()))) if self.data else 0
+        return f"<Data {self.name} multi_id={self.multi_id} rows={n}>"
+
+
+class _Subscription:
+    def __init__(self, multi_id: int, msg_id: int, name: str, layout, pos: int):
+        self.multi_id, self.msg_id, self.name, self.pos = multi_id, msg_id, name, pos
+        self.field_data, self.timestamp_idx, self.dtype, self.timestamp_offset = layout
+        self.itemsize = self.dtype.itemsize
+        self.chunks: list[np.ndarray] = []
+
+
+def _flatten(formats: dict, name: str):
+    """pyulog's _MessageAddLogged._parse_format: flattened fields (nested types as 'a.b', arrays as
+    'x[0]', arrays of nested as 'x[0].y'), trailing _padding fields removed.  KeyError if a type is
+    missing."""
+    fields: list[FieldData] = []
+    ts_idx = [-1]
+
+    def nested(prefix, type_name):
+        for type_name_fmt, array_size, field_name in formats[type_name].fields:
+            if type_name_fmt in _UNPACK_TYPES:
+                if array_size > 0:
+                    for i in range(array_size):
+                        fields.append(FieldData(prefix + field_name + "[" + str(i) + "]", type_name_fmt))
+                else:
+                    fields.append(FieldData(prefix + field_name, type_name_fmt))
+                if prefix + field_name == "timestamp":
+                    ts_idx[0] = len(fields) - 1
+            elif array_size > 0:
+                for i in range(array_size):
+                    nested(prefix + field_name + "[" + str(i) + "].", type_name_fmt)
+            else:
+                nested(prefix + field_name + ".", type_name_fmt)
+
+    nested("", name)
+    while fields and fields[-1].field_name.startswith("_padding"):
+        fields.pop()
+    ts_off = 0
+    for f in fields:
+        if f.field_name == "timestamp":
+            break
+        ts_off += _UNPACK_TYPES[f.type_str][1]
+    dtype = np.dtype([(f.field_name, _UNPACK_TYPES[f.type_str][2]) for f in fields]).newbyteorder("<")
+    return fields, ts_idx[0], dtype, ts_off
+
+
+# --------------------------------------------------------------------------- the result object
+
+class LeanULog:
+    """The pyulog ``ULog`` subset the auditor uses.  Built by :func:`read_ulog_topics`."""
+
+    def __init__(self):
+        self.file_version = 0
+        self.start_timestamp = 0
+        self.last_timestamp = 0
+        self.msg_info_dict: dict = {}
+        self.msg_info_dict_types: dict = {}
+        self.msg_info_multiple_dict: dict = {}
+        self.msg_info_multiple_dict_types: dict = {}
+        self.initial_parameters: dict = {}
+        self._default_parameters: dict = {}
+        self.changed_parameters: list = []
+        self.message_formats: dict = {}
+        self.logged_messages: list = []
+        self.logged_messages_tagged: dict = {}
+        self.dropouts: list = []
+        self.data_list: list[Data] = []
+        self.file_corruption = False
+        self.compat_flags = [0] * 8
+        self.incompat_flags = [0] * 8
+        self.appended_offsets: list = []
+        self.sync_count = 0
+        self.missing_message_ids: set = set()   # msg_ids of data messages without a subscription
+        self.stats: dict = {}                   # walk statistics (runs, python steps, rows)
+
+    @property
+    def has_data_appended(self):
+        return self.incompat_flags[0] & 0x1
+
+    @property
+    def has_default_parameters(self):
+        return self.compat_flags[0] & 0x1
+
+    def get_default_parameters(self, default_type):
+        return self._default_parameters.get(default_type, {})
+
+    def get_dataset(self, name, multi_instance=0):
+        return [d for d in self.data_list if d.name == name and d.multi_id == multi_instance][0]
+
+    def get_version_info(self, key_name="ver_sw_release"):
+        if key_name in self.msg_info_dict:
+            val = self.msg_info_dict[key_name]
+            return ((val >> 24) & 0xff, (val >> 16) & 0xff, (val >> 8) & 0xff, val & 0xff)
+        return None
+
+
+# --------------------------------------------------------------------------- parsing helpers
+
+def _info(data: bytes, is_multiple: bool = False):
+    """pyulog's _MessageInfo; returns (type, key, value[, is_continued])."""
+    cont = 0
+    if is_multiple:
+        cont, = struct.unpack("<B", data[0:1])
+        data = data[1:]
+    key_len, = struct.unpack("<B", data[0:1])
+    type_key = _parse_string(data[1:1 + key_len]).split(" ")
+    typ, key = type_key[0], type_key[1]
+    raw = data[1 + key_len:]
+    if typ.startswith("char["):
+        value = _parse_string(raw)
+    elif typ in _UNPACK_TYPES:
+        value, = struct.unpack("<" + _UNPACK_TYPES[typ][0], raw)
+    else:
+        value = bytes(raw)
+    return typ, key, value, cont
+
+
+class _Reader:
+    def __init__(self, path: str, topic_names, chunk_size: int):
+        self.path = path
+        self.want = None if topic_names is None else set(topic_names)
+        self.chunk_size = max(int(chunk_size), 1 << 17)
+        self.u = LeanULog()
+        self.subs: dict[int, _Subscription] = {}
+        # per msg_id lookup tables (index = msg_id)
+        self.exp_size = np.full(65536, -1, np.int64)      # candidate test: header size of a known sub
+        self.sub_size = np.full(65536, -1, np.int64)      # true subscription: itemsize + 2
+        self.sub_pos = np.full(65536, _NO_SUB, np.int64)  # file offset of the 'A' message
+        self.ts_off = np.zeros(65536, np.int64)
+        self.wanted_id = np.zeros(65536, bool)
+        self._layouts: dict = {}
+        self._format_sizes: dict | None = None
+        self.has_sync = True
+        self.running_max = 0
+        self.n_runs = self.n_steps = self.n_candidates = 0
+
+    # ---------------------------------------------------------------- header + definitions (file reads)
+    def read_header_and_definitions(self, fh):
+        u = self.u
+        head = fh.read(16)
+        if len(head) != 16:
+            raise ULogReaderError("Invalid file format (Header too short)")
+        if head[:7] != HEADER_BYTES:
+            raise ULogReaderError("Invalid file format (Failed to parse header)")
+        u.file_version = head[7]
+        u.start_timestamp, = _U64.unpack(head[8:])
+        u.last_timestamp = u.start_timestamp
+        self.running_max = u.start_timestamp
+        while True:
+            hdr = fh.read(3)
+            if not hdr:
+                break
+            try:
+                size, typ = _HDR.unpack(hdr)
+                data = fh.read(size)
+                if typ == _T_INFO:
+                    t, k, v, _ = _info(data)
+                    u.msg_info_dict[k] = v
+                    u.msg_info_dict_types[k] = t
+                elif typ == _T_INFO_MULT:
+                    self._info_multiple(data)
+                elif typ == _T_FORMAT:
+                    mf = MessageFormat(data)
+                    u.message_formats[mf.name] = mf
+                elif typ == _T_PARAM:
+                    _, k, v, _ = _info(data)
+                    u.initial_parameters[k] = v
+                elif typ == _T_PARAM_DEF:
+                    self._param_default(data)
+                elif typ in (_T_ADD, _T_LOG, _T_LOG_TAGGED):
+                    fh.seek(-(3 + size), 1)
+                    break
+                elif typ == _T_FLAGS:
+                    u.compat_flags = list(struct.unpack("<8B", data[0:8]))
+                    u.incompat_flags = list(struct.unpack("<8B", data[8:16]))
+                    offs = list(struct.unpack("<3Q", data[16:40]))
+                    while offs and offs[-1] == 0:
+                        offs.pop()
+                    u.appended_offsets = offs
+                    if u.incompat_flags[0] & ~1 or any(u.incompat_flags[1:]):
+                        raise ULogReaderError("Unknown incompatible flag set: cannot parse the log")
+                else:
+                    if typ == 0 or size == 0 or size > 10000:
+                        u.file_corruption = True
+                        fh.seek(-2 - size, 1)
+            except ULogReaderError:
+                raise
+            except (IndexError, ValueError, KeyError, OverflowError, struct.error):
+                u.file_corruption = True
+        return fh.tell()
+
+    def _info_multiple(self, data):
+        u = self.u
+        t, k, v, cont = _info(data, True)
+        if k in u.msg_info_multiple_dict:
+            if cont:
+                u.msg_info_multiple_dict[k][-1].append(v)
+            else:
+                u.msg_info_multiple_dict[k].append([v])
+        else:
+            u.msg_info_multiple_dict[k] = [[v]]
+            u.msg_info_multiple_dict_types[k] = t
+
+    def _param_default(self, data):
+        default_types, = struct.unpack("<B", data[0:1])
+        _, k, v, _ = _info(data[1:])
+        while default_types:
+            def_type = default_types & (~default_types + 1)
+            default_types ^= def_type
+            def_type -= 1
+            self.u._default_parameters.setdefault(def_type, {})[k] = v
+
+    def _layout(self, name):
+        lay = self._layouts.get(name)
+        if lay is None:
+            lay = self._layouts[name] = _flatten(self.u.message_formats, name)
+        return lay
+
+    def _format_size_table(self) -> dict:
+        """format name bytes -> itemsize + 2 for every top-level format (for the 'A' pre-scan)."""
+        if self._format_sizes is None:
+            t = {}
+            for name in self.u.message_formats:
+                try:
+                    t[name.encode()] = self._layout(name)[2].itemsize + 2
+                except (KeyError, ValueError, TypeError, IndexError, RecursionError):
+                    pass
+            self._format_sizes = t
+        return self._format_sizes
+
+    # ---------------------------------------------------------------- sync search (rare path)
+    def _find_sync_to_eof(self, fh, start: int):
+        """Offset just after the first SYNC_BYTES at or after ``start`` (pyulog _find_sync()), or None."""
+        pos = start
+        fh.seek(pos)
+        tail = b""
+        base = pos
+        while True:
+            blk = fh.read(1 << 20)
+            if not blk:
+                return None
+            buf = tail + blk
+            i = buf.find(SYNC_BYTES)
+            if i >= 0:
+                return base + i + len(SYNC_BYTES)
+            keep = len(SYNC_BYTES) - 1
+            tail = buf[-keep:]
+            base = base + len(buf) - len(tail)
+
+    # ---------------------------------------------------------------- the data section
+    def read_data(self, fh, data_start: int, file_size: int):
+        u = self.u
+        pos = data_start
+        limits = []
+        if u.has_data_appended and u.appended_offsets:
+            limits = list(u.appended_offsets)
+        for lim in limits:
+            self._walk(fh, pos, min(lim, file_size) if lim >= 0 else file_size, file_size)
+            if lim > file_size:
+                # pyulog can seek there but reads nothing more (nothing beyond EOF)
+                pos = file_size
+            else:
+                pos = lim
+        self._walk(fh, pos, file_size, file_size)
+
+    def _walk(self, fh, pos: int, limit: int, file_size: int):
+        """Walk messages from ``pos``; a message is accepted only if it ends at or before ``limit``."""
+        while pos + 3 <= limit:
+            ce = min(pos + self.chunk_size, limit)
+            fh.seek(pos)
+            buf = fh.read(ce - pos)
+            res = self._walk_chunk(fh, buf, pos, ce, limit, file_size)
+            if res is None:
+                return
+            if res <= pos:
+                raise ULogReaderError("internal error: walk did not advance")  # never expected
+            pos = res
+
+    def _candidates(self, arr: np.ndarray, n: int, start: int):
+        """Offsets (relative to the chunk, >= start) of plausible complete data messages."""
+        if n - start < 5:
+            e = np.zeros(0, np.int64)
+            return e, e
+        h = np.flatnonzero(arr[start + 2:n - 2] == _T_DATA)
+        h += start
+        sizes = arr[h].astype(np.int64) | (arr[h + 1].astype(np.int64) << 8)
+        mids = arr[h + 3].astype(np.int64) | (arr[h + 4].astype(np.int64) << 8)
+        ok = self.exp_size[mids] == sizes
+        c = h[ok]
+        nxt = c + 3 + sizes[ok]
+        inside = nxt <= n
+        return c[inside], nxt[inside]
+
+    def _prescan_add(self, buf: bytes, arr: np.ndarray, n: int):
+        """Register plausible 'A' messages of this chunk in the candidate table (a hint only)."""
+        if n < 6:
+            return
+        h = np.flatnonzero(arr[2:n - 3] == _T_ADD)
+        if len(h) == 0:
+            return
+        sizes = arr[h].astype(np.int64) | (arr[h + 1].astype(np.int64) << 8)
+        ok = (sizes >= 4) & (sizes <= 255) & (h + 3 + sizes <= n)
+        h, sizes = h[ok], sizes[ok]
+        if len(h) == 0:
+            return
+        table = self._format_size_table()
+        for p, s in zip(h.tolist(), sizes.tolist()):
+            isz = table.get(buf[p + 6:p + 3 + s])
+            if isz is not None:
+                mid = buf[p + 4] | (buf[p + 5] << 8)
+                if self.exp_size[mid] < 0:
+                    self.exp_size[mid] = isz
+
+    def _walk_chunk(self, fh, buf: bytes, base: int, ce: int, limit: int, file_size: int):
+        """Walk the chunk ``buf`` = file[base:ce].  Returns the absolute offset to continue from (start
+        of a message that does not fit in this chunk), or None to stop reading this section."""
+        u = self.u
+        n = len(buf)
+        arr = np.frombuffer(buf, np.uint8)
+        self._prescan_add(buf, arr, n)
+        cand, cnext = self._candidates(arr, n, 0)
+        cand_l = None
+        run_ends = None
+        dirty = False
+        runs_j: list[int] = []
+        runs_k: list[int] = []
+        slow_d: list[int] = []
+        events: list = []      # (rel pos, kind, payload) for P changes / dropouts needing last_timestamp
+        p = 0
+        stop = False
+        at_limit = ce >= limit
+        while True:
+            if p + 3 > n:
+                if at_limit:
+                    stop = True
+                break
+            size = buf[p] | (buf[p + 1] << 8)
+            typ = buf[p + 2]
+            if p + 3 + size > n:
+                if at_limit:
+                    stop = True       # truncated (EOF) or crosses the read_until offset
+                break
+            if typ == _T_DATA:
+                if dirty:
+                    # new subscriptions since the candidates were computed: redo the rest of the chunk
+                    c2, n2 = self._candidates(arr, n, p)
+                    keep = cand < p
+                    cand = np.concatenate([cand[keep], c2])
+                    cnext = np.concatenate([cnext[keep], n2])
+                    cand_l = None
+                    dirty = False
+                if cand_l is None:
+                    links = cnext[:-1] != cand[1:]
+                    brk = np.flatnonzero(links)
+                    run_ends = np.append(brk, len(cand) - 1)
+                    cand_l = True
+                j = int(np.searchsorted(cand, p))
+                if j < len(cand) and cand[j] == p:
+                    k = int(run_ends[np.searchsorted(run_ends, j)])
+                    runs_j.append(j)
+                    runs_k.append(k)
+                    self.n_runs += 1
+                    p = int(cnext[k])
+                    continue
+                # a data message that is not a candidate: wrong size / unknown id / size < 2
+                self.n_steps += 1
+                if size < 2:
+                    stop = True       # pyulog: struct.error on the msg_id -> stops reading the file
+                    break
+                slow_d.append(p)
+                p += 3 + size
+                continue
+            # ---- any other message type: pyulog's logic, step by step
+            self.n_steps += 1
+            data = buf[p + 3:p + 3 + size]
+            nextp = p + 3 + size
+            try:
+                if typ == _T_INFO:
+                    t, k_, v, _ = _info(data)
+                    u.msg_info_dict[k_] = v
+                    u.msg_info_dict_types[k_] = t
+                elif typ == _T_INFO_MULT:
+                    self._info_multiple(data)
+                elif typ == _T_PARAM:
+                    _, k_, v, _ = _info(data)
+                    events.append((p, "P", (k_, v)))
+                elif typ == _T_PARAM_DEF:
+                    self._param_default(data)
+                elif typ == _T_ADD:
+                    multi_id, = struct.unpack("<B", data[0:1])
+                    msg_id, = _U16.unpack(data[1:3])
+                    name = _parse_string(data[3:])
+                    lay = self._layout(name)        # KeyError -> corruption, like pyulog
+                    if msg_id in self.subs:
+                        raise ULogReaderUnsupported(
+                            f"msg_id {msg_id} subscribed twice ({self.subs[msg_id].name!r}, {name!r})")
+                    sub = _Subscription(multi_id, msg_id, name, lay, base + p)
+                    if sub.timestamp_offset + 8 > sub.itemsize:
+                        raise ULogReaderUnsupported(f"topic {name!r} has no uint64 'timestamp' field")
+                    self.subs[msg_id] = sub
+                    self.sub_size[msg_id] = sub.itemsize + 2
+                    self.sub_pos[msg_id] = base + p
+                    self.ts_off[msg_id] = sub.timestamp_offset
+                    if self.want is None or name in self.want:
+                        self.wanted_id[msg_id] = True
+                    if self.exp_size[msg_id] != sub.itemsize + 2:
+                        self.exp_size[msg_id] = sub.itemsize + 2
+                        dirty = True
+                elif typ == _T_LOG:
+                    lvl, = struct.unpack("<B", data[0:1])
+                    ts, = _U64.unpack(data[1:9])
+                    u.logged_messages.append(MessageLogging(lvl, ts, _parse_string(data[9:])))
+                elif typ == _T_LOG_TAGGED:
+                    lvl, = struct.unpack("<B", data[0:1])
+                    tag, = _U16.unpack(data[1:3])
+                    ts, = _U64.unpack(data[3:11])
+                    u.logged_messages_tagged.setdefault(tag, []).append(
+                        MessageLoggingTagged(lvl, tag, ts, _parse_string(data[11:])))
+                elif typ == _T_DROPOUT:
+                    dur, = _U16.unpack(data)
+                    events.append((p, "O", dur))
+                elif typ == _T_SYNC:
+                    u.sync_count += 1
+                else:
+                    if typ == 0 or size == 0 or size > 10000:
+                        # garbage header: advance a single byte, then look for the sync magic
+                        u.file_corruption = True
+                        nextp = p + 1
+                        if self.has_sync:
+                            s = self._find_sync_to_eof(fh, base + nextp)
+                            if s is None:
+                                self.has_sync = False
+                            else:
+                                nextp = s - base
+                    elif self.has_sync:
+                        # unknown type, plausible size: look for the sync magic inside the payload
+                        i = data.find(SYNC_BYTES)
+                        if i >= 0:
+                            u.file_corruption = True
+                            nextp = p + 3 + i + len(SYNC_BYTES)
+            except ULogReaderError:
+                raise
+            except struct.error:
+                stop = True           # pyulog: struct.error ends the data section
+                break
+            except (IndexError, KeyError, ValueError, OverflowError):
+                u.file_corruption = True
+            p = nextp
+            if p >= n:
+                # may have jumped beyond this chunk (sync search)
+                break
+
+        self._finish_chunk(arr, base, cand, runs_j, runs_k, slow_d, events)
+        if stop:
+            return None
+        return base + p
+
+    def _finish_chunk(self, arr, base, cand, runs_j, runs_k, slow_d, events):
+        u = self.u
+        # positions (relative) of all data messages the chain visited, in file order
+        if runs_j:
+            mark = np.zeros(len(cand) + 1, np.int32)
+            np.add.at(mark, np.asarray(runs_j), 1)
+            np.add.at(mark, np.asarray(runs_k) + 1, -1)
+            pos = cand[np.cumsum(mark[:-1]) > 0]
+        else:
+            pos = np.zeros(0, np.int64)
+        if slow_d:
+            pos = np.sort(np.concatenate([pos, np.asarray(slow_d, np.int64)]))
+        self.n_candidates += len(pos)
+        if len(pos) == 0 and not events:
+            return
+        sizes = arr[pos].astype(np.int64) | (arr[pos + 1].astype(np.int64) << 8)
+        mids = arr[pos + 3].astype(np.int64) | (arr[pos + 4].astype(np.int64) << 8)
+        has_sub = self.sub_pos[mids] < pos + base
+        valid = has_sub & (self.sub_size[mids] == sizes)
+        if not valid.all():
+            u.file_corruption = True
+            u.missing_message_ids.update(np.unique(mids[~has_sub]).tolist())
+        vpos = pos[valid]
+        vmid = mids[valid]
+        # timestamps of all valid data messages -> last_timestamp (pyulog full-parse semantics)
+        if len(vpos):
+            toff = vpos + 5 + self.ts_off[vmid]
+            ts = as_strided(arr, shape=(len(arr) - 7, 8), strides=(1, 1))[toff].reshape(-1).view("<u8")
+            cm = np.maximum.accumulate(ts)
+            if int(cm[-1]) > self.running_max:
+                new_max = int(cm[-1])
+            else:
+                new_max = self.running_max
+        else:
+            cm = None
+            new_max = self.running_max
+        for p, kind, payload in events:
+            lt = self.running_max
+            if cm is not None:
+                i = int(np.searchsorted(vpos, p))
+                if i > 0 and int(cm[i - 1]) > lt:
+                    lt = int(cm[i - 1])
+            if kind == "P":
+                u.changed_parameters.append((lt, payload[0], payload[1]))
+            else:
+                u.dropouts.append(MessageDropout(payload, lt))
+        self.running_max = new_max
+        # gather the rows of the wanted topics
+        sel = self.wanted_id[vmid]
+        if sel.any():
+            wpos, wmid = vpos[sel], vmid[sel]
+            order = np.argsort(wmid, kind="stable")
+            wpos, wmid = wpos[order], wmid[order]
+            cuts = np.flatnonzero(np.diff(wmid)) + 1
+            for grp_pos, grp_mid in zip(np.split(wpos, cuts), np.split(wmid, cuts)):
+                sub = self.subs[int(grp_mid[0])]
+                isz = sub.itemsize
+                view = as_strided(arr, shape=(len(arr) - isz + 1, isz), strides=(1, 1))
+                sub.chunks.append(view[grp_pos + 5])
+
+    def result(self) -> LeanULog:
+        u = self.u
+        u.last_timestamp = self.running_max
+        for sub in self.subs.values():
+            if not sub.chunks:
+                continue
+            raw = sub.chunks[0] if len(sub.chunks) == 1 else np.concatenate(sub.chunks)
+            sub.chunks = []
+            u.data_list.append(Data(sub, np.ascontiguousarray(raw).reshape(-1)))
+        u.data_list.sort(key=lambda d: (d.name, d.multi_id))
+        u.stats = {"runs": self.n_runs, "python_steps": self.n_steps, "data_messages": self.n_candidates}
+        return u
+
+
+def read_ulog_topics(path, topic_names: Iterable[str] | None, *, chunk_size: int = CHUNK_SIZE) -> LeanULog:
+    """Read the topics ``topic_names`` (``None``: all topics) of the ULog at ``path``.
+
+    Drop-in for ``pyulog.ULog(path, message_name_filter_list=list(topic_names))`` for the attributes listed
+    in the module docstring.  Raises :class:`ULogReaderError` for a file that is not a ULog (or an
+    unknown incompat flag) and :class:`ULogReaderUnsupported` for a feature it does not reproduce;
+    pyulog can be tried for both.  Never prints.
+    """
+    path = os.fspath(path)
+    r = _Reader(path, None if topic_names is None else list(topic_names), chunk_size)
+    with open(path, "rb") as fh:
+        file_size = os.fstat(fh.fileno()).st_size
+        data_start = r.read_header_and_definitions(fh)
+        r.read_data(fh, data_start, file_size)
+    return r.result()
