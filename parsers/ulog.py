@@ -121,6 +121,18 @@ SENSOR_INFO = {
     "ranging_beacon": (("r",), "m", [], None, None, None),
 }
 
+# Control-status flags saying a source is being fused (estimator_status_flags, v1.12+; any listed
+# flag true = active), and the matching control_mode_flags bits of older estimator_status.
+ACTIVE_FLAGS = {
+    "gnss_pos": (["cs_gps", "cs_gnss_pos"], [2]), "gnss_vel": (["cs_gps", "cs_gnss_vel", "cs_gnss_pos"], [2]),
+    "gnss_hgt": (["cs_gps_hgt"], [11]), "baro_hgt": (["cs_baro_hgt"], [9]), "rng_hgt": (["cs_rng_hgt"], [10]),
+    "mag": (["cs_mag_3d"], [5]), "heading": (["cs_mag_hdg", "cs_ev_yaw", "cs_gps_yaw", "cs_gnss_yaw"], [4, 13, 22]),
+    "ev_pos": (["cs_ev_pos"], [12]), "ev_vel": (["cs_ev_vel"], [24]), "ev_hgt": (["cs_ev_hgt"], [14]),
+    "ev_yaw": (["cs_ev_yaw"], [13]), "gnss_yaw": (["cs_gps_yaw", "cs_gnss_yaw"], [22]),
+    "optical_flow": (["cs_opt_flow"], [3]), "airspeed": (["cs_fuse_aspd"], [19]),
+    "sideslip": (["cs_fuse_beta"], [15]),
+}
+
 CONTEXT_TOPICS = [
     "estimator_status", "estimator_status_flags", "estimator_selector_status", "estimator_states",
     "estimator_event_flags", "vehicle_land_detected", "vehicle_local_position",
@@ -413,6 +425,55 @@ def _legacy_streams(instance, innovs, status, params) -> list[InnovationStream]:
     return out
 
 
+def _active(topics, instance: int, sensor: str, t: np.ndarray) -> np.ndarray | None:
+    """Whether the EKF was fusing ``sensor`` at each time, from its control-status flags.
+
+    Flags are published at ~1 Hz or on change, so each sample takes the last flag value before it.
+    Returns None when the log has no usable flags (nothing is dropped then).
+    """
+    names, bits = ACTIVE_FLAGS.get(sensor, ([], []))
+    flags = topics.get(("estimator_status_flags", instance))
+    values = None
+    if flags is not None and any(n in flags for n in names):
+        tf = np.asarray(flags["timestamp"], dtype=np.int64)
+        values = np.zeros(len(tf), dtype=bool)
+        for n in names:
+            if n in flags:
+                values |= np.asarray(flags[n], dtype=bool)
+    else:
+        status = topics.get(("estimator_status", instance))
+        if status is None or "control_mode_flags" not in status or not bits:
+            return None
+        tf = np.asarray(status["timestamp"], dtype=np.int64)
+        cm = np.asarray(status["control_mode_flags"]).astype(np.uint64)
+        values = np.zeros(len(tf), dtype=bool)
+        for b in bits:
+            values |= ((cm >> np.uint64(b)) & np.uint64(1)) == 1
+    if not len(tf):
+        return None
+    idx = np.searchsorted(tf, t, side="right") - 1
+    out = values[np.clip(idx, 0, len(tf) - 1)]
+    out[idx < 0] = values[0]
+    return out
+
+
+def _drop_inactive(stream: InnovationStream | None, topics, flag_note: str) -> InnovationStream | None:
+    """Remove samples logged while the EKF was not fusing the source (flags say so)."""
+    if stream is None:
+        return None
+    active = _active(topics, stream.instance, stream.sensor, stream.time_us)
+    if active is None or active.all():
+        return stream
+    dropped = int((~active).sum())
+    if not active.any():
+        return None
+    out = stream.select(active)
+    out.provenance.dropped_invalid += dropped
+    out.provenance.notes.append(f"{dropped} samples logged while {flag_note} said the source was not "
+                                "fused were dropped")
+    return out
+
+
 def _streams(topics, params) -> tuple[list[InnovationStream], list[str]]:
     streams: dict[tuple[int, str], InnovationStream] = {}
     warnings: list[str] = []
@@ -423,7 +484,8 @@ def _streams(topics, params) -> tuple[list[InnovationStream], list[str]]:
                 continue
             inst = int(data["estimator_instance"][0]) if "estimator_instance" in data and len(
                 data["estimator_instance"]) else multi_id
-            s = _aid_src_stream(sensor, inst, data, params, name)
+            s = _drop_inactive(_aid_src_stream(sensor, inst, data, params, name), topics,
+                               "estimator_status_flags")
             if s is not None:
                 streams[(inst, sensor)] = s
     has_aid_src = any(n.startswith("estimator_aid_src_") for n, _ in topics)
@@ -441,14 +503,16 @@ def _streams(topics, params) -> tuple[list[InnovationStream], list[str]]:
             for sensor in SNAPSHOT_FIELDS:
                 if (multi_id, sensor) in streams:
                     continue  # the aid-source topic is better (real dedup, fused/rejected flags)
-                s = _snapshot_stream(sensor, multi_id, data, variances, ratios, params,
-                                     ecl_era=ecl_era)
+                s = _drop_inactive(_snapshot_stream(sensor, multi_id, data, variances, ratios, params,
+                                                    ecl_era=ecl_era), topics, "the control-status flags")
                 if s is not None:
                     streams[(multi_id, sensor)] = s
         elif name == "ekf2_innovations":
             status = topics.get(("estimator_status", multi_id))
             for s in _legacy_streams(multi_id, data, status, params):
-                streams.setdefault((multi_id, s.sensor), s)
+                s = _drop_inactive(s, topics, "estimator_status.control_mode_flags")
+                if s is not None:
+                    streams.setdefault((multi_id, s.sensor), s)
     return [streams[k] for k in sorted(streams)], warnings
 
 

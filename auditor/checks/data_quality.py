@@ -36,7 +36,9 @@ class NothingEvaluated(Check):
         if not ctx.results:
             why = "; ".join(w for w in ctx.log.warnings if "innovation" in w) or "no innovation streams"
         else:
-            reasons = sorted({r.record["reason"] for r in ctx.results if r.record["reason"]})
+            # reasons of real sensors first: "gravity is a pseudo-measurement" explains nothing
+            reasons = sorted({r.record["reason"] for r in ctx.results if r.record["reason"]},
+                             key=lambda x: x.startswith("pseudo-measurement"))
             why = "; ".join(reasons[:3])
         return [self.finding("warn", f"no sensor could be evaluated: {why}")]
 

@@ -35,9 +35,10 @@ def run(args) -> int:
     json_to_stdout = args.json == "-"
     # with --json - the table goes to stderr so stdout is the JSON alone
     console = Console(stderr=json_to_stdout, highlight=False)
-    errors = Console(stderr=True, highlight=False)
+    if not console.is_terminal:
+        console.width = 200  # a redirected table keeps its columns instead of wrapping at 80
     if args.rrd and len(args.logs) > 1:
-        errors.print("ekf-audit: --rrd takes one log at a time")
+        print("ekf-audit: --rrd takes one log at a time", file=sys.stderr)
         return EXIT_BAD_INPUT
     cfg = AuditConfig(alpha=args.alpha, min_effect=args.min_effect, include_ground=args.include_ground)
     reports, bad, worst = [], False, 0
@@ -45,7 +46,7 @@ def run(args) -> int:
         try:
             log = open_log(path)
         except LogError as exc:
-            errors.print(f"[red]error:[/] {exc}")
+            print(f"error: {exc}", file=sys.stderr)  # one line, whatever the terminal width
             reports.append(error_report(path, str(exc)))
             bad = True
             continue
@@ -57,7 +58,7 @@ def run(args) -> int:
         if args.rrd:
             from ..timeline import write_rrd
             write_rrd(log, report, args.rrd)
-            errors.print(f"wrote {args.rrd}")
+            print(f"wrote {args.rrd}", file=sys.stderr)
     if args.json:
         text = to_json(reports[0] if len(reports) == 1 else reports)
         if json_to_stdout:
