@@ -1,0 +1,540 @@
+"""Turn a :class:`~parsers.model.FlightLog` (and its audit report) into one rerun recording.
+
+Everything bulk goes through ``send_columns`` (one call per entity), so the cost is a few
+milliseconds per 100k samples; only styles are logged row-wise, once, as static data.
+rerun is imported inside functions so importing this module stays cheap.
+"""
+
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from auditor.stats.consistency import chi2_band, nis, windowed_means
+from parsers.model import FlightLog, InnovationStream
+
+from . import paths as P
+
+AXIS_COLORS = {
+    "N": (230, 60, 60), "E": (40, 170, 60), "D": (50, 90, 230),
+    "x": (230, 60, 60), "y": (40, 170, 60), "z": (50, 90, 230),
+}
+FALLBACK_COLORS = [(230, 60, 60), (40, 170, 60), (50, 90, 230), (200, 120, 0), (150, 60, 200)]
+SIGMA_COLOR = (150, 150, 150)
+GATE_COLOR = (230, 140, 0)
+BAND_COLOR = (230, 140, 0)
+NIS_SAMPLE_COLOR = (120, 160, 220)
+NIS_MEAN_COLOR = (20, 60, 160)
+REJECT_COLOR = (220, 0, 0)
+
+
+class TimelineError(Exception):
+    """The recording cannot be made (rerun disabled, viewer unavailable…); one line."""
+
+
+@dataclass
+class StreamLayout:
+    """What was logged for one stream, so the blueprint only shows views that have data."""
+
+    instance: int
+    sensor: str
+    units: str
+    axes: tuple[str, ...]
+    innovation: list[tuple[str, str | None]] = field(default_factory=list)  # (innov, sigma|None)
+    nis: list[str] = field(default_factory=list)
+    test_ratio: list[str] = field(default_factory=list)
+    rejected: str | None = None
+    rejected_count: int = 0
+    flagged: bool = False
+    verdict: str | None = None
+    primary: bool = False
+    worst_severity: int = 0
+    dim: int = 1
+    window: int = P.DEFAULT_WINDOW
+
+
+@dataclass
+class Layout:
+    """Everything the blueprint needs to know about a recording."""
+
+    streams: list[StreamLayout]
+    has_motion_speed: bool = False
+    has_turn_rate: bool = False
+    has_phases: bool = False
+    has_events: bool = False
+    has_findings: bool = False
+    start_ns: int = 0
+    end_ns: int = 0
+
+
+@contextmanager
+def rerun_enabled(force: bool):
+    """Create streams with ``RERUN=off`` lifted when ``force`` (an explicit request for data)."""
+    saved = os.environ.get("RERUN")
+    lifted = force and saved is not None and saved.strip().lower() in ("off", "0", "false", "no")
+    if lifted:
+        del os.environ["RERUN"]
+    try:
+        yield
+    finally:
+        if lifted:
+            os.environ["RERUN"] = saved
+
+
+def rerun_disabled_by_env() -> bool:
+    """True when the environment would make rerun silently drop everything."""
+    return (os.environ.get("RERUN") or "").strip().lower() in ("off", "0", "false", "no")
+
+
+def _ns(time_us: np.ndarray) -> np.ndarray:
+    return np.asarray(time_us, dtype=np.int64) * 1000
+
+
+def _seconds_to_ns(t: float) -> int:
+    return int(round(float(t) * 1e9))
+
+
+class _Writer:
+    """Thin helper over one RecordingStream: typed, bulk, NaN-free columns."""
+
+    def __init__(self, rec):
+        import rerun as rr
+
+        self.rr = rr
+        self.rec = rec
+
+    def index(self, t_ns: np.ndarray):
+        return [self.rr.TimeColumn(P.TIMELINE, duration=np.asarray(t_ns, np.int64).astype("timedelta64[ns]"))]
+
+    def style_lines(self, path, names, colors, widths=None, policy="MinMax", interpolation=None):
+        kwargs = dict(names=names, colors=colors, aggregation_policy=policy)
+        if widths is not None:
+            kwargs["widths"] = widths
+        if interpolation is not None:
+            kwargs["interpolation_mode"] = interpolation
+        self.rec.log(path, self.rr.SeriesLines(**kwargs), static=True)
+
+    def scalars(self, path, t_ns, values, extra_columns=()) -> int:
+        """Log ``values`` (n,) or (n, m) at ``t_ns``, dropping rows with any non-finite value."""
+        values = np.asarray(values, dtype=np.float64)
+        finite = np.isfinite(values) if values.ndim == 1 else np.isfinite(values).all(axis=1)
+        if not finite.any():
+            return 0
+        if not finite.all():
+            t_ns, values = np.asarray(t_ns)[finite], values[finite]
+        columns = list(self.rr.Scalars.columns(scalars=values))
+        columns.extend(extra_columns)
+        self.rec.send_columns(path, indexes=self.index(t_ns), columns=columns)
+        return int(finite.sum())
+
+    def constant(self, path, t0_ns, t1_ns, values) -> None:
+        """A horizontal line (or several): the same values at the first and last time."""
+        row = np.asarray(values, dtype=np.float64).reshape(1, -1)
+        data = np.vstack([row, row])
+        self.rec.send_columns(path, indexes=self.index(np.array([t0_ns, t1_ns])),
+                              columns=self.rr.Scalars.columns(scalars=data if data.shape[1] > 1 else data[:, 0]))
+
+    def text(self, path, t_ns, texts, levels) -> None:
+        if not len(texts):
+            return
+        self.rec.send_columns(path, indexes=self.index(np.asarray(t_ns, np.int64)),
+                              columns=self.rr.TextLog.columns(text=list(texts), level=list(levels)))
+
+
+def _axis_color(axis: str, j: int):
+    return AXIS_COLORS.get(axis, FALLBACK_COLORS[j % len(FALLBACK_COLORS)])
+
+
+def stream_nis(stream: InnovationStream) -> np.ndarray:
+    """Per-sample NIS from innovation and variance; falls back to the logged test ratio.
+
+    The fallback (``sum_i test_ratio_i * gate**2``) is exact only for per-axis test ratios,
+    so it is used only for those, and only where the variance was not logged at all.
+    """
+    eps = nis(stream.innovation, stream.innovation_variance)
+    if np.isfinite(eps).any():
+        return eps
+    if stream.gate and stream.test_ratio_kind == "per_axis" and stream.test_ratio.size:
+        tr = np.asarray(stream.test_ratio, float)
+        with np.errstate(invalid="ignore"):
+            return (tr * float(stream.gate) ** 2).sum(axis=1)
+    return eps
+
+
+def rejection_ratio(stream: InnovationStream) -> np.ndarray:
+    """The test ratio shown at a rejected sample: the worst axis, NaN when not logged."""
+    tr = np.asarray(stream.test_ratio, float)
+    if tr.ndim == 1:
+        tr = tr[:, None]
+    out = np.full(stream.n, np.nan)
+    if tr.size:
+        finite = np.isfinite(tr)
+        any_finite = finite.any(axis=1)
+        out[any_finite] = np.where(finite, tr, -np.inf).max(axis=1)[any_finite]
+    return out
+
+
+def _test_ratio_columns(stream: InnovationStream) -> list[tuple[int, str]]:
+    kind = stream.test_ratio_kind
+    tr = np.asarray(stream.test_ratio, float)
+    if tr.ndim == 1:
+        tr = tr[:, None]
+    if kind == "none" or not tr.size:
+        return []
+    if kind in ("max_over_axes", "pooled"):
+        name = "max" if kind == "max_over_axes" else "pooled"
+        return [(0, name)] if np.isfinite(tr[:, 0]).any() else []
+    cols = []
+    for j in range(tr.shape[1]):
+        if np.isfinite(tr[:, j]).any():
+            cols.append((j, stream.axes[j] if j < len(stream.axes) else f"axis{j}"))
+    return cols
+
+
+def _log_stream(w: _Writer, stream: InnovationStream, entry: dict | None, primary: bool,
+                select) -> StreamLayout:
+    rr = w.rr
+    inst, sensor = stream.instance, stream.sensor
+    t_ns = _ns(stream.time_us)
+    lay = StreamLayout(instance=inst, sensor=sensor, units=stream.units, axes=tuple(stream.axes),
+                       flagged=P.is_flagged(entry), verdict=(entry or {}).get("verdict"),
+                       primary=bool(entry["primary"]) if entry and "primary" in entry else primary,
+                       dim=stream.dim, window=P.window_of(entry))
+    if stream.n == 0:
+        return lay
+    t0, t1 = int(t_ns.min()), int(t_ns.max())
+    gate = float(stream.gate) if stream.gate else None
+
+    # innovations and their sigma bands, one entity per axis
+    innov = np.asarray(stream.innovation, float).reshape(stream.n, -1)
+    var = np.asarray(stream.innovation_variance, float).reshape(stream.n, -1)
+    for j in range(innov.shape[1]):
+        axis = stream.axes[j] if j < len(stream.axes) else f"axis{j}"
+        ipath = P.innovation_path(inst, sensor, axis)
+        w.style_lines(ipath, names=f"{axis} innovation [{stream.units}]", colors=_axis_color(axis, j),
+                      widths=1.5)
+        if not w.scalars(ipath, t_ns, innov[:, j]):
+            continue
+        spath = None
+        with np.errstate(invalid="ignore"):
+            sd = np.where(var[:, j] > 0, np.sqrt(np.where(var[:, j] > 0, var[:, j], np.nan)), np.nan)
+        if np.isfinite(sd).any():
+            spath = P.sigma_path(inst, sensor, axis)
+            if gate:
+                cols = np.column_stack([sd, -sd, gate * sd, -gate * sd])
+                names = ["+1σ (√S)", "−1σ (√S)", f"+gate·σ ({gate:g}σ)", f"−gate·σ ({gate:g}σ)"]
+                colors = [SIGMA_COLOR, SIGMA_COLOR, GATE_COLOR, GATE_COLOR]
+            else:
+                cols = np.column_stack([sd, -sd])
+                names, colors = ["+1σ (√S)", "−1σ (√S)"], [SIGMA_COLOR, SIGMA_COLOR]
+            w.style_lines(spath, names=names, colors=colors, widths=[1.0] * len(names), policy="MinMax")
+            w.scalars(spath, t_ns, cols)
+        lay.innovation.append((ipath, spath))
+
+    # NIS: per sample, window means, and the chi-square band for a window mean
+    eps = stream_nis(stream)
+    finite = np.isfinite(eps)
+    if finite.any():
+        k = int((entry or {}).get("dim") or stream.dim or 1)
+        window = lay.window
+        band = None
+        rep_band = (entry or {}).get("nis_band")
+        if isinstance(rep_band, (list, tuple)) and len(rep_band) == 2 and all(
+                isinstance(v, (int, float)) and np.isfinite(v) for v in rep_band):
+            band = (float(rep_band[0]), float(rep_band[1]))
+        else:
+            b = chi2_band(window, k, 0.05)
+            if np.isfinite(b.low):
+                band = (b.low, b.high)
+        sample = P.nis_path(inst, sensor, "sample")
+        w.style_lines(sample, names=f"NIS per sample (k={k})", colors=NIS_SAMPLE_COLOR, widths=1.0)
+        w.scalars(sample, t_ns[finite], eps[finite])
+        lay.nis.append(sample)
+        used, seg = select(stream, finite)
+        te, ve = t_ns[used], eps[used]
+        win = windowed_means(ve, window, seg)
+        if len(win.start):
+            mean = P.nis_path(inst, sensor, "window_mean")
+            w.style_lines(mean, names=f"mean NIS over {window} samples", colors=NIS_MEAN_COLOR,
+                          widths=2.5, policy="MinMax", interpolation="StepAfter")
+            w.scalars(mean, te[win.start], win.mean)
+            lay.nis.append(mean)
+        bpath = P.nis_path(inst, sensor, "band")
+        if band:
+            w.style_lines(bpath, names=[f"χ² band low (N={window}, k={k})", "χ² band high", f"E[NIS] = {k}"],
+                          colors=[BAND_COLOR, BAND_COLOR, (100, 100, 100)], widths=[1.5, 1.5, 1.0],
+                          policy="Off")
+            w.constant(bpath, t0, t1, [band[0], band[1], float(k)])
+        else:
+            w.style_lines(bpath, names=[f"E[NIS] = {k}"], colors=[(100, 100, 100)], policy="Off")
+            w.constant(bpath, t0, t1, [float(k)])
+        lay.nis.append(bpath)
+
+    # the autopilot's own test ratio, the gate at 1, and rejected samples as crosses
+    tr = np.asarray(stream.test_ratio, float).reshape(stream.n, -1)
+    for j, name in _test_ratio_columns(stream):
+        path = P.test_ratio_path(inst, sensor, name)
+        color = (60, 100, 200) if name in ("max", "pooled") else _axis_color(name, j)
+        w.style_lines(path, names=f"test ratio {name}", colors=color, widths=1.5, policy="MinMax")
+        if w.scalars(path, t_ns, tr[:, j]):
+            lay.test_ratio.append(path)
+    rejected = np.asarray(stream.rejected, bool)
+    if lay.test_ratio or rejected.any():
+        gpath = P.test_ratio_path(inst, sensor, "gate")
+        w.style_lines(gpath, names="gate (test ratio = 1)", colors=GATE_COLOR, widths=2.0, policy="Off")
+        w.constant(gpath, t0, t1, [1.0])
+        lay.test_ratio.append(gpath)
+    if rejected.any():
+        rpath = P.rejected_path(inst, sensor)
+        ratio = rejection_ratio(stream)[rejected]
+        shown = np.where(np.isfinite(ratio), ratio, 1.0)
+        gate_txt = f", gate {gate:g}σ" if gate else ""
+        texts = [f"ekf{inst} {sensor} rejected: test ratio {r:.3g}{gate_txt}" if np.isfinite(r)
+                 else f"ekf{inst} {sensor} rejected: test ratio not logged (marker drawn at the gate)"
+                 for r in ratio]
+        rec = w.rec
+        rec.log(rpath, rr.SeriesPoints(names="rejected (y = test ratio)", colors=REJECT_COLOR,
+                                       markers="cross", marker_sizes=5.0), static=True)
+        rec.send_columns(rpath, indexes=w.index(t_ns[rejected]),
+                         columns=[*rr.Scalars.columns(scalars=shown),
+                                  *rr.TextLog.columns(text=texts, level=["WARN"] * len(texts))])
+        lay.rejected = rpath
+        lay.rejected_count = int(rejected.sum())
+    return lay
+
+
+def _window_selection(log: FlightLog, report: dict | None):
+    """``select(stream, finite) -> (mask, segment ids)``: the samples the audit averaged.
+
+    Mirrors ``auditor.audit.evaluate_stream``: in-air rows only (unless the report's config
+    included the ground, or in-air is unknown), windows split at phases and data gaps, so the
+    plotted window means are the report's windows.
+    """
+    cfg = (report or {}).get("config") if isinstance(report, dict) else None
+    cfg = cfg if isinstance(cfg, dict) else {}
+    include_ground = bool(cfg.get("include_ground")) or (log.in_air_source or "").startswith("unknown")
+    gap_factor = float(cfg.get("gap_factor") or 10.0)
+    try:
+        from auditor.audit import _segments as audit_segments
+    except ImportError:  # pragma: no cover - audit engine absent: phases only
+        audit_segments = None
+
+    def select(stream: InnovationStream, finite: np.ndarray):
+        mask = finite if include_ground or not log.in_air else finite & log.in_air_mask(stream.time_us)
+        t = stream.time_us[mask]
+        if audit_segments is not None:
+            seg = audit_segments(t, log.in_air, gap_factor)
+        else:
+            seg = np.searchsorted(np.array([a for a, _ in log.in_air], dtype=np.int64), t, side="right")
+        return mask, np.asarray(seg)
+
+    return select
+
+
+def _log_motion(w: _Writer, log: FlightLog, lay: Layout) -> None:
+    m = log.motion
+    if m is None:
+        return
+    if m.velocity_ned is not None and len(m.time_us):
+        v = np.asarray(m.velocity_ned, float).reshape(len(m.time_us), -1)
+        if v.shape[1] >= 3:
+            t_ns = _ns(m.time_us)
+            speeds = {
+                "speed": (np.linalg.norm(v[:, :3], axis=1), "speed |v| [m/s]", (30, 30, 30)),
+                "horizontal_speed": (np.linalg.norm(v[:, :2], axis=1), "horizontal speed [m/s]", (40, 120, 200)),
+                "vertical_speed": (-v[:, 2], "climb rate −v_D [m/s]", (40, 170, 60)),
+            }
+            for name, (values, label, color) in speeds.items():
+                path = f"{P.MOTION}/{name}"
+                w.style_lines(path, names=label, colors=color, widths=1.5)
+                if w.scalars(path, t_ns, values):
+                    lay.has_motion_speed = True
+    if m.angular_rate is not None and m.angular_rate_time_us is not None and len(m.angular_rate_time_us):
+        rate = np.asarray(m.angular_rate, float).reshape(len(m.angular_rate_time_us), -1)
+        if rate.shape[1] >= 3:
+            t_ns = _ns(m.angular_rate_time_us)
+            path = f"{P.MOTION}/turn_rate"
+            w.style_lines(path, names="yaw rate (body z) [deg/s]", colors=(200, 80, 0), widths=1.5)
+            ok = w.scalars(path, t_ns, np.degrees(rate[:, 2]))
+            path2 = f"{P.MOTION}/angular_rate_norm"
+            w.style_lines(path2, names="|ω| [deg/s]", colors=(120, 120, 120), widths=1.0)
+            ok2 = w.scalars(path2, t_ns, np.degrees(np.linalg.norm(rate[:, :3], axis=1)))
+            lay.has_turn_rate = bool(ok or ok2)
+
+
+def _log_phases(w: _Writer, log: FlightLog, lay: Layout) -> None:
+    rr = w.rr
+    start, end = int(log.start_us) * 1000, int(log.end_us) * 1000
+    state_api = hasattr(rr, "StateChange") and hasattr(rr, "StateConfiguration")
+
+    def lane(path, times_ns, states, values, colors):
+        if state_api:
+            w.rec.log(path, rr.StateConfiguration(values=values, colors=colors), static=True)
+            w.rec.send_columns(path, indexes=w.index(np.asarray(times_ns, np.int64)),
+                               columns=rr.StateChange.columns(state=list(states)))
+        else:  # pragma: no cover - older/newer SDK without state lanes
+            w.text(path, times_ns, [f"→ {s}" for s in states], ["INFO"] * len(states))
+        lay.has_phases = True
+
+    if log.in_air:
+        times, states = [], []
+        intervals = sorted((int(a), int(b)) for a, b in log.in_air)
+        if intervals[0][0] > log.start_us:
+            times.append(start); states.append("on ground")
+        for a, b in intervals:
+            times.append(a * 1000); states.append("in air")
+            times.append(b * 1000); states.append("on ground")
+        lane(f"{P.PHASES}/in_air", times, states, ["in air", "on ground"], [(40, 170, 60), (150, 150, 150)])
+    else:
+        lane(f"{P.PHASES}/in_air", [start], ["unknown"], ["unknown"], [(200, 200, 200)])
+
+    if log.primary:
+        prim = sorted((int(t), int(i)) for t, i in log.primary)
+        names = [f"ekf{i}" for _, i in prim]
+        values = sorted(set(names))
+        colors = [FALLBACK_COLORS[k % len(FALLBACK_COLORS)] for k in range(len(values))]
+        lane(f"{P.PHASES}/primary", [max(t, log.start_us) * 1000 for t, _ in prim], names, values, colors)
+
+    if log.events:
+        ev = sorted(log.events, key=lambda e: e.time_us)
+        levels = ["WARN" if e.kind in ("lane_switch", "primary_change", "reset") else "INFO" for e in ev]
+        texts = [f"[{e.kind}]" + (f" ekf{e.instance}" if e.instance is not None else "") + f" {e.text}"
+                 for e in ev]
+        w.text(f"{P.PHASES}/events", [int(e.time_us) * 1000 for e in ev], texts, levels)
+        lay.has_events = True
+    lay.start_ns, lay.end_ns = start, end
+
+
+def _log_findings(w: _Writer, log: FlightLog, report: dict | None, lay: Layout) -> None:
+    findings = P.report_findings(report)
+    groups: dict[str, tuple[list[int], list[str], list[str]]] = {}
+    for f in findings:
+        t = f.get("t_start")
+        try:
+            t_ns = _seconds_to_ns(t) if t is not None else int(log.start_us) * 1000
+        except (TypeError, ValueError):
+            t_ns = int(log.start_us) * 1000
+        sev = str(f.get("severity") or "info").lower()
+        where = ""
+        if f.get("sensor"):
+            where = (f"ekf{f['instance']} " if f.get("instance") is not None else "") + f"{f['sensor']}: "
+        span = ""
+        if f.get("t_start") is not None and f.get("t_end") is not None:
+            try:
+                span = f" (t = {float(f['t_start']):.1f}–{float(f['t_end']):.1f} s)"
+            except (TypeError, ValueError):
+                span = ""
+        text = f"[{f.get('code', '?')}] {where}{f.get('message', '')}{span}"
+        times, texts, levels = groups.setdefault(P.finding_path(f), ([], [], []))
+        times.append(t_ns); texts.append(text); levels.append(P.LEVELS.get(sev, "INFO"))
+    for path, (times, texts, levels) in groups.items():
+        order = np.argsort(np.asarray(times), kind="stable")
+        w.text(path, np.asarray(times)[order], [texts[i] for i in order], [levels[i] for i in order])
+    lay.has_findings = bool(findings)
+
+
+def _summary_markdown(log: FlightLog, report: dict | None, lay: Layout) -> str:
+    rep = report if isinstance(report, dict) else {}
+    lines = [f"## {Path(log.path).name}",
+             f"{log.autopilot} {log.firmware} · {log.vehicle} · {log.estimator or log.format} · "
+             f"{log.duration_s:.0f} s",
+             "", f"**Status:** {rep.get('status', 'not audited (no report)')}", ""]
+    if lay.streams:
+        lines += ["| stream | verdict | NIS mean | band | rejected |", "|---|---|---|---|---|"]
+        entries = P.report_sensors(report)
+        for s in lay.streams:
+            e = entries.get((s.instance, s.sensor), {})
+            band = e.get("nis_band")
+            band_txt = f"{band[0]:.2f}–{band[1]:.2f}" if isinstance(band, (list, tuple)) and len(band) == 2 \
+                and all(isinstance(b, (int, float)) for b in band) else ""
+            mean = e.get("nis_mean")
+            mean_txt = f"{mean:.2f}" if isinstance(mean, (int, float)) else ""
+            flag = " ⚠" if s.flagged else ""
+            lines.append(f"| ekf{s.instance} {s.sensor}{flag} | {e.get('verdict', '')} | {mean_txt} | "
+                         f"{band_txt} | {s.rejected_count} |")
+    if log.warnings:
+        lines += ["", "**Parser notes:**"] + [f"- {x}" for x in log.warnings]
+    lines += ["", f"in-air: {log.in_air_source or 'unknown'}"]
+    return "\n".join(lines)
+
+
+def _primary_instances(log: FlightLog) -> set[int]:
+    if not log.primary:
+        return {0}
+    return {int(i) for _, i in log.primary}
+
+
+def _order(streams: list[StreamLayout]) -> list[StreamLayout]:
+    from parsers.model import SENSORS
+
+    def key(s: StreamLayout):
+        rank = SENSORS.index(s.sensor) if s.sensor in SENSORS else len(SENSORS)
+        return (not s.flagged, -s.worst_severity, not s.primary, s.instance, rank, s.sensor)
+
+    return sorted(streams, key=key)
+
+
+def build_recording(log: FlightLog, report: dict | None = None, *, application_id: str = "ekf-audit",
+                    recording_id: str | None = None, force_enable: bool = False):
+    """Log ``log`` (and ``report``'s findings and flags) into a new, sink-less RecordingStream.
+
+    The data is buffered in the stream; attach a sink afterwards (``rec.save(path)``,
+    ``rec.connect_grpc(url)``, ``rec.memory_recording()``) and it is flushed there, blueprint
+    included. Raises :class:`TimelineError` when rerun is disabled (``RERUN=off``) unless
+    ``force_enable`` lifts that for this stream.
+    """
+    return record(log, report, application_id=application_id, recording_id=recording_id,
+                  force_enable=force_enable)[0]
+
+
+def record(log: FlightLog, report: dict | None = None, *, application_id: str = "ekf-audit",
+           recording_id: str | None = None, force_enable: bool = False):
+    """:func:`build_recording`, also returning the :class:`Layout` of what was logged."""
+    import rerun as rr
+
+    if recording_id is None:
+        recording_id = (log.sha256 or "")[:32] or None
+    with rerun_enabled(force_enable):  # the blueprint makes its own stream: keep it lifted throughout
+        return _record(rr, log, report, application_id, recording_id)
+
+
+def _record(rr, log, report, application_id, recording_id):
+    from .layout import blueprint
+
+    rec = rr.RecordingStream(application_id, recording_id=recording_id)
+    if not rec.is_enabled():
+        raise TimelineError("rerun is disabled by RERUN=off in the environment; unset it "
+                            "(or write an explicit .rrd) to get a recording")
+    if hasattr(rec, "send_recording_name"):
+        rec.send_recording_name(Path(log.path).name or "flight")
+    w = _Writer(rec)
+    entries = P.report_sensors(report)
+    prim = _primary_instances(log)
+    lay = Layout(streams=[])
+    worst: dict[tuple[int, str], int] = {}
+    for f in P.report_findings(report):
+        try:
+            key = (int(f.get("instance")), str(f.get("sensor")))
+        except (TypeError, ValueError):
+            continue
+        rank = P.SEVERITY_RANK.get(str(f.get("severity") or "").lower(), 0)
+        worst[key] = max(worst.get(key, 0), rank)
+    select = _window_selection(log, report)
+    for stream in log.streams:
+        s_lay = _log_stream(w, stream, entries.get((stream.instance, stream.sensor)),
+                            stream.instance in prim, select)
+        s_lay.worst_severity = worst.get((stream.instance, stream.sensor), 0)
+        if s_lay.innovation or s_lay.nis or s_lay.test_ratio:
+            lay.streams.append(s_lay)
+    lay.streams = _order(lay.streams)
+    _log_motion(w, log, lay)
+    _log_phases(w, log, lay)
+    _log_findings(w, log, report, lay)
+    rec.log(P.SUMMARY, rr.TextDocument(_summary_markdown(log, report, lay), media_type="text/markdown"),
+            static=True)
+    rec.send_blueprint(blueprint(lay), make_active=True, make_default=True)
+    return rec, lay

@@ -1,0 +1,480 @@
+"""Rerun timelines: write .rrd files and read them back with rerun's own reader.
+
+No display is needed: everything goes through ``write_rrd`` / files, and the viewer paths are
+exercised only where they must fall back (no display) or serve on localhost (web).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rerun")
+import pyarrow as pa  # noqa: E402
+from rerun.chunk import RrdReader  # noqa: E402
+
+from auditor.stats.consistency import chi2_band, nis  # noqa: E402
+from auditor.timeline import build_recording, write_rrd  # noqa: E402
+from auditor.timeline import paths as P  # noqa: E402
+from parsers.model import Event, FlightLog, InnovationStream, Motion, Provenance  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+REAL_LOGS = Path(os.environ.get("EKF_AUDITOR_REAL_LOGS") or REPO.parent / "shared" / "real_logs")
+
+
+# ----------------------------------------------------------------------------------------------
+# a hand-built flight: two EKF instances, 3-axis and 1-axis sensors, rejections, events
+# ----------------------------------------------------------------------------------------------
+
+def _stream(sensor, instance, n, k, rate_hz, seed, gate=5.0, axes=None, reject_every=0,
+            test_ratio_kind="per_axis", t0_us=2_000_000):
+    rng = np.random.default_rng(seed)
+    t = t0_us + (np.arange(n) * (1e6 / rate_hz)).astype(np.int64) + instance * 137
+    var = np.full((n, k), 0.25) * (1 + 0.1 * np.sin(np.arange(n) / 50.0))[:, None]
+    innov = rng.normal(size=(n, k)) * np.sqrt(var)
+    if instance == 1:
+        innov[n // 3: n // 3 + 20] += 8.0  # a burst
+    tr = innov**2 / (gate**2 * var)
+    rejected = np.zeros(n, bool)
+    if reject_every:
+        rejected[::reject_every] = True
+        innov[rejected] = 3.0 * gate * np.sqrt(var[rejected])  # test ratio 9
+        tr = innov**2 / (gate**2 * var)
+    if test_ratio_kind == "max_over_axes":
+        tr = np.column_stack([tr.max(axis=1)] + [np.full(n, np.nan)] * (k - 1))
+    return InnovationStream(
+        sensor=sensor, instance=instance, time_us=t, innovation=innov, innovation_variance=var,
+        test_ratio=tr, gate=gate, fused=~rejected, rejected=rejected,
+        axes=axes or tuple("NED"[:k]) if k <= 3 else tuple(f"a{i}" for i in range(k)),
+        units="m/s", provenance=Provenance(topic="synthetic", fields=[]),
+        test_ratio_kind=test_ratio_kind)
+
+
+def synthetic_log(path="synthetic.ulg") -> FlightLog:
+    streams = [
+        _stream("gnss_vel", 0, 3000, 3, 10.0, 1, reject_every=97),
+        _stream("gnss_vel", 1, 3000, 3, 10.0, 2, reject_every=0),
+        _stream("baro_hgt", 0, 6000, 1, 20.0, 3, axes=("D",), reject_every=501),
+        _stream("mag", 1, 2000, 3, 7.0, 4, axes=("x", "y", "z"), reject_every=250,
+                test_ratio_kind="max_over_axes"),
+    ]
+    streams[2].units = "m"
+    # one NaN variance row: must be dropped from sigma/NIS, not crash
+    streams[2].innovation_variance[10] = np.nan
+    tm = 2_000_000 + np.arange(3000, dtype=np.int64) * 100_000
+    vel = np.column_stack([np.sin(tm / 1e7) * 5, np.cos(tm / 1e7) * 5, np.zeros(len(tm))])
+    motion = Motion(time_us=tm, velocity_ned=vel, angular_rate=np.tile([0.0, 0.0, 0.1], (len(tm), 1)),
+                    angular_rate_time_us=tm, source="synthetic")
+    return FlightLog(
+        path=path, format="ulog", autopilot="PX4", firmware="v1.15.0", vehicle="quad",
+        start_us=1_000_000, end_us=302_000_000, sha256="ab" * 32, streams=streams,
+        in_air=[(20_000_000, 280_000_000)], in_air_source="synthetic", parameters={},
+        primary=[(1_000_000, 0), (150_000_000, 1)], motion=motion,
+        events=[Event(150_000_000, "lane_switch", "primary changed to 1", instance=1),
+                Event(60_000_000, "reset", "yaw reset", instance=0)],
+        estimator="EKF2")
+
+
+def synthetic_report() -> dict:
+    return {
+        "log": {"path": "synthetic.ulg", "format": "ulog", "autopilot": "PX4"},
+        "status": "fail",
+        "sensors": [
+            {"sensor": "gnss_vel", "instance": 0, "primary": True, "dim": 3, "verdict": "consistent",
+             "window": 100, "nis_band": [2.4, 3.6]},
+            {"sensor": "gnss_vel", "instance": 1, "primary": False, "dim": 3, "verdict": "overconfident",
+             "window": 40},
+            {"sensor": "baro_hgt", "instance": 0, "dim": 1, "verdict": "consistent", "diagnoses": []},
+            {"sensor": "mag", "instance": 1, "dim": 3, "verdict": "consistent",
+             "diagnoses": [{"code": "bias"}]},
+        ],
+        "findings": [
+            {"code": "NIS001", "severity": "fail", "sensor": "gnss_vel", "instance": 1,
+             "t_start": 100.5, "t_end": 120.0, "message": "NIS above band"},
+            {"code": "GATE002", "severity": "warn", "sensor": "mag", "instance": 1,
+             "t_start": 50.0, "t_end": None, "message": "rejections cluster"},
+            {"code": "LOG003", "severity": "info", "sensor": None, "instance": None,
+             "t_start": None, "t_end": None, "message": "in-air from land detector"},
+        ],
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# read-back helpers (rerun's own reader, pure pyarrow)
+# ----------------------------------------------------------------------------------------------
+
+class Rrd:
+    def __init__(self, path):
+        self.path = str(path)
+        self.reader = RrdReader(self.path)
+        self.chunks = list(self.reader.stream())
+
+    def entities(self) -> set[str]:
+        return {str(c.entity_path) for c in self.chunks}
+
+    def column(self, entity, component, static=False):
+        """(times in µs, values) of ``component`` on ``entity``, sorted by time."""
+        times, vals = [], []
+        for c in self.chunks:
+            if str(c.entity_path) != entity or bool(c.is_static) != static:
+                continue
+            rb = c.to_record_batch()
+            if component not in rb.schema.names:
+                continue
+            if not static:
+                times.append(rb.column(P.TIMELINE))
+            vals.append(rb.column(component))
+        if not vals:
+            return np.zeros(0, np.int64), []
+        v = pa.concat_arrays(vals).to_pylist()
+        if static:
+            return np.zeros(0, np.int64), v
+        t = pa.concat_arrays(times).to_numpy().astype("timedelta64[ns]").astype(np.int64)
+        order = np.argsort(t, kind="stable")
+        return t[order] // 1000, [v[i] for i in order]
+
+    def scalars(self, entity):
+        t, v = self.column(entity, "Scalars:scalars")
+        return t, np.array([x if len(x) > 1 else x[0] for x in v], dtype=float)
+
+    def strings(self, entity, component, static=False):
+        """Like :meth:`column` for one-string-per-row components (rows come back as lists)."""
+        t, v = self.column(entity, component, static)
+        return t, [x[0] if isinstance(x, list) and len(x) == 1 else x for x in v]
+
+    def texts(self, prefix):
+        rows = []
+        for e in sorted(self.entities()):
+            if e == prefix or e.startswith(prefix + "/"):
+                t, text = self.strings(e, "TextLog:text")
+                _, level = self.strings(e, "TextLog:level")
+                rows += [(e, int(a), b, c) for a, b, c in zip(t, text, level)]
+        return rows
+
+
+@pytest.fixture(scope="module")
+def synthetic_rrd(tmp_path_factory):
+    log, report = synthetic_log(), synthetic_report()
+    path = tmp_path_factory.mktemp("rrd") / "synthetic.rrd"
+    write_rrd(log, report, path)
+    return log, report, Rrd(path)
+
+
+# ----------------------------------------------------------------------------------------------
+# synthetic tests
+# ----------------------------------------------------------------------------------------------
+
+def test_entity_tree(synthetic_rrd):
+    log, _, rrd = synthetic_rrd
+    ents = rrd.entities()
+    for s in log.streams:
+        base = f"/ekf{s.instance}/{s.sensor}"
+        for axis in s.axes:
+            assert f"{base}/innovation/{axis}" in ents
+            assert f"{base}/sigma/{axis}" in ents
+        for what in ("sample", "window_mean", "band"):
+            assert f"{base}/nis/{what}" in ents
+        assert f"{base}/test_ratio/gate" in ents
+        assert f"{base}/rejected" in ents or not s.rejected.any()
+    assert "/ekf0/gnss_vel/innovation/N" in ents
+    assert "/ekf1/mag/test_ratio/max" in ents and "/ekf1/mag/test_ratio/x" not in ents
+    assert {"/motion/speed", "/motion/turn_rate", "/phases/in_air", "/phases/primary",
+            "/phases/events", "/report/summary"} <= ents
+
+
+def test_innovation_values_and_times_equal_model(synthetic_rrd):
+    log, _, rrd = synthetic_rrd
+    for s in log.streams:
+        for j, axis in enumerate(s.axes):
+            t, v = rrd.scalars(P.innovation_path(s.instance, s.sensor, axis))
+            np.testing.assert_array_equal(t, s.time_us)
+            np.testing.assert_array_equal(v, s.innovation[:, j])
+
+
+def test_sigma_bands(synthetic_rrd):
+    log, _, rrd = synthetic_rrd
+    s = log.stream("baro_hgt", 0)
+    t, v = rrd.scalars(P.sigma_path(0, "baro_hgt", "D"))
+    ok = np.isfinite(s.innovation_variance[:, 0])
+    np.testing.assert_array_equal(t, s.time_us[ok])
+    sd = np.sqrt(s.innovation_variance[ok, 0])
+    np.testing.assert_allclose(v, np.column_stack([sd, -sd, 5 * sd, -5 * sd]))
+
+
+def test_nis_and_band(synthetic_rrd):
+    log, _, rrd = synthetic_rrd
+    s = log.stream("gnss_vel", 1)
+    t, v = rrd.scalars(P.nis_path(1, "gnss_vel", "sample"))
+    np.testing.assert_array_equal(t, s.time_us)
+    np.testing.assert_allclose(v, nis(s.innovation, s.innovation_variance))
+    # band from chi2_band with the report's window (40) and k = 3
+    tb, band = rrd.scalars(P.nis_path(1, "gnss_vel", "band"))
+    b = chi2_band(40, 3, 0.05)
+    np.testing.assert_allclose(band[0], [b.low, b.high, 3.0])
+    assert tb[0] == s.time_us[0] and tb[-1] == s.time_us[-1]
+    # the report's own band wins when it gives one
+    _, band0 = rrd.scalars(P.nis_path(0, "gnss_vel", "band"))
+    np.testing.assert_allclose(band0[0], [2.4, 3.6, 3.0])
+    # window means: 100-sample windows for ekf0, 40 for ekf1, inside the in-air phase
+    _, means = rrd.scalars(P.nis_path(1, "gnss_vel", "window_mean"))
+    assert len(means) > 10 and means.max() > b.high  # the burst is visible as a window mean
+    # the NaN-variance row of baro was dropped, not logged as NaN
+    t_b, v_b = rrd.scalars(P.nis_path(0, "baro_hgt", "sample"))
+    assert len(t_b) == log.stream("baro_hgt", 0).n - 1 and np.isfinite(v_b).all()
+
+
+def test_test_ratio_and_gate(synthetic_rrd):
+    log, _, rrd = synthetic_rrd
+    s = log.stream("gnss_vel", 0)
+    for j, axis in enumerate(s.axes):
+        t, v = rrd.scalars(P.test_ratio_path(0, "gnss_vel", axis))
+        np.testing.assert_array_equal(t, s.time_us)
+        np.testing.assert_allclose(v, s.test_ratio[:, j])
+    t, gate = rrd.scalars(P.test_ratio_path(0, "gnss_vel", "gate"))
+    assert list(gate) == [1.0, 1.0] and t[0] == s.time_us[0] and t[-1] == s.time_us[-1]
+    # aggregation keeps spikes: MinMax on the test ratio series
+    _, pol = rrd.column(P.test_ratio_path(0, "gnss_vel", "N"), "SeriesLines:aggregation_policy", static=True)
+    assert pol and pol[0] is not None
+
+
+def test_rejected_markers_exactly_at_rejected_samples(synthetic_rrd):
+    log, _, rrd = synthetic_rrd
+    for s in log.streams:
+        path = P.rejected_path(s.instance, s.sensor)
+        t, v = rrd.scalars(path)
+        np.testing.assert_array_equal(t, s.time_us[s.rejected])
+        expected = np.nanmax(s.test_ratio[s.rejected], axis=1) if s.rejected.any() else []
+        np.testing.assert_allclose(v, expected)
+        if s.rejected.any():
+            assert (v > 1).all()
+            _, labels = rrd.strings(path, "TextLog:text")
+            assert len(labels) == s.rejected.sum()
+            assert f"test ratio {v[0]:.3g}" in labels[0]
+            _, marker = rrd.column(path, "SeriesPoints:markers", static=True)
+            assert marker  # crosses are a static style
+
+
+def test_findings_are_text_log_rows(synthetic_rrd):
+    log, report, rrd = synthetic_rrd
+    rows = rrd.texts("/findings")
+    assert len(rows) == len(report["findings"])
+    by_code = {text.split("]")[0][1:]: (e, t, level) for e, t, text, level in rows}
+    e, t, level = by_code["NIS001"]
+    assert e == "/findings/ekf1/gnss_vel" and t == 100_500_000 and level == "ERROR"
+    e, t, level = by_code["GATE002"]
+    assert e == "/findings/ekf1/mag" and t == 50_000_000 and level == "WARN"
+    e, t, level = by_code["LOG003"]
+    assert e == "/findings/log" and t == log.start_us and level == "INFO"
+    events = rrd.texts("/phases/events")
+    assert [r[1] for r in events] == [60_000_000, 150_000_000]
+
+
+def test_phases_state_lanes(synthetic_rrd):
+    _, _, rrd = synthetic_rrd
+    t, states = rrd.strings("/phases/in_air", "StateChange:state")
+    assert list(t) == [1_000_000, 20_000_000, 280_000_000]
+    assert states == ["on ground", "in air", "on ground"]
+    t, states = rrd.strings("/phases/primary", "StateChange:state")
+    assert list(t) == [1_000_000, 150_000_000] and states == ["ekf0", "ekf1"]
+
+
+def test_blueprint_in_file_flagged_first(synthetic_rrd):
+    _, _, rrd = synthetic_rrd
+    assert rrd.reader.blueprints(), "no blueprint store in the .rrd"
+    assert rrd.reader.recordings()[0].application_id == "ekf-audit"
+    from auditor.timeline.recording import record
+    _, lay = record(synthetic_log(), synthetic_report())
+    order = [(s.instance, s.sensor) for s in lay.streams]
+    # flagged (overconfident ekf1 gnss_vel, diagnosed ekf1 mag) first, worst finding first
+    assert order[:2] == [(1, "gnss_vel"), (1, "mag")]
+    assert set(order[2:]) == {(0, "gnss_vel"), (0, "baro_hgt")}
+
+
+def test_blueprint_view_names():
+    import rerun.blueprint as rrb  # noqa: F401
+    from auditor.timeline.layout import tab_name
+    from auditor.timeline.recording import record
+    _, lay = record(synthetic_log(), synthetic_report())
+    assert tab_name(lay.streams[0]).startswith("⚠ ekf1 gnss_vel (overconfident)")
+    assert not lay.streams[-1].flagged
+
+
+def test_no_report_means_no_findings_no_flags(tmp_path):
+    path = write_rrd(synthetic_log(), None, tmp_path / "noreport.rrd")
+    rrd = Rrd(path)
+    assert not rrd.texts("/findings")
+    assert "/ekf0/gnss_vel/innovation/N" in rrd.entities()
+    # window falls back to 50 samples
+    _, band = rrd.scalars(P.nis_path(1, "gnss_vel", "band"))
+    b = chi2_band(50, 3)
+    np.testing.assert_allclose(band[0][:2], [b.low, b.high])
+
+
+def test_report_with_missing_keys(tmp_path):
+    report = {"sensors": [{"sensor": "gnss_vel"}, {"instance": 3}, "junk"],
+              "findings": [{"message": "bare"}, {"severity": "weird", "t_start": "x"}]}
+    rrd = Rrd(write_rrd(synthetic_log(), report, tmp_path / "partial.rrd"))
+    assert len(rrd.texts("/findings")) == 2
+
+
+def test_build_recording_memory_sink():
+    rec = build_recording(synthetic_log(), synthetic_report())
+    mem = rec.memory_recording()
+    rec.flush()
+    data = mem.drain_as_bytes()
+    assert len(data) > 10_000
+
+
+def test_rerun_off_does_not_make_an_empty_file(tmp_path, monkeypatch):
+    from auditor.timeline import TimelineError
+    monkeypatch.setenv("RERUN", "off")
+    with pytest.raises(TimelineError, match="RERUN=off"):
+        build_recording(synthetic_log(), None)
+    path = write_rrd(synthetic_log(), None, tmp_path / "forced.rrd")  # explicit file: lifted
+    assert "/ekf0/gnss_vel/innovation/N" in Rrd(path).entities()
+    assert os.environ["RERUN"] == "off"  # restored
+
+
+def test_native_view_without_display_falls_back_to_file(tmp_path, monkeypatch):
+    from auditor.timeline.viewer import open_native
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    log = synthetic_log(str(tmp_path / "flight.ulg"))
+    result = open_native(log, synthetic_report())
+    assert result.mode == "file" and result.rrd == tmp_path / "flight.rrd"
+    assert "no display" in result.message and str(result.rrd) in result.message
+    assert "/ekf0/gnss_vel/innovation/N" in Rrd(result.rrd).entities()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="X11 failure mode is Linux-only")
+def test_native_view_with_broken_display_falls_back(tmp_path, monkeypatch):
+    from auditor.timeline import viewer
+    if viewer.find_viewer() is None:
+        pytest.skip("rerun viewer binary not installed")
+    monkeypatch.setenv("DISPLAY", ":97")  # no X server there: the viewer dies at start-up
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    log = synthetic_log(str(tmp_path / "flight.ulg"))
+    result = viewer.open_native(log, None, rrd=tmp_path / "given.rrd")
+    assert result.mode == "file" and result.rrd == tmp_path / "given.rrd"
+    assert Rrd(result.rrd).entities()
+
+
+def test_web_viewer_serves_on_localhost(tmp_path):
+    from auditor.timeline import viewer
+    if viewer.find_viewer() is None:
+        pytest.skip("rerun viewer binary not installed")
+    seen = {}
+
+    def ready(url):
+        seen["url"] = url
+        assert url.startswith("http://127.0.0.1:")
+        with urllib.request.urlopen(url.split("?")[0], timeout=10) as resp:
+            seen["html"] = resp.read(4000).decode("utf-8", "replace")
+
+    result = viewer.serve_web(synthetic_log(), synthetic_report(), serve_seconds=0.5, on_ready=ready)
+    assert result.mode == "web" and "rerun" in seen["html"].lower()
+    assert "127.0.0.1" in seen["url"]
+
+
+# ----------------------------------------------------------------------------------------------
+# the CLI
+# ----------------------------------------------------------------------------------------------
+
+def _cli(*args, env=None, timeout=120):
+    full_env = dict(os.environ, **(env or {}))
+    return subprocess.run([sys.executable, "-m", "auditor", *args], cwd=REPO, env=full_env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _real(name):
+    p = REAL_LOGS / name
+    if not p.exists():
+        pytest.skip(f"real log {p} not available (set EKF_AUDITOR_REAL_LOGS)")
+    return p
+
+
+def _open_real(name):
+    from parsers import LogError, open_log
+    p = _real(name)
+    try:
+        return open_log(p)
+    except LogError as exc:
+        pytest.skip(f"parser cannot read {p.name} yet: {exc}")
+
+
+def test_cli_errors_are_one_line(tmp_path):
+    bad = tmp_path / "notalog.ulg"
+    bad.write_bytes(b"hello world, not a log")
+    r = _cli("view", str(bad), "--rrd", str(tmp_path / "x.rrd"))
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr and str(bad) in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = _cli("view", str(tmp_path / "missing.ulg"))
+    assert r.returncode == 2 and "no such file" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_cli_view_help_lists_modes():
+    r = _cli("view", "--help")
+    assert r.returncode == 0 and "--rrd" in r.stdout and "--web" in r.stdout
+    assert "--serve-seconds" not in r.stdout
+
+
+# ----------------------------------------------------------------------------------------------
+# real logs (skipped with a reason while a parser is missing)
+# ----------------------------------------------------------------------------------------------
+
+REAL = [
+    "flight-review-rs__ekf_failure.ulg",
+    "pyulog__sample.ulg",
+    "masterthesis-target-system__baseline_20260406_010254__00000001.BIN",
+    "ardupilot-log-diagnosis__log_0036_mechanical_failure.bin",
+]
+
+
+def _audit_or_none(log):
+    try:
+        from auditor import audit
+    except ImportError:
+        return None
+    return audit(log)
+
+
+@pytest.mark.parametrize("name", REAL)
+def test_real_log_roundtrip(name, tmp_path):
+    log = _open_real(name)
+    if not log.streams:
+        pytest.skip(f"{name}: parser found no innovation streams")
+    report = _audit_or_none(log)
+    rrd = Rrd(write_rrd(log, report, tmp_path / "real.rrd"))
+    assert rrd.reader.blueprints()
+    ents = rrd.entities()
+    for s in log.streams:
+        for j, axis in enumerate(s.axes):
+            path = P.innovation_path(s.instance, s.sensor, axis)
+            ok = np.isfinite(s.innovation[:, j])
+            if not ok.any():
+                continue
+            assert path in ents
+            t, v = rrd.scalars(path)
+            np.testing.assert_array_equal(t, s.time_us[ok])
+            np.testing.assert_array_equal(v, s.innovation[ok, j])
+        if s.rejected.any():
+            t, _ = rrd.scalars(P.rejected_path(s.instance, s.sensor))
+            np.testing.assert_array_equal(t, s.time_us[s.rejected])
+    if report:
+        assert len(rrd.texts("/findings")) == len(report.get("findings") or [])
+
+
+def test_cli_view_rrd_real_log(tmp_path):
+    log_path = _real("flight-review-rs__ekf_failure.ulg")
+    _open_real("flight-review-rs__ekf_failure.ulg")
+    out = tmp_path / "out.rrd"
+    r = _cli("view", str(log_path), "--rrd", str(out), env={"RERUN": "off"})
+    assert r.returncode == 0, r.stderr
+    assert "RERUN=off ignored" in r.stderr
+    assert out.stat().st_size > 0 and Rrd(out).reader.blueprints()
