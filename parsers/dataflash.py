@@ -1,0 +1,548 @@
+"""ArduPilot DataFlash (.bin) logs, EKF3 (XKF*) and EKF2 (NKF*), into the normalised model.
+
+Public entry point: :func:`read_dataflash` (called by :func:`parsers.open_log`).
+
+Reading: pymavlink indexes the file and handles FMT/FMTU/UNIT/MULT and the rare text messages
+(PARM, MSG, EV, ERR, VER, MODE); the bulk messages are decoded with numpy from that index
+(:mod:`parsers.dataflash_io`).  EKF streams are rebuilt in :mod:`parsers.dataflash_ekf`.
+
+Choices documented here because checks depend on them:
+
+* ``instance`` is the EKF core index ``C`` (EKF2 logs before ~2019 have no ``C``: NKF1-5 are
+  core 0 and NKF6-9 core 1).
+* ``in_air``: STAT.isFlying when logged (Plane, old Copter); else the EV events NOT_LANDED (28)
+  .. LAND_COMPLETE (18)/DISARMED (11); for Rover/Boat the armed intervals (ARMED 10 ..
+  DISARMED 11); else, as a fallback, motion of the primary core (XKF1 horizontal speed > 1 m/s or
+  height change > 1 m from the first sample, gaps < 3 s merged).  ``in_air_source`` says which.
+* ``states``: XKF1 position/velocity/yaw for every core; XKV1 variances (P diagonal at the
+  delayed fusion horizon, ~2 Hz) exist only for the primary core and are held onto XKF1 times.
+* ``truth``: SIM (lat, lng, AMSL alt, yaw) converted to NED about the EKF origin (ORGN type 0),
+  with SIM2 velocity interpolated onto SIM times.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from .dataflash_ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
+from .dataflash_io import DataFlash, Table, record_coverage, text
+from .model import Event, FlightLog, LogError, Motion, StateHistory, Truth
+
+LOCATION_SCALING_FACTOR = 0.011131884502145034  # m per 1e-7 deg of latitude (AP_Common)
+
+EV_NAMES = {10: "ARMED", 11: "DISARMED", 15: "AUTO_ARMED", 17: "LAND_COMPLETE_MAYBE",
+            18: "LAND_COMPLETE", 19: "LOST_GPS", 25: "SET_HOME", 28: "NOT_LANDED",
+            57: "MOTORS_INTERLOCK_ENABLED", 60: "EKF_ALT_RESET", 61: "LAND_CANCELLED_BY_PILOT",
+            62: "EKF_YAW_RESET", 67: "GPS_PRIMARY_CHANGED", 163: "SURFACED", 164: "NOT_SURFACED"}
+ERR_EKF_PRIMARY = 24
+
+#: Per-core message names: the role ("1".."5", "S", "Q", "V1", "V2") -> message name.
+ROLES = ("1", "2", "3", "4", "5", "S", "Q", "V1", "V2")
+
+
+def read_dataflash(path: str) -> FlightLog:
+    """Read an ArduPilot DataFlash log into a :class:`FlightLog`.
+
+    Raises :class:`LogError` for a file pymavlink cannot index or that has no FMT records.
+    A truncated tail, garbage between records and missing EKF messages become ``warnings``.
+    """
+    from . import file_sha256
+
+    df = DataFlash(path)
+    try:
+        return _build(df, path, file_sha256(path))
+    finally:
+        df.close()
+
+
+def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
+    warnings: list[str] = []
+    if set(df.formats) <= {"FMT"}:
+        raise LogError(path, "DataFlash header but no FMT records (not a log, or cut in its header)")
+    warnings += _integrity_warnings(df)
+
+    texts = df.recv_all(["PARM", "MSG", "EV", "ERR", "VER", "MODE"])
+    params, param_changes = _parameters(texts)
+    firmware, vehicle = _firmware(texts, params)
+    events = _events(texts)
+
+    t_all = [t["TimeUS"] for t in (df.decode(n) for n in ("XKF1", "NKF1", "IMU", "ATT", "BARO"))
+             if t is not None and "TimeUS" in t]
+    start_us = int(min(a.min() for a in t_all)) if t_all else 0
+    end_us = int(max(a.max() for a in t_all)) if t_all else 0
+
+    family, estimator, est_notes = _pick_family(df, params)
+    warnings += est_notes
+    metadata = {"vehicle_type": vehicle, "AHRS_EKF_TYPE": f"{params.get('AHRS_EKF_TYPE', float('nan')):g}"}
+    log = FlightLog(path=path, format="dataflash", autopilot="ArduPilot", firmware=firmware,
+                    vehicle=vehicle, start_us=start_us, end_us=end_us, sha256=sha, streams=[],
+                    in_air=[], in_air_source="", parameters=params, primary=[], events=events,
+                    warnings=warnings, estimator=estimator, metadata=metadata)
+    if family is None:
+        warnings.append("no EKF3 (XKF*) or EKF2 (NKF*) messages in the log: nothing to audit "
+                        "(EK*_LOG_LEVEL / LOG_BITMASK may have disabled them)")
+        log.in_air, log.in_air_source = _in_air(df, texts, vehicle, None, [])
+        return log
+
+    prefix = "EK3_" if family == "XKF" else "EK2_"
+    for name, vals in param_changes.items():
+        if name.startswith(prefix) and ("GATE" in name or "NSE" in name or "DELAY" in name):
+            warnings.append(f"{name} changed during the log ({', '.join(f'{v:g}' for v in vals)});"
+                            " the last value is used for every sample")
+    cores = _split_cores(df, family)
+    metadata["ekf_cores"] = ",".join(str(c) for c in sorted(cores))
+    ep = EkfParams(params, prefix, vehicle)
+    hgt, hgt_note = height_sensor(params, prefix)
+    vel_axes, vel_note = gnss_vel_axes(params, prefix)
+    glitch = params.get(prefix + "GLITCH_RAD", 25.0)
+    clip = glitch <= 0
+    if prefix == "EK3_" and any(params.get(f"EK3_SRC{i}_POSZ", 1) != params.get("EK3_SRC1_POSZ", 1)
+                                for i in (2, 3)):
+        warnings.append("EK3_SRC2/3_POSZ differ from SRC1: height rows after a source-set switch "
+                        "are still labelled with the SRC1 sensor")
+    if hgt is None:
+        warnings.append(f"height innovations not exported: {hgt_note}")
+
+    for core, t in sorted(cores.items()):
+        x3, x4 = t.get("3"), t.get("4")
+        if x3 is None or x4 is None or not len(x3) or not len(x4):
+            warnings.append(f"core {core}: no {family}3/{family}4 rows; no innovation streams")
+            continue
+        x3, x4, xs = _align_core(x3, x4, t.get("S"))
+        rate = _rate_note(x4["TimeUS"])
+        mag_scaled = bool(x3.fmtu_scaled.get("IMX"))
+        log.streams += core_streams(core, x3, x4, t.get("5"), xs, t["names"], ep, hgt, hgt_note,
+                                    clip, vel_axes, vel_note, mag_scaled, rate)
+        events += _reset_events(core, x4)
+    if not log.streams:
+        warnings.append("EKF messages present but every sample is empty (sensors not fused)")
+
+    log.primary = _primary(df, family, cores, events)
+    log.states = _states(cores, family)
+    log.motion = _motion(df, log)
+    log.truth = _truth(df, log, warnings)
+    log.in_air, log.in_air_source = _in_air(df, texts, vehicle, log.motion, events)
+    log.events.sort(key=lambda e: e.time_us)
+    warnings += [n for n in df.notes if n not in warnings]
+    warnings += _rebuild_limits(log, family)
+    return log
+
+
+# -- integrity -------------------------------------------------------------------------------
+
+def _integrity_warnings(df: DataFlash) -> list[str]:
+    """Truncated last record, garbage between records, false syncs (from the index)."""
+    out = []
+    for name in [f.name for f in df.formats.values() if df.count(f.name)]:
+        df.offsets(name)  # fills df.cut / df.unframed
+    cut = [n for n, k in df.cut.items() if k]
+    if cut:
+        out.append(f"log is truncated: the last {cut[0]} record is cut at byte {df.size}; "
+                   "parsed up to the cut")
+    false_sync = sum(df.unframed.values())
+    if false_sync:
+        out.append(f"{false_sync} record header(s) inside garbage were not followed by a record "
+                   "and were dropped")
+    covered, left = record_coverage(df)
+    if left > 0 and not (cut and left < 256):
+        out.append(f"{left} bytes ({100.0 * left / max(df.size, 1):.2g} % of the file) are not "
+                   "part of any complete record (garbage between messages, unknown message "
+                   "types or a cut tail); skipped")
+    bad = [m for m in df.pymavlink_messages if m.strip()]
+    if bad:
+        out.append(f"pymavlink reported {len(bad)} problem(s) while indexing, first: "
+                   f"{bad[0].strip()[:120]}")
+    return out
+
+
+# -- text messages -----------------------------------------------------------------------------
+
+def _parameters(texts) -> tuple[dict[str, float], dict[str, list[float]]]:
+    """All PARM values (last value wins) and the parameters that changed during the log."""
+    params: dict[str, float] = {}
+    history: dict[str, list[float]] = {}
+    for m in texts:
+        if m.get_type() != "PARM":
+            continue
+        name, value = str(m.Name), float(m.Value)
+        if name in params and params[name] != value:
+            history.setdefault(name, [params[name]]).append(value)
+        params[name] = value
+    return params, history
+
+
+def _firmware(texts, params) -> tuple[str, str]:
+    """(firmware string, vehicle) from VER.FWS or the first 'Ardu*'/'APM:*' MSG."""
+    fw = ""
+    for m in texts:
+        if m.get_type() == "VER" and getattr(m, "FWS", ""):
+            fw = str(m.FWS)
+            break
+    if not fw:
+        for m in texts:
+            if m.get_type() == "MSG" and re.match(r"(Ardu\w+|APM:\w+|ArduPilot)\b", str(m.Message)):
+                fw = str(m.Message)
+                break
+    low = fw.lower()
+    vehicle = next((v for k, v in (("copter", "copter"), ("plane", "plane"), ("rover", "rover"),
+                                   ("sub", "sub"), ("heli", "copter"), ("blimp", "blimp"),
+                                   ("tracker", "antenna_tracker")) if k in low), "")
+    if not vehicle:
+        vehicle = "plane" if "ARSPD_TYPE" in params or "TECS_CLMB_MAX" in params else "unknown"
+    if vehicle == "rover" and params.get("FRAME_CLASS") == 2:
+        vehicle = "boat"
+    return fw or "ArduPilot (version not logged)", vehicle
+
+
+def _events(texts) -> list[Event]:
+    out = []
+    for m in texts:
+        typ = m.get_type()
+        t = int(getattr(m, "TimeUS", 0) or 0)
+        if typ == "MSG":
+            msg = str(m.Message)
+            kind = "lane_switch" if ("primary changed" in msg or "lane switch" in msg.lower()) \
+                else "reset" if "reset" in msg.lower() else "message"
+            out.append(Event(t, kind, msg))
+        elif typ == "EV":
+            i = int(m.Id)
+            kind = "reset" if i in (60, 62) else "event"
+            out.append(Event(t, kind, f"EV {i} {EV_NAMES.get(i, '')}".strip()))
+        elif typ == "ERR":
+            sub, code = int(m.Subsys), int(m.ECode)
+            if sub == ERR_EKF_PRIMARY:
+                out.append(Event(t, "lane_switch", f"ERR EKF_PRIMARY: core {code}", instance=code))
+            else:
+                out.append(Event(t, "error", f"ERR subsystem {sub} code {code}"))
+        elif typ == "MODE":
+            out.append(Event(t, "mode", f"mode {getattr(m, 'Mode', '')} "
+                                        f"(reason {getattr(m, 'Rsn', '?')})"))
+    return out
+
+
+# -- EKF tables --------------------------------------------------------------------------------
+
+def _pick_family(df: DataFlash, params) -> tuple[str | None, str, list[str]]:
+    """Which EKF's messages to audit, from AHRS_EKF_TYPE and what the log contains."""
+    has3 = df.has("XKF4") or df.has("XKF3")
+    has2 = df.has("NKF4") or df.has("NKF3")
+    ahrs = params.get("AHRS_EKF_TYPE")
+    notes = []
+    if ahrs == 3 and has3:
+        fam = "XKF"
+    elif ahrs == 2 and has2:
+        fam = "NKF"
+    elif has3 or has2:
+        fam = "XKF" if has3 else "NKF"
+        notes.append(f"AHRS_EKF_TYPE={ahrs if ahrs is not None else 'absent'}: the flight used "
+                     f"{'SITL truth (10)' if ahrs == 10 else 'another AHRS'}; auditing the "
+                     f"{'EKF3' if fam == 'XKF' else 'EKF2'} that was logged alongside")
+    else:
+        return None, "", notes
+    if has3 and has2:
+        notes.append(f"both EKF2 and EKF3 were logged; only the "
+                     f"{'EKF3' if fam == 'XKF' else 'EKF2'} (active, AHRS_EKF_TYPE) is audited")
+    return fam, "EKF3" if fam == "XKF" else "EKF2", notes
+
+
+def _split_cores(df: DataFlash, fam: str) -> dict[int, dict]:
+    """{core: {role: Table, "names": {role: message name}}}."""
+    q = "XKQ" if fam == "XKF" else "NKQ"
+    names = {"1": fam + "1", "2": fam + "2", "3": fam + "3", "4": fam + "4", "5": fam + "5",
+             "S": fam + "S", "Q": q, "V1": fam[0] + "KV1", "V2": fam[0] + "KV2"}
+    cores: dict[int, dict] = {}
+    x4 = df.decode(names["4"])
+    if x4 is not None and "C" in x4 or (x4 is None and df.decode(names["3"]) is not None
+                                         and "C" in df.decode(names["3"])):
+        for role in ROLES:
+            t = df.decode(names[role])
+            if t is None or "C" not in t:
+                continue
+            for c in np.unique(t["C"]):
+                d = cores.setdefault(int(c), {"names": names})
+                d[role] = t.select(t["C"] == c)
+        return cores
+    # legacy layout without a core field: fam1..5 = core 0, fam6..9 = core 1
+    legacy = {0: {r: names[r] for r in ("1", "2", "3", "4", "5")},
+              1: {"1": fam + "6", "2": fam + "7", "3": fam + "8", "4": fam + "9"}}
+    legacy[0]["Q"], legacy[1]["Q"] = q + "1", q + "2"
+    for c, roles in legacy.items():
+        for role, name in roles.items():
+            t = df.decode(name)
+            if t is not None and len(t):
+                cores.setdefault(c, {"names": dict(names, **roles)})[role] = t
+    return cores
+
+
+def _hold_index(t_from: np.ndarray, t_to: np.ndarray) -> np.ndarray:
+    """Index of the last ``t_from`` sample at or before each ``t_to`` (-1 if none)."""
+    return np.searchsorted(t_from, t_to, side="right") - 1
+
+
+def _align_core(x3: Table, x4: Table, xs: Table | None):
+    """XKF3 rows paired with the XKF4 (and XKFS) row of the same time stamp.
+
+    The firmware writes XKF4 and XKF3 in the same Log_Write call with the same TimeUS; when a
+    pair is broken (a cut log, a dropped record) the XKF4 row at or before is used.
+    """
+    t3, t4 = x3["TimeUS"].astype(np.int64), x4["TimeUS"].astype(np.int64)
+    if len(t3) == len(t4) and np.array_equal(t3, t4):
+        pass
+    else:
+        i = _hold_index(t4, t3)
+        ok = i >= 0
+        x3, i = x3.select(ok), i[ok]
+        x4 = x4.select(i)
+    if xs is not None and len(xs):
+        j = _hold_index(xs["TimeUS"].astype(np.int64), x3["TimeUS"].astype(np.int64))
+        xs = xs.select(np.clip(j, 0, len(xs) - 1)) if (j >= 0).all() else None
+    return x3, x4, xs
+
+
+def _rate_note(t: np.ndarray) -> str:
+    if len(t) < 2:
+        return "single logged sample"
+    dt = np.median(np.diff(t.astype(np.int64)))
+    hz = 1e6 / dt if dt > 0 else float("nan")
+    return (f"XKF snapshots logged at {hz:.0f} Hz; each row's time is the log time the new "
+            "values first appeared (the fusion happened up to one log period earlier)")
+
+
+def _reset_events(core: int, x4: Table) -> list[Event]:
+    out = []
+    if "OFN" not in x4:
+        return out
+    ofs = np.column_stack([x4["OFN"], x4["OFE"]]).astype(np.float64)
+    jump = np.flatnonzero(np.any(ofs[1:] != ofs[:-1], axis=1)) + 1
+    for i in jump[:200]:
+        out.append(Event(int(x4["TimeUS"][i]), "reset",
+                         f"core {core} NE position reset ({ofs[i, 0]:.2f}, {ofs[i, 1]:.2f}) m",
+                         instance=core))
+    return out
+
+
+def _primary(df: DataFlash, fam: str, cores, events: list[Event]) -> list[tuple[int, int]]:
+    """Step function of the primary core from XKF4.PI, plus primary_change events."""
+    rows = [(t["4"]["TimeUS"].astype(np.int64), t["4"]["PI"].astype(np.int64))
+            for t in cores.values() if "4" in t and "PI" in t["4"]]
+    if not rows:
+        return [(0, min(cores) if cores else 0)]
+    tt = np.concatenate([r[0] for r in rows])
+    pi = np.concatenate([r[1] for r in rows])
+    order = np.argsort(tt, kind="stable")
+    tt, pi = tt[order], pi[order]
+    ok = pi >= 0
+    tt, pi = tt[ok], pi[ok]
+    if not len(tt):
+        return [(0, 0)]
+    ch = np.flatnonzero(pi[1:] != pi[:-1]) + 1
+    out = [(int(tt[0]), int(pi[0]))] + [(int(tt[i]), int(pi[i])) for i in ch]
+    for t, c in out[1:]:
+        events.append(Event(t, "primary_change", f"EKF primary core -> {c} ({fam}4.PI)",
+                            instance=c))
+    return out
+
+
+def _states(cores, fam: str) -> dict[int, StateHistory]:
+    out = {}
+    for core, t in cores.items():
+        x1 = t.get("1")
+        if x1 is None or not len(x1) or "PN" not in x1:
+            continue
+        tt = x1["TimeUS"].astype(np.int64)
+        pos = np.column_stack([x1["PN"], x1["PE"], x1["PD"]]).astype(np.float64)
+        vel = np.column_stack([x1["VN"], x1["VE"], x1["VD"]]).astype(np.float64)
+        yaw = np.radians(x1["Yaw"].astype(np.float64)) if "Yaw" in x1 else None
+        pvar = np.full((len(tt), 3), np.nan)
+        vvar = np.full((len(tt), 3), np.nan)
+        v1 = t.get("V1")
+        note = (f"diagonal only; {fam[0]}KV1 is logged for the primary core only (~2 Hz, at the "
+                "delayed fusion horizon) and held onto the XKF1 times for up to 1 s")
+        if v1 is not None and len(v1) and "V09" in v1:
+            tv = v1["TimeUS"].astype(np.int64)
+            i = _hold_index(tv, tt)
+            ok = (i >= 0) & (tt - tv[np.clip(i, 0, None)] <= 1_000_000)
+            vv = np.column_stack([v1[f"V0{k}"] for k in (4, 5, 6)]).astype(np.float64)
+            pv = np.column_stack([v1[f"V0{k}"] for k in (7, 8, 9)]).astype(np.float64)
+            vvar[ok], pvar[ok] = vv[i[ok]], pv[i[ok]]
+        elif fam == "NKF":
+            note = "EKF2 logs no covariance; variances are NaN"
+        else:
+            note = "this core has no XKV1 rows (logged for the primary core only); variances NaN"
+        out[core] = StateHistory(instance=core, time_us=tt, position_ned=pos, velocity_ned=vel,
+                                 position_var=pvar, velocity_var=vvar, yaw=yaw,
+                                 source=f"{t['names']['1']} (output predictor), {fam[0]}KV1",
+                                 covariance_note=note)
+    return out
+
+
+def _motion(df: DataFlash, log: FlightLog) -> Motion | None:
+    """Primary-core XKF1 velocity/yaw, IMU (instance 0) or RATE body rates."""
+    if not log.states:
+        return None
+    parts = []
+    for core, s in log.states.items():
+        sel = log.primary_at(s.time_us) == core
+        if sel.any():
+            parts.append((s.time_us[sel], s.velocity_ned[sel],
+                          s.yaw[sel] if s.yaw is not None else np.full(int(sel.sum()), np.nan)))
+    if not parts:
+        s = log.states[min(log.states)]
+        parts = [(s.time_us, s.velocity_ned, s.yaw)]
+    t = np.concatenate([p[0] for p in parts])
+    order = np.argsort(t, kind="stable")
+    vel = np.concatenate([p[1] for p in parts])[order]
+    yaw = np.concatenate([p[2] for p in parts])[order]
+    rate, rate_t, src = None, None, "XKF1 of the primary core (velocity NED, yaw)"
+    imu = df.decode("IMU")
+    if imu is not None and "GyrX" in imu:
+        if "I" in imu:
+            imu = imu.select(imu["I"] == np.min(imu["I"]))
+        rate_t = imu["TimeUS"].astype(np.int64)
+        rate = np.column_stack([imu["GyrX"], imu["GyrY"], imu["GyrZ"]]).astype(np.float64)
+        src += "; IMU[0] gyro (rad/s)"
+    else:
+        rt = df.decode("RATE")
+        if rt is not None and "R" in rt:
+            rate_t = rt["TimeUS"].astype(np.int64)
+            rate = np.radians(np.column_stack([rt["R"], rt["P"], rt["Y"]]).astype(np.float64))
+            src += "; RATE R/P/Y (deg/s -> rad/s)"
+    return Motion(time_us=t[order], velocity_ned=vel, angular_rate=rate,
+                  angular_rate_time_us=rate_t, yaw=yaw, source=src)
+
+
+def _origin(df: DataFlash) -> tuple[float, float, float] | None:
+    """EKF origin (lat, lng in deg, alt AMSL m) from the first ORGN Type 0 record."""
+    o = df.decode("ORGN")
+    if o is None or "Type" not in o:
+        return None
+    sel = np.flatnonzero(o["Type"] == 0)
+    if not len(sel):
+        return None
+    i = sel[0]
+    return float(o["Lat"][i]), float(o["Lng"][i]), float(o["Alt"][i])
+
+
+def geodetic_to_ned(lat, lng, alt, origin) -> np.ndarray:
+    """ArduPilot's flat-earth Location::get_distance_NE about ``origin``; D = -(alt - alt0)."""
+    lat0, lng0, alt0 = origin
+    dlat = (np.asarray(lat) - lat0) * 1e7
+    dlng = (np.asarray(lng) - lng0) * 1e7
+    dlng = (dlng + 1.8e9) % 3.6e9 - 1.8e9  # wrap across the antimeridian
+    scale = np.cos(np.radians((np.asarray(lat) + lat0) / 2.0))
+    n = dlat * LOCATION_SCALING_FACTOR
+    e = dlng * LOCATION_SCALING_FACTOR * np.maximum(scale, 0.01)
+    return np.column_stack([n, e, -(np.asarray(alt) - alt0)])
+
+
+def _truth(df: DataFlash, log: FlightLog, warnings: list[str]) -> Truth | None:
+    sim = df.decode("SIM")
+    if sim is None or "Lat" not in sim:
+        return None
+    origin = _origin(df)
+    if origin is None:
+        warnings.append("SIM truth present but no ORGN (EKF origin) record: truth not aligned")
+        return None
+    o = df.decode("ORGN")
+    o0 = o.select(o["Type"] == 0)
+    if len(np.unique(np.column_stack([o0["Lat"], o0["Lng"], o0["Alt"]]), axis=0)) > 1:
+        warnings.append("the EKF origin (ORGN type 0) changed during the log; truth uses the first")
+    t = sim["TimeUS"].astype(np.int64)
+    pos = geodetic_to_ned(sim["Lat"], sim["Lng"], sim["Alt"].astype(np.float64), origin)
+    vel = np.full_like(pos, np.nan)
+    s2 = df.decode("SIM2")
+    src = "SIM (Lat, Lng, Alt AMSL, Yaw)"
+    if s2 is not None and "VN" in s2 and len(s2) > 1:
+        t2 = s2["TimeUS"].astype(np.float64)
+        for k, c in enumerate(("VN", "VE", "VD")):
+            vel[:, k] = np.interp(t.astype(np.float64), t2, s2[c].astype(np.float64),
+                                  left=np.nan, right=np.nan)
+        src += "; SIM2 VN/VE/VD interpolated onto SIM times"
+    yaw = np.radians(sim["Yaw"].astype(np.float64)) if "Yaw" in sim else None
+    return Truth(time_us=t, position_ned=pos, velocity_ned=vel, yaw=yaw, source=src,
+                 frame_note=f"local NED about the EKF origin ORGN type 0 ({origin[0]:.7f}, "
+                            f"{origin[1]:.7f}, {origin[2]:.2f} m AMSL), flat-earth as ArduPilot's "
+                            "Location::get_distance_NE; SIM is the simulated vehicle's position")
+
+
+def _intervals(t: np.ndarray, mask: np.ndarray, merge_us: int = 0, min_us: int = 0):
+    """[(start, end)] of runs where mask is true; gaps < merge_us merged, runs < min_us dropped."""
+    if not len(t) or not mask.any():
+        return []
+    m = mask.astype(np.int8)
+    d = np.diff(np.concatenate([[0], m, [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
+    runs = [[int(t[a]), int(t[b])] for a, b in zip(starts, ends)]
+    merged = [runs[0]]
+    for a, b in runs[1:]:
+        if a - merged[-1][1] < merge_us:
+            merged[-1][1] = b
+        else:
+            merged.append([a, b])
+    return [(a, b) for a, b in merged if b - a >= min_us]
+
+
+def _in_air(df: DataFlash, texts, vehicle: str, motion: Motion | None, events):
+    """In-air intervals and how they were found (see the module docstring for the order)."""
+    end = max([int(m.TimeUS) for m in texts if hasattr(m, "TimeUS")] +
+              ([int(motion.time_us[-1])] if motion is not None and len(motion.time_us) else [0]))
+    stat = df.decode("STAT")
+    if stat is not None and "isFlying" in stat and len(stat):
+        t = stat["TimeUS"].astype(np.int64)
+        return _intervals(t, stat["isFlying"] > 0), "STAT.isFlying (vehicle's own flying state)"
+    ev = [(int(m.TimeUS), int(m.Id)) for m in texts if m.get_type() == "EV"]
+    if vehicle in ("rover", "boat"):
+        iv, start = [], None
+        for t, i in ev:
+            if i in (10, 15) and start is None:
+                start = t
+            elif i == 11 and start is not None:
+                iv.append((start, t))
+                start = None
+        if start is not None:
+            iv.append((start, end))
+        if iv:
+            return iv, "rover/boat never flies: in_air = armed intervals (EV 10/15 .. 11)"
+        if any(i in (10, 15) for _, i in ev) is False and motion is None:
+            return [], "rover/boat, never armed in this log"
+    elif any(i == 28 for _, i in ev):
+        iv, start = [], None
+        for t, i in ev:
+            if i == 28 and start is None:
+                start = t
+            elif i in (18, 11) and start is not None:
+                iv.append((start, t))
+                start = None
+        if start is not None:
+            iv.append((start, end))
+        return iv, "EV NOT_LANDED (28) .. LAND_COMPLETE (18) / DISARMED (11)"
+    if motion is not None and len(motion.time_us) > 1:
+        v = motion.velocity_ned
+        hs = np.hypot(v[:, 0], v[:, 1])
+        # height change from the primary core's own first position is not in Motion; use speed
+        # and climb rate integrated: |VD| > 0.5 m/s or horizontal speed > 1 m/s
+        moving = (hs > 1.0) | (np.abs(v[:, 2]) > 0.5)
+        iv = _intervals(motion.time_us, moving, merge_us=3_000_000, min_us=2_000_000)
+        if vehicle in ("rover", "boat"):
+            return iv, "rover/boat, no arming events: in_air = moving (XKF1 speed > 1 m/s) fallback"
+        return iv, ("fallback from motion: primary-core XKF1 horizontal speed > 1 m/s or "
+                    "|VD| > 0.5 m/s, gaps < 3 s merged, runs < 2 s dropped (no STAT, no EV 28)")
+    return [], "unknown: no STAT, no landing events and no XKF1 motion"
+
+
+def _rebuild_limits(log: FlightLog, fam: str) -> list[str]:
+    """What could not be rebuilt, stated once per log so the report can say why."""
+    out = ["innovation variances are not logged by ArduPilot; S is rebuilt from the logged "
+           "sqrt(test ratio) and the gate (exact for one-axis sensors, pooled for GNSS, "
+           "worst-axis for the 3-axis magnetometer)"]
+    if fam == "NKF":
+        out.append("EKF2 logs no covariance (no NKV): NEES against truth cannot use P")
+    if any(s.sensor == "gnss_vel" and s.dim == 3 for s in log.streams):
+        out.append("GNSS velocity: per-axis NIS is not recoverable (SV pools N, E, D whose "
+                   "variances differ); only the pooled NIS is exact")
+    return out
+
+
+__all__ = ["read_dataflash", "geodetic_to_ned"]

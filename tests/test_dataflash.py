@@ -1,0 +1,422 @@
+"""ArduPilot DataFlash parser: real logs, numpy-vs-pymavlink exactness, NIS rebuild, bad input."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from parsers import LogError, open_log
+from parsers.dataflash_ekf import implied_variance
+from parsers.dataflash_io import DataFlash
+
+REAL_LOGS = Path(os.environ.get("EKF_AUDITOR_REAL_LOGS") or
+                 Path(__file__).resolve().parents[1].parent / "shared" / "real_logs")
+
+EKF3_LOGS = {"GCS_USV__00000001.BIN": 2,
+             "masterthesis-target-system__baseline_20260406_010254__00000001.BIN": 2}
+EKF2_LOGS = {"ardupilot-log-diagnosis__log_0036_mechanical_failure.bin": 2,
+             "autonomous-soaring__2023-11-23_22-29-21.bin": 2,
+             "pymavlink__test.BIN": 2}
+SITL = {"GCS_USV__00000001.BIN", "masterthesis-target-system__baseline_20260406_010254__00000001.BIN",
+        "autonomous-soaring__2023-11-23_22-29-21.bin"}
+COMPARED_TYPES = ("XKF1", "XKF2", "XKF3", "XKF4", "XKF5", "XKFS", "XKV1", "XKV2", "NKF1", "NKF2",
+                  "NKF3", "NKF4", "NKF5", "NKF6", "NKF8", "NKF9", "SIM", "SIM2", "ORGN")
+
+
+def dataflash_logs() -> list[Path]:
+    if not REAL_LOGS.is_dir():
+        return []
+    return sorted(p for p in REAL_LOGS.iterdir()
+                  if p.is_file() and p.open("rb").read(2) == b"\xa3\x95")
+
+
+def need(name: str) -> Path:
+    p = REAL_LOGS / name
+    if not p.exists():
+        pytest.skip(f"real log {name} not found in {REAL_LOGS} (set EKF_AUDITOR_REAL_LOGS)")
+    return p
+
+
+def all_logs():
+    logs = dataflash_logs()
+    if not logs:
+        return [pytest.param(None, marks=pytest.mark.skip(
+            reason=f"no DataFlash logs in {REAL_LOGS} (set EKF_AUDITOR_REAL_LOGS)"))]
+    return [pytest.param(p, id=p.name[:28]) for p in logs]
+
+
+_LOG_CACHE: dict[str, object] = {}
+
+
+def load(path: Path):
+    key = str(path)
+    if key not in _LOG_CACHE:
+        _LOG_CACHE[key] = open_log(path)
+    return _LOG_CACHE[key]
+
+
+def pymavlink_reader(path: Path):
+    from pymavlink import DFReader
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        return DFReader.DFReader_binary(str(path), zero_time_base=True)
+
+
+def pymavlink_messages(reader, mtype: str) -> list:
+    reader.rewind()
+    out = []
+    while True:
+        m = reader.recv_match(type=mtype, strict=True)
+        if m is None:
+            return out
+        out.append(m)
+
+
+# -- every log opens, per-core streams ---------------------------------------------------------
+
+@pytest.mark.parametrize("path", all_logs())
+def test_every_dataflash_log_opens(path):
+    log = load(path)
+    assert log.format == "dataflash" and log.autopilot == "ArduPilot"
+    assert log.estimator in ("EKF2", "EKF3")
+    assert log.streams, log.warnings
+    assert log.end_us > log.start_us
+    assert log.sha256 and len(log.sha256) == 64
+    assert log.parameters and all(isinstance(v, float) for v in log.parameters.values())
+    assert log.in_air_source
+    for s in log.streams:
+        assert s.time_us.dtype == np.int64 and np.all(np.diff(s.time_us) >= 0)
+        assert s.innovation.shape == s.innovation_variance.shape == s.test_ratio.shape
+        assert s.innovation.shape == (s.n, len(s.axes))
+        assert s.fused.shape == s.rejected.shape == (s.n,)
+        assert s.gate is not None and s.gate >= 1.0 and s.gate_param
+        assert s.nis_kind in ("exact", "pooled", "worst_axis")
+        assert s.sensor in ("gnss_pos", "gnss_vel", "baro_hgt", "gnss_hgt", "rng_hgt", "mag",
+                            "heading", "airspeed", "optical_flow", "ev_hgt")
+        assert np.array_equal(s.rejected, s.test_ratio[:, 0] > 1) or s.sensor in (
+            "baro_hgt", "airspeed", "gnss_hgt", "rng_hgt")
+
+
+@pytest.mark.parametrize("name,cores,estimator",
+                         [(k, v, "EKF3") for k, v in EKF3_LOGS.items()] +
+                         [(k, v, "EKF2") for k, v in EKF2_LOGS.items()])
+def test_streams_per_core(name, cores, estimator):
+    log = load(need(name))
+    assert log.estimator == estimator
+    assert log.instances == list(range(cores))
+    for core in range(cores):
+        sensors = {s.sensor for s in log.streams if s.instance == core}
+        assert {"gnss_vel", "gnss_pos", "baro_hgt"} <= sensors, sensors
+        assert "heading" in sensors or "mag" in sensors
+    kinds = {s.sensor: (s.nis_kind, s.test_ratio_kind) for s in log.streams}
+    assert kinds["gnss_pos"] == ("pooled", "pooled")
+    assert kinds["gnss_vel"] == ("pooled", "pooled")
+    assert kinds["baro_hgt"] == ("exact", "per_axis")
+    if "mag" in kinds:
+        assert kinds["mag"] == ("worst_axis", "max_over_axes")
+    assert log.primary and log.primary[0][1] in range(cores)
+    assert set(log.states) == set(range(cores))
+
+
+def test_parameter_names_and_gates():
+    log = load(need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN"))
+    s = {x.sensor: x for x in log.streams if x.instance == 0}
+    assert (s["gnss_vel"].gate_param, s["gnss_vel"].gate) == ("EK3_VEL_I_GATE", 5.0)
+    assert s["gnss_pos"].noise_param == "EK3_POSNE_M_NSE"
+    assert s["gnss_pos"].delay_param == "GPS_DELAY_MS"
+    assert (s["baro_hgt"].delay_param, s["baro_hgt"].noise_param) == ("EK3_HGT_DELAY",
+                                                                       "EK3_ALT_M_NSE")
+    assert (s["mag"].gate_param, s["mag"].gate) == ("EK3_MAG_I_GATE", 3.0)
+    old = load(need("ardupilot-log-diagnosis__log_0036_mechanical_failure.bin"))
+    s2 = {x.sensor: x for x in old.streams if x.instance == 0}
+    assert s2["gnss_vel"].gate_param == "EK2_VEL_I_GATE"
+    assert s2["gnss_vel"].delay_param == "EK2_GPS_DELAY"   # Copter 3.4 still had it
+
+
+@pytest.mark.parametrize("path", all_logs())
+def test_parameters_equal_pymavlink(path):
+    r = pymavlink_reader(path)
+    pymavlink_messages(r, "PARM")  # fills r.params
+    assert load(path).parameters == {k: float(v) for k, v in r.params.items()}
+
+
+# -- numpy decoding is exactly pymavlink's ------------------------------------------------------
+
+@pytest.mark.parametrize("path", all_logs())
+def test_numpy_decode_equals_pymavlink(path):
+    """Every field of the EKF/SIM types, bit for bit, after the same FMTU scaling."""
+    df = DataFlash(str(path))
+    r = pymavlink_reader(path)
+    compared = 0
+    for mtype in COMPARED_TYPES:
+        table = df.decode(mtype)
+        if table is None:
+            continue
+        msgs = pymavlink_messages(r, mtype)
+        assert len(msgs) == len(table), mtype
+        for col in table.fmt.columns:
+            ours = table[col]
+            theirs = np.array([getattr(m, col) for m in msgs])
+            if ours.dtype.kind == "S":
+                assert [x.split(b"\0")[0].decode() for x in ours] == list(theirs), (mtype, col)
+                continue
+            if col in table.fmtu_scaled:
+                # pymavlink leaves FMTU multipliers unapplied; apply the same one to compare
+                theirs = theirs.astype(np.float64) / (1.0 / table.fmtu_scaled[col])
+            assert np.array_equal(ours.astype(np.float64), theirs.astype(np.float64),
+                                  equal_nan=True), (mtype, col)
+            compared += 1
+    df.close()
+    assert compared > 20
+
+
+def _rewrite(data: bytearray, df: DataFlash, name: str, new_format: str, new_mults: str):
+    """Change one type's FMT format letters and FMTU multipliers in place (same sizes)."""
+    f = df.formats[name]
+    # FMT records: header(3) Type(1) Length(1) Name(4) Format(16) Columns(64)
+    pos = 0
+    while True:
+        pos = data.find(b"\xa3\x95\x80" + bytes([f.type_id]), pos)
+        if pos < 0:
+            break
+        if data[pos + 5:pos + 9].rstrip(b"\0") == name.encode():
+            data[pos + 9:pos + 25] = new_format.encode().ljust(16, b"\0")
+        pos += 1
+    fmtu = df.formats["FMTU"]
+    for ofs in df.offsets("FMTU"):
+        # FMTU: header(3) TimeUS(8) FmtType(1) UnitIds(16) MultIds(16)
+        if data[ofs + 11] == f.type_id:
+            data[ofs + 28:ofs + 44] = new_mults.encode().ljust(16, b"\0")
+    assert fmtu.length == 44
+
+
+def test_fmtu_multiplier_where_pymavlink_is_wrong(tmp_path):
+    """Newer firmware logs XKF4 SV..SVT as uint16 with FMTU multiplier B (1e-2).
+
+    pymavlink returns the raw integer; the numpy decoder applies the multiplier.  Built by
+    relabelling an old-format ('c', int16 x 100) XKF4 as 'H' + mult 'B': same bytes, so the
+    correct values are known (the old log's own).
+    """
+    src = need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
+    df = DataFlash(str(src))
+    old = df.decode("XKF4")
+    data = bytearray(src.read_bytes())
+    _rewrite(data, df, "XKF4", "QBHHHHHfffHBIHb", "F-BBBBB-??-----")
+    df.close()
+    new_path = tmp_path / "xkf4_uint16.bin"
+    new_path.write_bytes(bytes(data))
+
+    new_df = DataFlash(str(new_path))
+    new = new_df.decode("XKF4")
+    assert new_df.formats["XKF4"].letters == "QBHHHHHfffHBIHb"
+    assert set(new.fmtu_scaled) == {"SV", "SP", "SH", "SM", "SVT"}
+    msgs = pymavlink_messages(pymavlink_reader(new_path), "XKF4")
+    sm_pymavlink = np.array([m.SM for m in msgs], dtype=np.float64)
+    assert np.array_equal(new["SM"], old["SM"])                 # ours: 0.03 stays 0.03
+    assert np.array_equal(sm_pymavlink, np.round(old["SM"] * 100))  # pymavlink: 3, not 0.03
+    assert sm_pymavlink.max() >= 1 and new["SM"].max() < sm_pymavlink.max()
+    log = open_log(new_path)
+    ref = load(src)
+    a = {s.key: s for s in log.streams}
+    for s in ref.streams:
+        assert np.array_equal(a[s.key].test_ratio, s.test_ratio, equal_nan=True)
+    new_df.close()
+
+
+# -- NIS rebuilt from the logged ratios -----------------------------------------------------------
+
+@pytest.mark.parametrize("name", list(EKF3_LOGS) + list(EKF2_LOGS))
+def test_exact_nis_equals_gate_times_logged_ratio_squared(name):
+    path = need(name)
+    log = load(path)
+    r = pymavlink_reader(path)
+    fam = "XKF4" if log.estimator == "EKF3" else "NKF4"
+    msgs = pymavlink_messages(r, fam)
+    legacy = not hasattr(msgs[0], "C")
+    by_key = {}
+    for m in msgs:
+        by_key[(0 if legacy else m.C, m.TimeUS)] = m
+    if legacy:
+        for m in pymavlink_messages(r, "NKF9"):
+            by_key[(1, m.TimeUS)] = m
+    field = {"baro_hgt": "SH", "gnss_hgt": "SH", "heading": "SM", "airspeed": "SVT"}
+    checked = 0
+    for s in log.streams:
+        if s.nis_kind != "exact":
+            continue
+        logged = np.array([getattr(by_key[(s.instance, int(t))], field[s.sensor])
+                           for t in s.time_us])
+        nis = s.gate ** 2 * s.test_ratio[:, 0]
+        assert np.allclose(nis, (s.gate * logged) ** 2, rtol=1e-12, atol=0)
+        ok = np.isfinite(s.innovation_variance[:, 0])
+        # the rebuilt variance reproduces the same NIS from the innovation
+        assert np.allclose(s.innovation[ok, 0] ** 2 / s.innovation_variance[ok, 0], nis[ok],
+                           rtol=1e-9)
+        assert np.all(np.isnan(s.innovation_variance[logged == 0, 0]))
+        checked += int(ok.sum())
+    assert checked > 10
+
+
+def test_implied_variance_pooled_and_worst_axis():
+    nu = np.array([[3.0, 4.0], [0.0, 0.0], [1.0, 1.0]])
+    r = np.array([1.0, 0.5, 0.0])
+    s = implied_variance(nu, r, 5.0, "pooled")
+    assert s[0, 0] == s[0, 1] == pytest.approx(25.0 / (25.0 * 1.0 * 2))
+    assert np.isnan(s[1]).all() and np.isnan(s[2]).all()   # sum(nu^2)=0, ratio=0
+    # pooled NIS = sum(nu^2)/S = k g^2 r
+    assert (nu[0] ** 2 / s[0]).sum() == pytest.approx(2 * 25.0 * 1.0)
+    w = implied_variance(np.array([[0.1, -0.3, 0.2]]), np.array([0.25]), 3.0, "worst_axis")
+    assert w[0, 1] == pytest.approx(0.09 / (9 * 0.25))      # exact on the worst axis
+
+
+@pytest.mark.parametrize("path", all_logs())
+def test_deduplicated_rows_are_new_fusions(path):
+    log = load(path)
+    df = DataFlash(str(path))
+    fam = "XKF3" if log.estimator == "EKF3" else "NKF3"
+    x3 = df.decode(fam)
+    for s in log.streams:
+        if s.sensor == "optical_flow":
+            continue
+        if "C" in x3:
+            rows = int((x3["C"] == s.instance).sum())
+        else:  # legacy EKF2: NKF3 = core 0, NKF8 = core 1
+            rows = len(df.decode("NKF3" if s.instance == 0 else "NKF8"))
+        p = s.provenance
+        assert s.n + p.dropped_duplicates + p.dropped_invalid + p.dropped_resets == rows
+        # a kept row repeats the previous kept row only if a different (dropped) row came between
+        same = np.all((s.innovation[1:] == s.innovation[:-1]) |
+                      (np.isnan(s.innovation[1:]) & np.isnan(s.innovation[:-1])), axis=1) & \
+            (s.test_ratio[1:, 0] == s.test_ratio[:-1, 0])
+        assert same.sum() <= p.dropped_invalid + p.dropped_resets, (s.sensor, s.instance)
+    df.close()
+    gnss = [s for s in log.streams if s.sensor == "gnss_pos"]
+    assert sum(s.provenance.dropped_duplicates for s in gnss) > 0
+
+
+def test_changed_rows_rule():
+    from parsers.dataflash_ekf import changed_rows
+    nu = np.array([[1.0, 2.0], [1.0, 2.0], [1.0, 2.5], [1.0, 2.5], [1.0, 2.5]])
+    ratio = np.array([0.1, 0.1, 0.1, 0.1, 0.3])   # frozen innovation, new ratio: a new test
+    assert changed_rows(nu, ratio).tolist() == [True, False, True, False, True]
+
+
+# -- truth ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name,limit", [
+    ("GCS_USV__00000001.BIN", 0.5),
+    ("masterthesis-target-system__baseline_20260406_010254__00000001.BIN", 1.0),
+    ("autonomous-soaring__2023-11-23_22-29-21.bin", 5.0)])
+def test_sitl_truth_is_in_the_ekf_frame(name, limit):
+    log = load(need(name))
+    assert log.truth is not None and "ORGN" in log.truth.frame_note
+    primary = log.states[log.primary[0][1]]
+    tr = log.truth
+    est = np.column_stack([np.interp(tr.time_us, primary.time_us, primary.position_ned[:, k])
+                           for k in range(3)])
+    err = np.linalg.norm(est - tr.position_ned, axis=1)
+    assert np.median(err) < limit
+    # on the ground before take-off every SITL log agrees to a few cm
+    first = tr.time_us < tr.time_us[0] + 3_000_000
+    assert np.median(err[first]) < 0.3
+    assert np.nanmedian(np.linalg.norm(tr.velocity_ned, axis=1)) < 50
+
+
+def test_non_sitl_logs_have_no_truth():
+    assert load(need("ardupilot-log-diagnosis__log_0036_mechanical_failure.bin")).truth is None
+
+
+def test_in_air_sources():
+    copter = load(need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN"))
+    assert copter.in_air and "NOT_LANDED" in copter.in_air_source
+    plane = load(need("autonomous-soaring__2023-11-23_22-29-21.bin"))
+    assert plane.in_air and plane.in_air_source.startswith("STAT.isFlying")
+    a, b = plane.in_air[0]
+    assert 10 < (b - a) * 1e-6 < 67
+    assert load(need("GCS_USV__00000001.BIN")).in_air == []   # stationary boat, never armed
+
+
+def test_motion_and_states():
+    log = load(need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN"))
+    assert log.motion.velocity_ned.shape == (len(log.motion.time_us), 3)
+    assert log.motion.angular_rate.shape[1] == 3 and log.motion.yaw is not None
+    st = log.states[0]
+    assert np.isfinite(st.position_var).any(axis=0).all()   # XKV1 (primary core)
+    assert np.all(st.position_var[np.isfinite(st.position_var)] >= 0)
+
+
+# -- bad input ----------------------------------------------------------------------------------------
+
+SRC = "masterthesis-target-system__baseline_20260406_010254__00000001.BIN"
+
+
+def test_truncated_log_is_parsed_up_to_the_cut(tmp_path):
+    src = need(SRC)
+    data = src.read_bytes()
+    p = tmp_path / "cut.bin"
+    p.write_bytes(data[: len(data) // 2 + 17])
+    log = open_log(p)
+    assert any("truncated" in w for w in log.warnings)
+    assert log.instances == [0, 1]
+    assert log.end_us < load(src).end_us
+
+
+def test_garbage_between_messages_is_skipped(tmp_path, capfd):
+    src = need(SRC)
+    data = src.read_bytes()
+    df = DataFlash(str(src))
+    at = int(df.offsets("XKF4")[400])
+    df.close()
+    rng = np.random.default_rng(7)
+    junk = rng.integers(0, 256, 300, dtype=np.uint8).tobytes().replace(b"\xa3", b"\0")
+    # a false XKF4 header in the middle of the garbage must not become a record
+    junk = junk[:100] + b"\xa3\x95\x2f" + junk[100:]
+    p = tmp_path / "garbage.bin"
+    p.write_bytes(data[:at] + junk + data[at:])
+    capfd.readouterr()
+    log = open_log(p)
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""          # pymavlink's C-level prints are captured
+    assert any("not part of any complete record" in w for w in log.warnings)
+    assert log.instances == [0, 1]          # the false XKF4 header did not invent a core
+    ref = load(src)
+    assert sum(s.n for s in log.streams) >= sum(s.n for s in ref.streams) - 3
+
+
+def test_log_without_ekf_messages(tmp_path):
+    src = need(SRC)
+    data = src.read_bytes()
+    df = DataFlash(str(src))
+    keep = [(int(o), 89) for o in df.offsets("FMT")] + \
+        [(int(o), df.formats["PARM"].length) for o in df.offsets("PARM")]
+    df.close()
+    p = tmp_path / "no_ekf.bin"
+    p.write_bytes(b"".join(data[o:o + n] for o, n in sorted(keep)))
+    log = open_log(p)
+    assert log.streams == []
+    assert any("no EKF3" in w for w in log.warnings)
+    assert log.parameters["EK3_ENABLE"] == 1.0
+
+
+@pytest.mark.parametrize("content", [b"\xa3\x95", b"\xa3\x95" + b"\0" * 4000,
+                                     b"\xa3\x95\x80" + b"\xff" * 50])
+def test_unreadable_dataflash_is_one_line_error(tmp_path, content):
+    p = tmp_path / "bad.bin"
+    p.write_bytes(content)
+    with pytest.raises(LogError) as e:
+        open_log(p)
+    assert "\n" not in str(e.value) and str(p) in str(e.value)
+
+
+def test_ulog_renamed_bin_is_not_read_as_dataflash(tmp_path):
+    ulogs = sorted(REAL_LOGS.glob("*.ulg")) if REAL_LOGS.is_dir() else []
+    if not ulogs:
+        pytest.skip("no ULog in the real-log folder")
+    from parsers import detect_format
+    p = tmp_path / "renamed.bin"
+    p.write_bytes(ulogs[0].read_bytes()[:4096])
+    assert detect_format(str(p)) == "ulog"
