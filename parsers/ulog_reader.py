@@ -46,9 +46,11 @@ the file size).  No C extension, numba or compiler: pure Python + numpy.
 Non-data messages and everything irregular go through a step-by-step port of pyulog 1.3.0's
 ``_read_file_data`` (same corruption rules: unknown msg_id or wrong size → row skipped and
 ``file_corruption``; garbage header → advance one byte and search for the sync magic; truncated last message
-→ dropped; appended-data offsets → read up to each offset as pyulog does).  What it cannot reproduce
+→ dropped).  What it cannot reproduce
 faithfully it refuses with :class:`ULogReaderUnsupported` so the caller can fall back to pyulog:
-a msg_id subscribed twice, a subscribed format without a ``timestamp`` field, an unknown incompat flag.
+a msg_id subscribed twice, a subscribed format without a ``timestamp`` field, appended data (FLAG_BITS
+incompat bit 0 with offsets: pyulog 1.3.0 drops every data message after the first offset, see
+``read_data``).  An unknown incompat flag raises :class:`ULogReaderError` (pyulog refuses it too).
 """
 
 from __future__ import annotations
@@ -84,6 +86,10 @@ _UNPACK_TYPES = {
 _T_FORMAT, _T_DATA, _T_INFO, _T_INFO_MULT = ord("F"), ord("D"), ord("I"), ord("M")
 _T_PARAM, _T_PARAM_DEF, _T_ADD, _T_SYNC = ord("P"), ord("Q"), ord("A"), ord("S")
 _T_DROPOUT, _T_LOG, _T_LOG_TAGGED, _T_FLAGS = ord("O"), ord("L"), ord("C"), ord("B")
+
+_KNOWN_TYPES = np.zeros(256, bool)   # the types pyulog's data-section loop dispatches on
+_KNOWN_TYPES[[_T_DATA, _T_INFO, _T_INFO_MULT, _T_PARAM, _T_PARAM_DEF, _T_ADD, _T_SYNC, _T_DROPOUT,
+              _T_LOG, _T_LOG_TAGGED]] = True
 
 _U16 = struct.Struct("<H")
 _U64 = struct.Struct("<Q")
@@ -357,20 +363,14 @@ class _Reader:
             try:
                 size, typ = _HDR.unpack(hdr)
                 data = fh.read(size)
-                if typ == _T_INFO:
-                    t, k, v, _ = _info(data)
-                    u.msg_info_dict[k] = v
-                    u.msg_info_dict_types[k] = t
-                elif typ == _T_INFO_MULT:
-                    self._info_multiple(data)
+                if self._info_or_default(typ, data):
+                    pass
                 elif typ == _T_FORMAT:
                     mf = MessageFormat(data)
                     u.message_formats[mf.name] = mf
                 elif typ == _T_PARAM:
                     _, k, v, _ = _info(data)
                     u.initial_parameters[k] = v
-                elif typ == _T_PARAM_DEF:
-                    self._param_default(data)
                 elif typ in (_T_ADD, _T_LOG, _T_LOG_TAGGED):
                     fh.seek(-(3 + size), 1)
                     break
@@ -392,6 +392,20 @@ class _Reader:
             except (IndexError, ValueError, KeyError, OverflowError, struct.error):
                 u.file_corruption = True
         return fh.tell()
+
+    def _info_or_default(self, typ, data) -> bool:
+        """INFO, INFO_MULTIPLE and PARAMETER_DEFAULT, handled alike in both sections."""
+        if typ == _T_INFO:
+            t, k, v, _ = _info(data)
+            self.u.msg_info_dict[k] = v
+            self.u.msg_info_dict_types[k] = t
+        elif typ == _T_INFO_MULT:
+            self._info_multiple(data)
+        elif typ == _T_PARAM_DEF:
+            self._param_default(data)
+        else:
+            return False
+        return True
 
     def _info_multiple(self, data):
         u = self.u
@@ -454,26 +468,21 @@ class _Reader:
     # ---------------------------------------------------------------- the data section
     def read_data(self, fh, data_start: int, file_size: int):
         u = self.u
-        pos = data_start
-        limits = []
         if u.has_data_appended and u.appended_offsets:
-            limits = list(u.appended_offsets)
-        for lim in limits:
-            self._walk(fh, pos, min(lim, file_size) if lim >= 0 else file_size, file_size)
-            if lim > file_size:
-                # pyulog can seek there but reads nothing more (nothing beyond EOF)
-                pos = file_size
-            else:
-                pos = lim
-        self._walk(fh, pos, file_size, file_size)
+            # pyulog 1.3.0 reads up to each offset, then empties its subscription table, so every data
+            # message after the first offset is dropped as "no subscription" (and flagged as corruption).
+            # We neither copy that nor silently differ from it: the caller falls back to pyulog.
+            raise ULogReaderUnsupported(
+                f"ULog with appended data (offsets {u.appended_offsets}): use pyulog")
+        self._walk(fh, data_start, file_size)
 
-    def _walk(self, fh, pos: int, limit: int, file_size: int):
+    def _walk(self, fh, pos: int, limit: int):
         """Walk messages from ``pos``; a message is accepted only if it ends at or before ``limit``."""
         while pos + 3 <= limit:
             ce = min(pos + self.chunk_size, limit)
             fh.seek(pos)
             buf = fh.read(ce - pos)
-            res = self._walk_chunk(fh, buf, pos, ce, limit, file_size)
+            res = self._walk_chunk(fh, buf, pos, ce, limit)
             if res is None:
                 return
             if res <= pos:
@@ -515,7 +524,27 @@ class _Reader:
                 if self.exp_size[mid] < 0:
                     self.exp_size[mid] = isz
 
-    def _walk_chunk(self, fh, buf: bytes, base: int, ce: int, limit: int, file_size: int):
+    def _skip_garbage(self, arr: np.ndarray, q: int, n: int) -> int:
+        """First offset >= q whose header pyulog would not just step over by one byte (an unknown type
+        with type 0, size 0 or size > 10000 that fits in the chunk), when no sync magic is left."""
+        step = 4096
+        start = q
+        while q + 3 <= n:
+            e = min(n - 2, q + step)
+            t = arr[q + 2:e + 2]
+            size = arr[q:e].astype(np.int64) | (arr[q + 1:e + 1].astype(np.int64) << 8)
+            garbage = (~_KNOWN_TYPES[t] & ((t == 0) | (size == 0) | (size > 10000))
+                       & (np.arange(q + 3, e + 3) + size <= n))
+            bad = np.flatnonzero(~garbage)
+            if len(bad):
+                q += int(bad[0])
+                break
+            q = e
+            step *= 2
+        self.n_steps += q - start
+        return q
+
+    def _walk_chunk(self, fh, buf: bytes, base: int, ce: int, limit: int):
         """Walk the chunk ``buf`` = file[base:ce].  Returns the absolute offset to continue from (start
         of a message that does not fit in this chunk), or None to stop reading this section."""
         u = self.u
@@ -579,17 +608,11 @@ class _Reader:
             data = buf[p + 3:p + 3 + size]
             nextp = p + 3 + size
             try:
-                if typ == _T_INFO:
-                    t, k_, v, _ = _info(data)
-                    u.msg_info_dict[k_] = v
-                    u.msg_info_dict_types[k_] = t
-                elif typ == _T_INFO_MULT:
-                    self._info_multiple(data)
+                if self._info_or_default(typ, data):
+                    pass
                 elif typ == _T_PARAM:
                     _, k_, v, _ = _info(data)
                     events.append((p, "P", (k_, v)))
-                elif typ == _T_PARAM_DEF:
-                    self._param_default(data)
                 elif typ == _T_ADD:
                     multi_id, = struct.unpack("<B", data[0:1])
                     msg_id, = _U16.unpack(data[1:3])
@@ -636,6 +659,10 @@ class _Reader:
                                 self.has_sync = False
                             else:
                                 nextp = s - base
+                        if not self.has_sync:
+                            # pyulog now advances one byte per garbage header (~1 µs each in Python);
+                            # skip the whole garbage stretch at once
+                            nextp = self._skip_garbage(arr, nextp, n)
                     elif self.has_sync:
                         # unknown type, plausible size: look for the sync magic inside the payload
                         i = data.find(SYNC_BYTES)
