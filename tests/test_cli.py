@@ -1,0 +1,70 @@
+"""The ekf-audit check command as a user runs it."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from conftest import REPO, real_log_path
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "auditor", *args], capture_output=True, text=True, cwd=REPO,
+                          timeout=300)
+
+
+def test_check_prints_table_and_findings():
+    path = real_log_path("flight-review-rs__ekf_failure.ulg")
+    r = run("check", str(path))
+    assert r.returncode == 0, r.stderr
+    assert "gnss_pos" in r.stdout and "verdict" in r.stdout and "LOG004" in r.stdout
+
+
+def test_json_to_stdout_is_the_json_alone():
+    path = real_log_path("flight-review-rs__ekf_failure.ulg")
+    r = run("check", str(path), "--json", "-")
+    assert r.returncode == 0
+    report = json.loads(r.stdout)
+    assert set(report["log"]) >= {"path", "format", "autopilot", "firmware", "vehicle", "duration_s", "sha256"}
+    assert report["status"] in ("pass", "warn", "fail")
+    rec = report["sensors"][0]
+    assert set(rec) >= {"sensor", "instance", "primary", "dim", "samples", "rate_hz", "nis_mean", "nis_band",
+                        "windows", "windows_high", "windows_low", "verdict", "reason"}
+    for f in report["findings"]:
+        assert set(f) >= {"code", "severity", "sensor", "instance", "t_start", "t_end", "message"}
+
+
+def test_several_logs_one_bad_fails_alone(tmp_path):
+    good = real_log_path("flight-review-rs__ekf_failure.ulg")
+    empty = tmp_path / "empty.ulg"
+    empty.write_bytes(b"")
+    text = tmp_path / "notes.bin"
+    text.write_text("not a log")
+    out = tmp_path / "report.json"
+    r = run("check", str(empty), str(good), str(text), "--json", str(out), "-q")
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 2 and "empty.ulg: empty file" in lines[0] and "notes.bin" in lines[1]
+    assert "Traceback" not in r.stderr
+    reports = json.loads(out.read_text())
+    assert [x["status"] for x in reports][0] == "error" and reports[2]["status"] == "error"
+    assert reports[1]["status"] in ("pass", "warn", "fail") and reports[1]["sensors"]
+
+
+def test_fail_on_sets_exit_status():
+    path = real_log_path("flight-review-rs__ekf_failure.ulg")
+    report = json.loads(run("check", str(path), "--json", "-", "-q").stdout)
+    r = run("check", str(path), "--fail-on", "warn", "-q")
+    assert r.returncode == (1 if report["status"] in ("warn", "fail") else 0)
+
+
+def test_explain_prints_rule_docs():
+    r = run("explain", "EKF101")
+    assert r.returncode == 0 and "Why it matters" in r.stdout and "Fix" in r.stdout
+    assert run("explain", "NOPE999").returncode == 2
+
+
+@pytest.mark.parametrize("args", [["check"], ["--help"]])
+def test_usage(args):
+    r = run(*args)
+    assert r.returncode in (0, 2) and "Traceback" not in r.stderr

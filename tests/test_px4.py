@@ -1,0 +1,171 @@
+"""PX4 ULog parsing on every real PX4 log in shared/real_logs."""
+
+import numpy as np
+import pytest
+from conftest import real_log_path, real_logs
+
+from auditor import audit
+from auditor.stats.consistency import nis_per_axis
+from parsers import LogError, open_log
+
+PX4_LOGS = real_logs((".ulg",))
+
+# Streams each log must yield (instance, sensor), from MANIFEST.md and the logs' own topics.
+EXPECTED = {
+    "flight-review-rs__ekf_failure.ulg": {(0, "gnss_pos"), (0, "gnss_vel"), (0, "gnss_hgt"), (0, "baro_hgt"),
+                                          (0, "mag"), (0, "gravity")},
+    "flight-review-rs__battery_brownout.ulg": {(0, "baro_hgt"), (1, "baro_hgt"), (0, "ev_pos"), (1, "ev_pos"),
+                                               (0, "heading")},
+    "px4-ulog-rs__corrupt_unregistered_msg_id.ulg": {(0, "gnss_pos"), (0, "gnss_vel"), (0, "baro_hgt"), (0, "mag")},
+    # mag is logged but never fused (cs_mag_3d false): dropped, as it must not be audited
+    "px4-ulog-rs__corrupt_actuator_armed_wrong_size.ulg": {(0, "baro_hgt"), (1, "baro_hgt"), (0, "heading"),
+                                                           (1, "heading")},
+    "px4ulogtests__14_19_29.ulg": {(0, "gnss_pos"), (0, "gnss_vel"), (0, "baro_hgt"), (0, "heading")},
+    "pyulog__sample_log_small.ulg": {(0, "baro_hgt"), (0, "heading")},  # GNSS never fused on this bench
+    "pyulog__sample_logging_tagged_and_default_params.ulg": {(i, s) for i in range(3) for s in ("baro_hgt", "heading")},
+    "pyulog__sample.ulg": {(0, "hagl")},
+}
+SOURCE = {  # which generation each log is read through
+    "flight-review-rs__ekf_failure.ulg": "estimator_aid_src_gnss_pos",
+    "px4ulogtests__14_19_29.ulg": "ekf2_innovations",
+    "pyulog__sample_log_small.ulg": "estimator_innovations",
+}
+
+
+@pytest.fixture(scope="module")
+def logs():
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = open_log(real_log_path(name))
+        return cache[name]
+    return get
+
+
+@pytest.mark.skipif(not PX4_LOGS, reason="shared/real_logs not found")
+@pytest.mark.parametrize("name", PX4_LOGS)
+def test_every_px4_log_opens_with_expected_streams(name, logs):
+    log = logs(name)
+    assert log.format == "ulog" and log.autopilot == "PX4" and log.sha256 and len(log.sha256) == 64
+    keys = {s.key for s in log.streams}
+    assert EXPECTED.get(name, set()) <= keys, f"missing {EXPECTED[name] - keys}"
+    for s in log.streams:
+        assert s.innovation.shape == s.innovation_variance.shape == s.test_ratio.shape == (s.n, s.dim)
+        assert len(s.axes) == s.dim and s.fused.shape == s.rejected.shape == (s.n,)
+        assert np.all(np.diff(s.time_us) >= 0) or s.provenance.topic == "ekf2_innovations"
+        assert s.provenance.topic and s.provenance.fields
+    if name in SOURCE:
+        assert any(s.provenance.topic == SOURCE[name] for s in log.streams)
+
+
+@pytest.mark.skipif(not PX4_LOGS, reason="shared/real_logs not found")
+@pytest.mark.parametrize("name", PX4_LOGS)
+def test_nis_equals_test_ratio_times_gate_squared(name, logs):
+    """Where PX4 logs its own per-axis test ratio with the innovation, NIS_i = test_ratio_i * gate^2.
+
+    The firmware's known exceptions (px4-ulog.md, section 0.7) stay visible as mismatches: the baro
+    ground-effect dead zone zeroes the logged innovation after the test, and with bad vertical
+    accelerometer data the innovation is clipped to +-gate*sigma (NIS exactly gate^2) and fused.
+    The 3-axis magnetometer is fused axis by axis, its logged variances and ratios a few percent apart.
+    Snapshot topics (estimator_innovations) are checked in the mismatch check, not here: the logger
+    may take the three topics from different EKF updates.
+    """
+    log = logs(name)
+    checked = agreed = 0
+    for s in log.streams:
+        if s.test_ratio_kind != "per_axis" or s.gate is None or not s.provenance.topic.startswith("estimator_aid"):
+            continue
+        nis = nis_per_axis(s.innovation, s.innovation_variance)
+        expected = s.test_ratio * s.gate**2
+        ok = np.isfinite(expected) & (expected > 1e-6)
+        if not ok.any():
+            continue
+        close = np.isclose(nis[ok], expected[ok], rtol=5e-2 if s.sensor == "mag" else 5e-3)
+        clipped = np.isclose(nis[ok], s.gate**2, rtol=1e-4) & (expected[ok] > s.gate**2)
+        dead_zone = (s.sensor == "baro_hgt") & (nis[ok] == 0)
+        assert (close | clipped | dead_zone).mean() > 0.95, f"{s.sensor}/{s.instance}"
+        checked += ok.sum()
+        agreed += close.sum()
+    if name in ("flight-review-rs__ekf_failure.ulg", "px4-ulog-rs__corrupt_unregistered_msg_id.ulg"):
+        assert checked > 500 and agreed / checked > 0.95
+
+
+@pytest.mark.skipif(not PX4_LOGS, reason="shared/real_logs not found")
+@pytest.mark.parametrize("name", PX4_LOGS)
+def test_every_stream_gets_a_verdict_or_a_reason(name, logs):
+    report = audit(logs(name))
+    assert report["status"] in ("pass", "warn", "fail")
+    for rec in report["sensors"]:
+        assert rec["verdict"] in ("consistent", "overconfident", "underconfident", "not_evaluated")
+        if rec["verdict"] == "not_evaluated":
+            assert rec["reason"]
+        else:
+            assert rec["nis_band"][0] < rec["nis_band"][1] and rec["windows"] >= 3
+
+
+def test_multi_ekf_sitl_log_has_three_instances(logs):
+    log = logs("pyulog__sample_logging_tagged_and_default_params.ulg")
+    assert log.instances == [0, 1, 2]
+    assert set(log.states) == {0, 1, 2}
+    assert log.truth is not None and log.truth.position_ned.shape[1] == 3
+    assert log.primary[0][1] == 0
+
+
+def test_aid_src_dedup_resets_and_flags(logs):
+    log = logs("flight-review-rs__ekf_failure.ulg")
+    gnss_pos = log.stream("gnss_pos", 0)
+    assert gnss_pos.provenance.topic == "estimator_aid_src_gnss_pos"
+    assert len(np.unique(gnss_pos.time_us)) == gnss_pos.n  # one row per timestamp_sample
+    assert gnss_pos.rejected.sum() > 0 and (gnss_pos.fused | gnss_pos.rejected).all()
+    hgt = log.stream("gnss_hgt", 0)
+    assert hgt.provenance.dropped_resets >= 1  # zero innovation with variance = observation variance
+    assert gnss_pos.gate_param == "EKF2_GPS_P_GATE" and gnss_pos.gate == log.parameters["EKF2_GPS_P_GATE"]
+    assert log.in_air and log.in_air_source == "vehicle_land_detected.landed"
+    assert log.motion is not None and log.motion.velocity_ned.shape[1] == 3
+
+
+def test_inactive_sources_are_not_audited(logs):
+    """The magnetometer of an indoor vision flight is not fused: it must not be flagged."""
+    log = logs("flight-review-rs__battery_brownout.ulg")
+    assert log.stream("mag", 0) is None
+    report = audit(log)
+    assert not [f for f in report["findings"] if f["sensor"] == "mag"]
+
+
+def test_legacy_ekf2_innovations_use_estimator_status_ratios(logs):
+    log = logs("px4ulogtests__14_19_29.ulg")
+    vel = log.stream("gnss_vel", 0)
+    assert vel.test_ratio_kind == "max_over_axes" and np.isnan(vel.test_ratio[:, 1:]).all()
+    # the sqrt ratio of estimator_status is max over axes: squared and times gate^2 it bounds every axis' NIS
+    nis = nis_per_axis(vel.innovation, vel.innovation_variance).max(axis=1)
+    ok = np.isfinite(vel.test_ratio[:, 0]) & (nis > 1e-4)
+    np.testing.assert_allclose(nis[ok], vel.test_ratio[ok, 0] * vel.gate**2, rtol=1e-3)
+    assert log.truth is not None and log.firmware.startswith("PX4 v1.7.3")
+
+
+@pytest.mark.parametrize("name", ["px4-ulog-rs__corrupt_actuator_armed_wrong_size.ulg",
+                                  "px4-ulog-rs__corrupt_unregistered_msg_id.ulg"])
+def test_corrupt_logs_open_with_a_warning(name, logs):
+    log = logs(name)
+    assert any("corrupt" in w for w in log.warnings)
+
+
+def test_truncated_and_broken_ulogs(tmp_path):
+    src = real_log_path("flight-review-rs__ekf_failure.ulg").read_bytes()
+    half = tmp_path / "half.ulg"
+    half.write_bytes(src[: len(src) // 2])
+    log = open_log(half)  # a truncated flight still yields what was written before the cut
+    assert log.stream("gnss_pos", 0) is not None
+    header_only = tmp_path / "header.ulg"
+    header_only.write_bytes(src[:3000])
+    try:
+        log = open_log(header_only)
+        assert not log.streams and any("no estimator innovation topic" in w for w in log.warnings)
+    except LogError as exc:
+        assert "header.ulg" in str(exc) and "\n" not in str(exc)
+    for content, problem in [(b"", "empty file"), (b"hello world\n", "not a PX4 ULog or ArduPilot DataFlash")]:
+        p = tmp_path / "bad.ulg"
+        p.write_bytes(content)
+        with pytest.raises(LogError, match=problem):
+            open_log(p)

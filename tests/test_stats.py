@@ -1,0 +1,66 @@
+"""The statistics core reproduces the textbook numbers and behaves on known draws."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from auditor.stats.consistency import (
+    binomial_excess_pvalue, chi2_band, chi2_gate, nees, nees_band, nis, nis_per_axis, windowed_means,
+)
+
+
+def test_nis_band_n50_k2():
+    b = chi2_band(50, 2, 0.05)
+    assert (round(b.low, 3), round(b.high, 3)) == (1.484, 2.591)
+
+
+def test_nis_band_n200_k2():
+    b = chi2_band(200, 2, 0.05)
+    # quoted as 'about [1.74, 2.27]'; exactly chi2_{.025}(400)/200 = 1.732, chi2_{.975}(400)/200 = 2.287
+    assert (round(b.low, 3), round(b.high, 3)) == (1.732, 2.287)
+    assert b.low == pytest.approx(1.74, abs=0.01) and b.high == pytest.approx(2.27, abs=0.02)
+
+
+def test_monte_carlo_nees_band_m50_n4():
+    b = nees_band(50, 4, 0.05)
+    assert (round(b.low, 3), round(b.high, 3)) == (3.255, 4.821)
+
+
+def test_chi2_gate_99_dof2():
+    assert round(chi2_gate(2, 0.99), 2) == 9.21
+
+
+def test_band_matches_scipy_definition():
+    b = chi2_band(37, 3, 0.01)
+    assert b.low == stats.chi2.ppf(0.005, 111) / 37 and b.high == stats.chi2.ppf(0.995, 111) / 37
+
+
+def test_nis_sums_per_axis_and_rejects_bad_variance():
+    innov = np.array([[1.0, 2.0], [3.0, 0.0]])
+    var = np.array([[1.0, 4.0], [0.0, 1.0]])
+    assert nis_per_axis(innov, var)[0].tolist() == [1.0, 1.0]
+    out = nis(innov, var)
+    assert out[0] == 2.0 and np.isnan(out[1])
+    assert nees(np.array([[2.0, 0, 0]]), np.array([[4.0, 1, 1]]))[0] == 1.0
+
+
+def test_nis_of_consistent_draws_has_mean_dim():
+    rng = np.random.default_rng(1)
+    s = rng.uniform(0.5, 4.0, size=(20000, 3))
+    innov = rng.normal(size=s.shape) * np.sqrt(s)
+    assert nis(innov, s).mean() == pytest.approx(3.0, rel=0.03)
+
+
+def test_windowed_means_respect_segments_and_drop_tails():
+    values = np.arange(25, dtype=float)
+    seg = np.array([0] * 12 + [1] * 13)
+    w = windowed_means(values, 5, seg)
+    assert w.start.tolist() == [0, 5, 12, 17] and w.stop.tolist() == [5, 10, 17, 22]
+    assert w.mean.tolist() == [2.0, 7.0, 14.0, 19.0]
+
+
+def test_binomial_excess_controls_false_alarms():
+    # 5 % of 100 windows outside one side of a 95 % band (2.5 % expected) is not significant at 1 %
+    assert binomial_excess_pvalue(5, 100, 0.025) > 0.01
+    assert binomial_excess_pvalue(20, 100, 0.025) < 1e-6
+    assert binomial_excess_pvalue(0, 10, 0.025) == 1.0
