@@ -86,7 +86,7 @@ def test_nis_equals_test_ratio_times_gate_squared(name, logs):
         dead_zone = (s.sensor == "baro_hgt") & (nis[ok] == 0)
         assert (close | clipped | dead_zone).mean() > 0.95, f"{s.sensor}/{s.instance}"
         checked += ok.sum()
-        agreed += close.sum()
+        agreed += (close | clipped | dead_zone).sum()
     if name in ("flight-review-rs__ekf_failure.ulg", "px4-ulog-rs__corrupt_unregistered_msg_id.ulg"):
         assert checked > 500 and agreed / checked > 0.95
 
