@@ -101,56 +101,6 @@ FORMATS: dict[str, list[tuple[str, int, str]]] = {
         ('float', 0, 'hagl_rate'),
         ('uint8_t', 4, '_padding0'),
     ],
-    'estimator_innovation_variances': [
-        ('uint64_t', 0, 'timestamp'),
-        ('uint64_t', 0, 'timestamp_sample'),
-        ('float', 2, 'gps_hvel'),
-        ('float', 0, 'gps_vvel'),
-        ('float', 2, 'gps_hpos'),
-        ('float', 0, 'gps_vpos'),
-        ('float', 2, 'ev_hvel'),
-        ('float', 0, 'ev_vvel'),
-        ('float', 2, 'ev_hpos'),
-        ('float', 0, 'ev_vpos'),
-        ('float', 0, 'rng_vpos'),
-        ('float', 0, 'baro_vpos'),
-        ('float', 2, 'aux_hvel'),
-        ('float', 2, 'flow'),
-        ('float', 0, 'heading'),
-        ('float', 3, 'mag_field'),
-        ('float', 3, 'gravity'),
-        ('float', 2, 'drag'),
-        ('float', 0, 'airspeed'),
-        ('float', 0, 'beta'),
-        ('float', 0, 'hagl'),
-        ('float', 0, 'hagl_rate'),
-        ('uint8_t', 4, '_padding0'),
-    ],
-    'estimator_innovation_test_ratios': [
-        ('uint64_t', 0, 'timestamp'),
-        ('uint64_t', 0, 'timestamp_sample'),
-        ('float', 2, 'gps_hvel'),
-        ('float', 0, 'gps_vvel'),
-        ('float', 2, 'gps_hpos'),
-        ('float', 0, 'gps_vpos'),
-        ('float', 2, 'ev_hvel'),
-        ('float', 0, 'ev_vvel'),
-        ('float', 2, 'ev_hpos'),
-        ('float', 0, 'ev_vpos'),
-        ('float', 0, 'rng_vpos'),
-        ('float', 0, 'baro_vpos'),
-        ('float', 2, 'aux_hvel'),
-        ('float', 2, 'flow'),
-        ('float', 0, 'heading'),
-        ('float', 3, 'mag_field'),
-        ('float', 3, 'gravity'),
-        ('float', 2, 'drag'),
-        ('float', 0, 'airspeed'),
-        ('float', 0, 'beta'),
-        ('float', 0, 'hagl'),
-        ('float', 0, 'hagl_rate'),
-        ('uint8_t', 4, '_padding0'),
-    ],
     'estimator_status': [
         ('uint64_t', 0, 'timestamp'),
         ('uint64_t', 0, 'timestamp_sample'),
@@ -398,6 +348,8 @@ FORMATS: dict[str, list[tuple[str, int, str]]] = {
 }
 FORMATS["vehicle_local_position_groundtruth"] = FORMATS["vehicle_local_position"]
 FORMATS["vehicle_attitude_groundtruth"] = FORMATS["vehicle_attitude"]
+FORMATS["estimator_innovation_variances"] = FORMATS["estimator_innovations"]   # one msg type, 3 topics
+FORMATS["estimator_innovation_test_ratios"] = FORMATS["estimator_innovations"]
 FORMATS["sensor_gps"] = FORMATS["vehicle_gps_position"]          # identical in v1.15
 
 #: ``I`` (info) messages of the real log, with their declared types.
