@@ -25,8 +25,8 @@ at only ~0.5 µs/message ≈ 110 MB/s (PX4 messages average ~60 bytes), before a
 * A data message is ``uint16 size, 'D', uint16 msg_id, payload``, and for a subscribed msg_id the size is
   fixed (``itemsize + 2``).  Per chunk of the file we find, with numpy, every byte position whose type byte
   is ``'D'`` and whose ``(size, msg_id)`` pair matches a known subscription — a "candidate".  Subscriptions
-  (``'A'`` messages) can appear anywhere in the data section, so each chunk is first pre-scanned for
-  plausible ``'A'`` headers (type ``'A'``, small size, name equal to a known format name).
+  (``'A'`` messages) can appear anywhere in the data section; when the walk meets one, the candidates of
+  the rest of the chunk are re-chosen from the already scanned ``'D'`` positions (a cheap table lookup).
 * Candidates are not trusted by themselves (a payload can contain such a byte pattern).  Instead we follow
   the real message chain: ``next = pos + 3 + size``.  Where candidate *i*'s next equals candidate *i+1*
   the chain is verified in one vectorised comparison, so a whole run of consecutive data messages is
@@ -60,7 +60,6 @@ import struct
 from typing import Iterable
 
 import numpy as np
-from numpy.lib.stride_tricks import as_strided
 
 __all__ = ["read_ulog_topics", "LeanULog", "ULogReaderError", "ULogReaderUnsupported"]
 
@@ -97,6 +96,13 @@ _HDR = struct.Struct("<HB")
 
 CHUNK_SIZE = 8 << 20          # bytes per chunk of the data section (must be > 65535 + 3)
 _NO_SUB = np.iinfo(np.int64).max
+
+
+def _unaligned(arr: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """A read-only view of the uint8 buffer ``arr`` with one ``dtype`` element starting at every byte
+    offset (stride 1, so elements overlap and may be unaligned); index it with message offsets."""
+    n = len(arr) - dtype.itemsize + 1
+    return np.ndarray(shape=(max(n, 0),), dtype=dtype, buffer=arr, strides=(1,))
 
 
 class ULogReaderError(Exception):
@@ -185,14 +191,13 @@ class Data:
     """One topic instance: ``name``, ``multi_id``, ``msg_id``, ``field_data``, ``timestamp_idx`` and
     ``data`` (field name → numpy array, views into one structured array as in pyulog)."""
 
-    def __init__(self, sub: "_Subscription", raw: np.ndarray):
+    def __init__(self, sub: "_Subscription", rows: np.ndarray):
         self.multi_id = sub.multi_id
         self.msg_id = sub.msg_id
         self.name = sub.name
         self.field_data = sub.field_data
         self.timestamp_idx = sub.timestamp_idx
-        arr = raw.view(sub.dtype)
-        self.data = {name: arr[name] for name in arr.dtype.names}
+        self.data = {name: rows[name] for name in rows.dtype.names}
 
     def list_value_changes(self, field_name):
         t = self.data["timestamp"]
@@ -339,7 +344,6 @@ class _Reader:
         self.ts_off = np.zeros(65536, np.int64)
         self.wanted_id = np.zeros(65536, bool)
         self._layouts: dict = {}
-        self._format_sizes: dict | None = None
         self.has_sync = True
         self.running_max = 0
         self.n_runs = self.n_steps = self.n_candidates = 0
@@ -434,18 +438,6 @@ class _Reader:
             lay = self._layouts[name] = _flatten(self.u.message_formats, name)
         return lay
 
-    def _format_size_table(self) -> dict:
-        """format name bytes -> itemsize + 2 for every top-level format (for the 'A' pre-scan)."""
-        if self._format_sizes is None:
-            t = {}
-            for name in self.u.message_formats:
-                try:
-                    t[name.encode()] = self._layout(name)[2].itemsize + 2
-                except (KeyError, ValueError, TypeError, IndexError, RecursionError):
-                    pass
-            self._format_sizes = t
-        return self._format_sizes
-
     # ---------------------------------------------------------------- sync search (rare path)
     def _find_sync_to_eof(self, fh, start: int):
         """Offset just after the first SYNC_BYTES at or after ``start`` (pyulog _find_sync()), or None."""
@@ -489,40 +481,20 @@ class _Reader:
                 raise ULogReaderError("internal error: walk did not advance")  # never expected
             pos = res
 
-    def _candidates(self, arr: np.ndarray, n: int, start: int):
-        """Offsets (relative to the chunk, >= start) of plausible complete data messages."""
-        if n - start < 5:
+    @staticmethod
+    def _scan_data_headers(arr: np.ndarray, n: int):
+        """Every offset of the chunk whose type byte is 'D' and whose message would end inside the
+        chunk, with the header's size and msg_id (most are payload bytes, not headers)."""
+        if n < 5:
             e = np.zeros(0, np.int64)
-            return e, e
-        h = np.flatnonzero(arr[start + 2:n - 2] == _T_DATA)
-        h += start
-        sizes = arr[h].astype(np.int64) | (arr[h + 1].astype(np.int64) << 8)
-        mids = arr[h + 3].astype(np.int64) | (arr[h + 4].astype(np.int64) << 8)
-        ok = self.exp_size[mids] == sizes
-        c = h[ok]
-        nxt = c + 3 + sizes[ok]
-        inside = nxt <= n
-        return c[inside], nxt[inside]
-
-    def _prescan_add(self, buf: bytes, arr: np.ndarray, n: int):
-        """Register plausible 'A' messages of this chunk in the candidate table (a hint only)."""
-        if n < 6:
-            return
-        h = np.flatnonzero(arr[2:n - 3] == _T_ADD)
-        if len(h) == 0:
-            return
-        sizes = arr[h].astype(np.int64) | (arr[h + 1].astype(np.int64) << 8)
-        ok = (sizes >= 4) & (sizes <= 255) & (h + 3 + sizes <= n)
-        h, sizes = h[ok], sizes[ok]
-        if len(h) == 0:
-            return
-        table = self._format_size_table()
-        for p, s in zip(h.tolist(), sizes.tolist()):
-            isz = table.get(buf[p + 6:p + 3 + s])
-            if isz is not None:
-                mid = buf[p + 4] | (buf[p + 5] << 8)
-                if self.exp_size[mid] < 0:
-                    self.exp_size[mid] = isz
+            return e, e, e
+        h = np.flatnonzero(arr[2:n - 2] == _T_DATA)
+        size = arr[h].astype(np.int64)
+        size |= arr[h + 1].astype(np.int64) << 8
+        mid = arr[h + 3].astype(np.int64)
+        mid |= arr[h + 4].astype(np.int64) << 8
+        inside = h + 3 + size <= n
+        return h[inside], size[inside], mid[inside]
 
     def _skip_garbage(self, arr: np.ndarray, q: int, n: int) -> int:
         """First offset >= q whose header pyulog would not just step over by one byte (an unknown type
@@ -550,8 +522,10 @@ class _Reader:
         u = self.u
         n = len(buf)
         arr = np.frombuffer(buf, np.uint8)
-        self._prescan_add(buf, arr, n)
-        cand, cnext = self._candidates(arr, n, 0)
+        h, hsize, hmid = self._scan_data_headers(arr, n)
+        ok = self.exp_size[hmid] == hsize            # candidates: (size, msg_id) of a subscription
+        cand, cmid = h[ok], hmid[ok]
+        cnext = cand + 3 + hsize[ok]
         cand_l = None
         run_ends = None
         dirty = False
@@ -575,11 +549,14 @@ class _Reader:
                 break
             if typ == _T_DATA:
                 if dirty:
-                    # new subscriptions since the candidates were computed: redo the rest of the chunk
-                    c2, n2 = self._candidates(arr, n, p)
-                    keep = cand < p
-                    cand = np.concatenate([cand[keep], c2])
-                    cnext = np.concatenate([cnext[keep], n2])
+                    # new subscriptions since the candidates were chosen: choose again from p on
+                    i0 = int(np.searchsorted(h, p))
+                    keep = int(np.searchsorted(cand, p))
+                    ok = self.exp_size[hmid[i0:]] == hsize[i0:]
+                    c2 = h[i0:][ok]
+                    cnext = np.concatenate([cnext[:keep], c2 + 3 + hsize[i0:][ok]])
+                    cmid = np.concatenate([cmid[:keep], hmid[i0:][ok]])
+                    cand = np.concatenate([cand[:keep], c2])
                     cand_l = None
                     dirty = False
                 if cand_l is None:
@@ -681,28 +658,34 @@ class _Reader:
                 # may have jumped beyond this chunk (sync search)
                 break
 
-        self._finish_chunk(arr, base, cand, runs_j, runs_k, slow_d, events)
+        self._finish_chunk(arr, base, cand, cnext, cmid, runs_j, runs_k, slow_d, events)
         if stop:
             return None
         return base + p
 
-    def _finish_chunk(self, arr, base, cand, runs_j, runs_k, slow_d, events):
+    def _finish_chunk(self, arr, base, cand, cnext, cmid, runs_j, runs_k, slow_d, events):
         u = self.u
-        # positions (relative) of all data messages the chain visited, in file order
+        # the data messages the chain visited (relative offsets, file order), with size and msg_id
         if runs_j:
             mark = np.zeros(len(cand) + 1, np.int32)
             np.add.at(mark, np.asarray(runs_j), 1)
             np.add.at(mark, np.asarray(runs_k) + 1, -1)
-            pos = cand[np.cumsum(mark[:-1]) > 0]
+            sel = np.cumsum(mark[:-1]) > 0
+            pos, mids = cand[sel], cmid[sel]
+            sizes = cnext[sel] - pos - 3
         else:
-            pos = np.zeros(0, np.int64)
+            pos = mids = sizes = np.zeros(0, np.int64)
         if slow_d:
-            pos = np.sort(np.concatenate([pos, np.asarray(slow_d, np.int64)]))
+            sp = np.asarray(slow_d, np.int64)
+            ssize = arr[sp].astype(np.int64) | (arr[sp + 1].astype(np.int64) << 8)
+            smid = arr[sp + 3].astype(np.int64) | (arr[sp + 4].astype(np.int64) << 8)
+            order = np.argsort(np.concatenate([pos, sp]), kind="stable")
+            pos = np.concatenate([pos, sp])[order]
+            mids = np.concatenate([mids, smid])[order]
+            sizes = np.concatenate([sizes, ssize])[order]
         self.n_candidates += len(pos)
         if len(pos) == 0 and not events:
             return
-        sizes = arr[pos].astype(np.int64) | (arr[pos + 1].astype(np.int64) << 8)
-        mids = arr[pos + 3].astype(np.int64) | (arr[pos + 4].astype(np.int64) << 8)
         has_sub = self.sub_pos[mids] < pos + base
         valid = has_sub & (self.sub_size[mids] == sizes)
         if not valid.all():
@@ -713,7 +696,7 @@ class _Reader:
         # timestamps of all valid data messages -> last_timestamp (pyulog full-parse semantics)
         if len(vpos):
             toff = vpos + 5 + self.ts_off[vmid]
-            ts = as_strided(arr, shape=(len(arr) - 7, 8), strides=(1, 1))[toff].reshape(-1).view("<u8")
+            ts = _unaligned(arr, np.dtype("<u8"))[toff]
             cm = np.maximum.accumulate(ts)
             if int(cm[-1]) > self.running_max:
                 new_max = int(cm[-1])
@@ -737,14 +720,11 @@ class _Reader:
         sel = self.wanted_id[vmid]
         if sel.any():
             wpos, wmid = vpos[sel], vmid[sel]
-            order = np.argsort(wmid, kind="stable")
-            wpos, wmid = wpos[order], wmid[order]
-            cuts = np.flatnonzero(np.diff(wmid)) + 1
-            for grp_pos, grp_mid in zip(np.split(wpos, cuts), np.split(wmid, cuts)):
-                sub = self.subs[int(grp_mid[0])]
-                isz = sub.itemsize
-                view = as_strided(arr, shape=(len(arr) - isz + 1, isz), strides=(1, 1))
-                sub.chunks.append(view[grp_pos + 5])
+            for m in np.unique(wmid).tolist():
+                sub = self.subs[m]
+                # one fancy index on a stride-1 view typed as the topic's structured dtype: a contiguous
+                # copy of exactly the rows, already decoded
+                sub.chunks.append(_unaligned(arr, sub.dtype)[wpos[wmid == m] + 5])
 
     def result(self) -> LeanULog:
         u = self.u
@@ -752,9 +732,9 @@ class _Reader:
         for sub in self.subs.values():
             if not sub.chunks:
                 continue
-            raw = sub.chunks[0] if len(sub.chunks) == 1 else np.concatenate(sub.chunks)
+            rows = sub.chunks[0] if len(sub.chunks) == 1 else np.concatenate(sub.chunks)
             sub.chunks = []
-            u.data_list.append(Data(sub, np.ascontiguousarray(raw).reshape(-1)))
+            u.data_list.append(Data(sub, rows))
         u.data_list.sort(key=lambda d: (d.name, d.multi_id))
         u.stats = {"runs": self.n_runs, "python_steps": self.n_steps, "data_messages": self.n_candidates}
         return u
