@@ -15,7 +15,7 @@ import numpy as np
 
 from parsers.model import FlightLog, InnovationStream
 
-from .stats.consistency import binomial_excess_pvalue, chi2_band, nis, windowed_means
+from .stats.consistency import binomial_excess_pvalue, chi2_band, nis, window_bands, windowed_means
 
 SCHEMA_VERSION = 1
 
@@ -57,6 +57,8 @@ class StreamResult:
     win_start: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     win_stop: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     win_mean: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    win_low: np.ndarray = field(default_factory=lambda: np.zeros(0))    # each window's own band
+    win_high: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def evaluated(self) -> bool:
@@ -129,7 +131,7 @@ def _base_record(log: FlightLog, s: InnovationStream) -> dict:
         "sensor": s.sensor, "instance": s.instance, "primary": False, "dim": s.dim,
         "samples": 0, "logged_samples": s.n, "rate_hz": None, "nis_mean": None, "nis_ratio": None,
         "nis_band": None, "window": None, "windows": 0, "windows_high": 0, "windows_low": 0,
-        "p_high": None, "p_low": None, "verdict": "not_evaluated", "reason": None,
+        "effect": None, "p_high": None, "p_low": None, "verdict": "not_evaluated", "reason": None,
         "rejected": int(s.rejected.sum()), "nis_kind": s.nis_kind, "source": s.provenance.topic,
         "gate": s.gate, "gate_param": s.gate_param, "noise_param": s.noise_param,
         "delay_param": s.delay_param, "units": s.units, "axes": list(s.axes), "notes": list(s.provenance.notes),
@@ -182,14 +184,19 @@ def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> St
         rec["reason"] = (f"only {len(w.mean)} windows of {window} samples fit in the in-air data "
                          f"(need {cfg.min_windows})")
         return result
-    band = chi2_band(window, s.dim, cfg.alpha)
+    band = chi2_band(window, s.dim, cfg.alpha)  # the nominal band; each window is tested against its own
+    low, high = window_bands(w.size, s.dim, cfg.alpha)
     result.window, result.win_start, result.win_stop, result.win_mean = window, w.start, w.stop, w.mean
+    result.win_low, result.win_high = low, high
     rec.update({
         "nis_mean": round(float(np.mean(result.nis)), 4),
         "nis_ratio": round(float(np.mean(result.nis) / s.dim), 4),
+        # the effect size the verdict uses: median window mean / dim, so one glitch burst cannot make
+        # a stream "overconfident" (nor hide that most of it is underconfident)
+        "effect": round(float(np.median(w.mean) / s.dim), 4),
         "nis_band": [round(band.low, 4), round(band.high, 4)],
         "window": window, "windows": int(len(w.mean)),
-        "windows_high": int(np.sum(w.mean > band.high)), "windows_low": int(np.sum(w.mean < band.low)),
+        "windows_high": int(np.sum(w.mean > high)), "windows_low": int(np.sum(w.mean < low)),
     })
     rec["p_high"] = binomial_excess_pvalue(rec["windows_high"], rec["windows"], cfg.alpha / 2)
     rec["p_low"] = binomial_excess_pvalue(rec["windows_low"], rec["windows"], cfg.alpha / 2)
@@ -201,11 +208,12 @@ def decide_verdict(rec: dict, stream_alpha: float, cfg: AuditConfig) -> None:
 
     A stream is *overconfident* when significantly more windows than the band's alpha/2 lie above
     the band (p < stream_alpha) **and** its NIS mean is at least ``min_effect`` times dim(z);
-    *underconfident* symmetrically below; otherwise *consistent*.
+    *underconfident* symmetrically below; otherwise *consistent*. The effect size is the median
+    window mean over dim(z), robust to a burst of glitches that the gating check reports instead.
     """
     if rec["verdict"] != "not_evaluated" or rec["reason"]:
         return
-    ratio = rec["nis_ratio"]
+    ratio = rec["effect"]
     high = rec["p_high"] < stream_alpha and ratio >= cfg.min_effect
     low = rec["p_low"] < stream_alpha and ratio <= 1 / cfg.min_effect
     if high:

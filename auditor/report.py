@@ -43,27 +43,27 @@ def render_terminal(report: dict, console) -> None:
     if status == "error":
         console.print(f"[bold red]error[/] {report.get('error', log.get('path'))}")
         return
-    console.print(f"[bold]{log['path']}[/]  {log['autopilot']} {log['firmware']} · {log['vehicle']} · "
+    console.print(f"[bold]{log['path']}[/]  {log['firmware']} · {log['vehicle']} · "
                   f"{log['estimator']} · {log['duration_s']:.1f} s · status "
                   f"[{STATUS_STYLE.get(status, '')}]{status}[/]")
     console.print(f"[dim]in air: {len(report['in_air']['intervals_s'])} phase(s) from "
                   f"{report['in_air']['source']}[/]")
     table = Table(show_lines=False, header_style="bold")
-    for col in ("EKF", "sensor", "dim", "samples", "rate Hz", "NIS mean", "NIS/dim", "band", "windows",
+    for col in ("EKF", "sensor", "dim", "samples", "rate Hz", "NIS mean", "effect", "band", "windows",
                 "high", "low", "verdict", "diagnoses / reason"):
-        table.add_column(col, justify="right" if col in ("dim", "samples", "rate Hz", "NIS mean", "NIS/dim",
+        table.add_column(col, justify="right" if col in ("dim", "samples", "rate Hz", "NIS mean", "effect",
                                                          "windows", "high", "low") else "left")
     for s in report["sensors"]:
         band = "-" if not s["nis_band"] else f"[{s['nis_band'][0]:.3f}, {s['nis_band'][1]:.3f}]"
         ekf = f"{s['instance']}{'*' if s['primary'] else ''}"
         extra = ", ".join(s.get("diagnoses") or []) if s["verdict"] != "not_evaluated" else (s["reason"] or "")
         table.add_row(ekf, s["sensor"], str(s["dim"]), str(s["samples"]), _fmt(s["rate_hz"], 1),
-                      _fmt(s["nis_mean"], 3), _fmt(s["nis_ratio"], 2), band,
+                      _fmt(s["nis_mean"], 3), _fmt(s.get("effect"), 2), band,
                       str(s["windows"]), str(s["windows_high"]), str(s["windows_low"]),
                       f"[{VERDICT_STYLE.get(s['verdict'], '')}]{s['verdict']}[/]", extra)
     console.print(table)
-    console.print("[dim]* primary EKF instance; band: two-sided 95 % chi-square band for the mean NIS of one "
-                  "window[/]")
+    console.print("[dim]* primary EKF instance · effect: median window NIS / dim (1 = honest) · band: "
+                  "two-sided 95 % chi-square band for the mean NIS of one window[/]")
     findings = report["findings"]
     if not findings:
         console.print("No findings.")

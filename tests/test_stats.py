@@ -5,7 +5,8 @@ import pytest
 from scipy import stats
 
 from auditor.stats.consistency import (
-    binomial_excess_pvalue, chi2_band, chi2_gate, nees, nees_band, nis, nis_per_axis, windowed_means,
+    binomial_excess_pvalue, chi2_band, chi2_gate, nees, nees_band, nis, nis_per_axis, window_bands,
+    windowed_means,
 )
 
 
@@ -51,12 +52,15 @@ def test_nis_of_consistent_draws_has_mean_dim():
     assert nis(innov, s).mean() == pytest.approx(3.0, rel=0.03)
 
 
-def test_windowed_means_respect_segments_and_drop_tails():
-    values = np.arange(25, dtype=float)
-    seg = np.array([0] * 12 + [1] * 13)
+def test_windowed_means_respect_segments_and_keep_every_sample():
+    values = np.arange(28, dtype=float)
+    seg = np.array([0] * 12 + [1] * 13 + [2] * 3)
     w = windowed_means(values, 5, seg)
-    assert w.start.tolist() == [0, 5, 12, 17] and w.stop.tolist() == [5, 10, 17, 22]
-    assert w.mean.tolist() == [2.0, 7.0, 14.0, 19.0]
+    # segment 0: 12 samples -> 2 windows of 6; segment 1: 13 -> 2 windows of 6-7; segment 2: too short
+    assert w.start.tolist() == [0, 6, 12, 18] and w.stop.tolist() == [6, 12, 18, 25]
+    assert w.mean.tolist() == [2.5, 8.5, 14.5, 21.0]
+    low, high = window_bands(w.size, 2)
+    assert low[0] == chi2_band(6, 2).low and high[3] == chi2_band(7, 2).high
 
 
 def test_binomial_excess_controls_false_alarms():

@@ -19,7 +19,7 @@ def _noise_fix(ctx, factor: float, what: str) -> Fix:
     if current is not None:
         suggested = round(current * math.sqrt(factor), 4)
     why = (f"the innovations are {math.sqrt(factor):.2f}x the size the filter predicted ({what}); "
-           f"scaling the measurement noise by sqrt(NIS mean / dim) = {math.sqrt(factor):.2f} makes S match. "
+           f"scaling the measurement noise by sqrt(effect) = {math.sqrt(factor):.2f} makes S match. "
            "If the sensor itself is healthy and the excess comes from the prediction, raise process "
            "noise instead (see the whiteness and bias findings).")
     return Fix(param=param, current=current, suggested=suggested, why=why)
@@ -41,7 +41,7 @@ class NisOverconfident(Check):
     mean NIS (nu^T S^-1 nu averaged over N samples) lies above the two-sided chi-square band
     [chi2_{a/2}(N k)/N, chi2_{1-a/2}(N k)/N] in significantly more windows than the band's own
     false-alarm rate allows (binomial test, per-flight false alarm 1 %, split over the sensors),
-    and the NIS mean is at least 1.5 x dim(z).
+    and the effect size (median window mean NIS / dim) is at least 1.5.
 
     Why it matters
     --------------
@@ -70,14 +70,14 @@ class NisOverconfident(Check):
         if rec["verdict"] != "overconfident":
             return []
         r = ctx.result
-        spans = r.window_spans(r.win_mean > rec["nis_band"][1])
+        spans = r.window_spans(r.win_mean > r.win_high)
         msg = (f"{rec['sensor']} (EKF {rec['instance']}): NIS mean {rec['nis_mean']:.2f} for dim {rec['dim']} "
-               f"(S too small by {rec['nis_ratio']:.2f}x); {rec['windows_high']} of {rec['windows']} windows of "
+               f"(median window {rec['effect']:.2f}x dim: S too small by that factor); {rec['windows_high']} of {rec['windows']} windows of "
                f"{rec['window']} samples above the band {rec['nis_band']} (p = {rec['p_high']:.1e})"
                f"{_span_text(spans)}")
         return [self.finding("fail", msg, sensor=rec["sensor"], instance=rec["instance"],
                              t_start=spans[0][0] if spans else None, t_end=spans[-1][1] if spans else None,
-                             spans=spans, fix=_noise_fix(ctx, rec["nis_ratio"], "overconfident"))]
+                             spans=spans, fix=_noise_fix(ctx, rec["effect"], "overconfident"))]
 
 
 @register
@@ -85,8 +85,8 @@ class NisUnderconfident(Check):
     """What it detects
     ----------------
     The innovations are smaller than the predicted variance S: the windowed mean NIS lies below
-    the chi-square band in significantly more windows than chance allows, and the NIS mean is at
-    most dim(z) / 1.5.
+    the chi-square band in significantly more windows than chance allows, and the effect size
+    (median window mean NIS / dim) is at most 1 / 1.5.
 
     Why it matters
     --------------
@@ -113,14 +113,15 @@ class NisUnderconfident(Check):
         if rec["verdict"] != "underconfident":
             return []
         r = ctx.result
-        spans = r.window_spans(r.win_mean < rec["nis_band"][0])
+        spans = r.window_spans(r.win_mean < r.win_low)
         msg = (f"{rec['sensor']} (EKF {rec['instance']}): NIS mean {rec['nis_mean']:.3f} for dim {rec['dim']} "
-               f"(S too large by {1 / max(rec['nis_ratio'], 1e-9):.2f}x); {rec['windows_low']} of "
+               f"(median window {rec['effect']:.3f}x dim: S too large by {1 / max(rec['effect'], 1e-9):.2f}x); "
+               f"{rec['windows_low']} of "
                f"{rec['windows']} windows below the band {rec['nis_band']} (p = {rec['p_low']:.1e})"
                f"{_span_text(spans)}")
         return [self.finding("warn", msg, sensor=rec["sensor"], instance=rec["instance"],
                              t_start=spans[0][0] if spans else None, t_end=spans[-1][1] if spans else None,
-                             spans=spans, fix=_noise_fix(ctx, rec["nis_ratio"], "underconfident"))]
+                             spans=spans, fix=_noise_fix(ctx, rec["effect"], "underconfident"))]
 
 
 @register

@@ -133,14 +133,21 @@ class Windows:
     stop: np.ndarray    # (w,) index one past the last sample
     mean: np.ndarray    # (w,) mean statistic in the window
 
+    @property
+    def size(self) -> np.ndarray:
+        return self.stop - self.start
+
 
 def windowed_means(values: np.ndarray, window: int, segment_id: np.ndarray | None = None) -> Windows:
-    """Means of ``values`` over consecutive, non-overlapping windows of ``window`` samples.
+    """Means of ``values`` over consecutive, non-overlapping windows of about ``window`` samples.
 
-    Windows never straddle a change of ``segment_id`` (an in-air phase or a data gap); a tail
-    shorter than ``window`` at the end of a segment is dropped, so every window has exactly
-    ``window`` samples and the same band applies to all of them. NaN values are excluded by the
-    caller beforehand.
+    Windows never straddle a change of ``segment_id`` (an in-air phase or a data gap). A segment of
+    L samples holds ``L // window`` windows whose boundaries are spread evenly, so no sample is
+    dropped and every window has between ``window`` and ``2 * window - 1`` samples; a segment
+    shorter than ``window`` gives none. Use :func:`window_bands` for each window's own band.
+
+    >>> w = windowed_means(np.arange(12.0), 5); w.start.tolist(), w.stop.tolist(), w.mean.tolist()
+    ([0, 6], [6, 12], [2.5, 8.5])
     """
     values = np.asarray(values, dtype=float)
     n = len(values)
@@ -149,18 +156,23 @@ def windowed_means(values: np.ndarray, window: int, segment_id: np.ndarray | Non
     starts, stops = [], []
     if n:
         bounds = np.flatnonzero(np.diff(segment_id)) + 1
-        seg_starts = np.concatenate([[0], bounds])
-        seg_stops = np.concatenate([bounds, [n]])
-        for a, b in zip(seg_starts, seg_stops):
+        for a, b in zip(np.concatenate([[0], bounds]), np.concatenate([bounds, [n]])):
             count = (b - a) // window
-            s = a + window * np.arange(count)
-            starts.append(s)
-            stops.append(s + window)
+            if count:
+                edges = np.linspace(a, b, count + 1).round().astype(int)
+                starts.append(edges[:-1])
+                stops.append(edges[1:])
     start = np.concatenate(starts).astype(int) if starts else np.zeros(0, int)
     stop = np.concatenate(stops).astype(int) if stops else np.zeros(0, int)
     csum = np.concatenate([[0.0], np.cumsum(values)])
-    mean = (csum[stop] - csum[start]) / window if len(start) else np.zeros(0)
+    mean = (csum[stop] - csum[start]) / (stop - start) if len(start) else np.zeros(0)
     return Windows(start, stop, mean)
+
+
+def window_bands(sizes: np.ndarray, dof: int, alpha: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Per-window two-sided bands ``chi2_{a/2}(N_i k)/N_i, chi2_{1-a/2}(N_i k)/N_i`` (vectorised)."""
+    sizes = np.asarray(sizes, dtype=float)
+    return (stats.chi2.ppf(alpha / 2, sizes * dof) / sizes, stats.chi2.ppf(1 - alpha / 2, sizes * dof) / sizes)
 
 
 def binomial_excess_pvalue(outside: int, windows: int, rate: float) -> float:

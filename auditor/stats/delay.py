@@ -1,0 +1,400 @@
+"""Motion-correlated innovations: time delays and antenna lever arms.
+
+An uncompensated sensor delay ``tau`` (the measurement is older than the filter believes) makes
+the innovation grow with motion: for GNSS velocity ``z(t) = v(t - tau) + n``, so
+``nu(t) = v_hat(t) - z(t) ~ tau * a(t)``; for position ``nu ~ tau * v(t)``; for heading
+``nu ~ tau * yaw_rate(t)``.
+
+*Why the naive slope is biased.* Regressing ``nu`` on ``a`` gives ``tau`` only for an open-loop
+predictor. A running IMU-aided filter corrects its state towards the late measurements, so its
+own estimate is itself partly late and the innovation shrinks: the slope under-states the lag
+(typically by a third to a half at GNSS rates). The same absorption biases an alignment of the
+observations with the filter's *corrected* velocity history.
+
+*The estimator used here.* :func:`estimate_delay` aligns the observation ``z(t)`` with a
+reference ``r(t - tau)`` over candidate shifts and picks the shift minimising the residual
+``sum_t (HP[z](t) - HP[r](t - tau))**2``, where ``HP`` removes a centred moving average (a
+high-pass filter) from both series. Because HP is linear and time-invariant, it commutes with the
+shift, so the minimum sits at the true delay whenever ``r`` equals the true signal plus a slowly
+varying error (IMU drift, a bias): the reference must carry the fast part of the motion at the
+right time. The best reference is the IMU-propagated one - the output predictor's acceleration
+integrated (PX4 ``vehicle_local_position.ax..az``), which contains no measurement corrections at
+all; the filter's velocity history is the fallback (it is biased low by the fraction of the lag
+the filter absorbed, reported in the result). The interval comes from a block bootstrap of the
+residual curves (blocks of ``block_s`` seconds: the residuals are autocorrelated) with a
+parabolic refinement of each minimum.
+
+Lever arm: an antenna at body offset ``r`` not told to the filter adds ``R_nb (omega x r)`` to the
+observed velocity and ``R_nb r`` to the observed position. For yaw-dominated rotation the
+velocity innovation is ``nu_N = w_z (r_x sin psi + r_y cos psi)``,
+``nu_E = w_z (r_y sin psi - r_x cos psi)``: linear in ``(r_x, r_y)`` with known regressors, fitted
+robustly by :func:`lever_arm_fit` (with acceleration as a nuisance regressor so a delay does not
+leak into the lever arm).
+
+References
+----------
+.. [1] ArduPilot ``pymavlink/tools/mavgpslag.py`` (IMU-integrated velocity against GPS velocity
+   over candidate lags).
+.. [2] Bar-Shalom, Li, Kirubarajan, *Estimation with Applications to Tracking and Navigation*,
+   Wiley 2001, section 5.4 (innovation whiteness under model mismatch).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+
+from .bias import effective_sample_size, huber_regression
+from .whiteness import segment_bounds
+
+__all__ = ["DelayEstimate", "estimate_delay", "highpass", "integrate", "MotionFit", "motion_regression",
+           "LeverArmFit", "lever_arm_fit", "unwrap_angle"]
+
+
+def unwrap_angle(a: np.ndarray) -> np.ndarray:
+    """``np.unwrap`` that passes NaNs through."""
+    a = np.asarray(a, dtype=float)
+    out = np.full_like(a, np.nan)
+    ok = np.isfinite(a)
+    out[ok] = np.unwrap(a[ok])
+    return out
+
+
+def integrate(t_s: np.ndarray, x: np.ndarray, segment: np.ndarray | None = None) -> np.ndarray:
+    """Trapezoidal running integral of ``x`` over ``t_s``, restarting at zero at each segment.
+
+    >>> integrate(np.array([0.0, 1.0, 2.0]), np.array([[1.0], [1.0], [3.0]])).ravel().tolist()
+    [0.0, 1.0, 3.0]
+    """
+    t = np.asarray(t_s, dtype=float)
+    x = np.asarray(x, dtype=float)
+    x2 = x.reshape(len(x), -1)
+    out = np.zeros_like(x2)
+    for a, b in segment_bounds(segment, len(t)):
+        dt = np.diff(t[a:b])[:, None]
+        inc = 0.5 * (x2[a + 1:b] + x2[a:b - 1]) * dt
+        inc = np.nan_to_num(inc)
+        out[a + 1:b] = np.cumsum(inc, axis=0)
+    return out.reshape(x.shape)
+
+
+def highpass(t_s: np.ndarray, x: np.ndarray, window_s: float, segment: np.ndarray | None = None) -> np.ndarray:
+    """Remove a centred moving average of width ``window_s`` (computed within segments).
+
+    Works on irregular sample times (the average is over samples within +-window/2 of each
+    sample). ``x`` is (n,) or (n, k). NaNs propagate only to their own samples.
+
+    >>> t = np.arange(100) * 0.1
+    >>> float(np.abs(highpass(t, np.full(100, 5.0), 2.0)).max())
+    0.0
+    """
+    t = np.asarray(t_s, dtype=float)
+    x = np.asarray(x, dtype=float)
+    x2 = x.reshape(len(x), -1)
+    out = np.full_like(x2, np.nan)
+    half = window_s / 2
+    for a, b in segment_bounds(segment, len(t)):
+        ts = t[a:b]
+        xs = x2[a:b]
+        ok = np.isfinite(xs)
+        c = np.vstack([np.zeros((1, xs.shape[1])), np.cumsum(np.where(ok, xs, 0.0), axis=0)])
+        cn = np.vstack([np.zeros((1, xs.shape[1])), np.cumsum(ok, axis=0)])
+        lo = np.searchsorted(ts, ts - half, side="left")
+        hi = np.searchsorted(ts, ts + half, side="right")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = (c[hi] - c[lo]) / (cn[hi] - cn[lo])
+        out[a:b] = xs - mean
+    return out.reshape(x.shape)
+
+
+@dataclass(frozen=True)
+class DelayEstimate:
+    """Result of :func:`estimate_delay`.
+
+    Attributes
+    ----------
+    delay_s : estimated extra delay of the observation relative to the reference (positive: the
+        measurement is older than the filter assumed); NaN when not estimable
+    interval_s : (low, high) bootstrap confidence interval
+    taus_s : (m,) candidate shifts; cost : (m,) residual sum of squares per shift (normalised to 1
+        at the zero shift)
+    improvement : 1 - cost(best) / cost(0): the share of the zero-shift residual the shift explains
+    n : observation samples used; blocks : bootstrap blocks
+    at_edge : the minimum is at the end of the searched range (the true delay may be larger)
+    reference : what the observation was aligned with
+    notes : limits (rate, range)
+    """
+
+    delay_s: float
+    interval_s: tuple[float, float]
+    taus_s: np.ndarray
+    cost: np.ndarray
+    improvement: float
+    n: int
+    blocks: int
+    at_edge: bool
+    reference: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def significant(self) -> bool:
+        """The interval excludes zero."""
+        lo, hi = self.interval_s
+        return bool(np.isfinite(lo) and np.isfinite(hi) and (lo > 0 or hi < 0))
+
+
+def _interp_shifted(t_ref, ref, t_query):
+    """ref(t_query) by linear interpolation, NaN outside [t_ref[0], t_ref[-1]] (ref (n, k))."""
+    out = np.empty((len(t_query), ref.shape[1]))
+    for j in range(ref.shape[1]):
+        out[:, j] = np.interp(t_query, t_ref, ref[:, j], left=np.nan, right=np.nan)
+    return out
+
+
+def _parabola_min(taus, cost, i):
+    """Sub-grid minimum by a parabola through the three points around index i."""
+    if i <= 0 or i >= len(taus) - 1:
+        return float(taus[i])
+    y0, y1, y2 = cost[i - 1], cost[i], cost[i + 1]
+    den = y0 - 2 * y1 + y2
+    if not np.isfinite(den) or den <= 0:
+        return float(taus[i])
+    h = taus[i + 1] - taus[i]
+    return float(taus[i] + 0.5 * h * (y0 - y2) / den)
+
+
+def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.ndarray, *,
+                   max_shift_s: float = 0.5, step_s: float = 0.005, highpass_s: float | None = 4.0,
+                   segment: np.ndarray | None = None, weights: np.ndarray | None = None,
+                   block_s: float = 10.0, bootstrap: int = 400, alpha: float = 0.05,
+                   seed: int = 0, reference: str = "") -> DelayEstimate:
+    """Delay of observations ``z`` relative to a reference signal ``ref`` by time alignment.
+
+    Parameters
+    ----------
+    t_obs : (n,) s, observation (sample) times as the filter assigned them
+    z : (n, k) observations (or predicted - innovation)
+    t_ref : (m,) s, increasing; ref : (m, k) reference at its own (denser) times
+    max_shift_s, step_s : candidate shifts ``tau`` in [-max_shift, +max_shift]
+    highpass_s : width of the moving average removed from both series (None: raw)
+    segment : (n,) segment ids of the observations (no moving average across a gap)
+    weights : (n, k) per-sample weights (e.g. 1/S, zero for glitches); default 1
+    block_s, bootstrap, alpha : block-bootstrap interval settings
+
+    Returns
+    -------
+    DelayEstimate. The cost at shift ``tau`` is ``sum_t w_t |HP[z](t) - HP[r_tau](t)|^2`` where
+    ``r_tau(t) = ref(t - tau)``; positive ``tau`` means the observation lags the reference.
+
+    >>> t = np.arange(0, 120, 0.01); v = np.column_stack([np.sin(0.9 * t) + np.sin(2.3 * t)])
+    >>> tz = t[::20]; zz = np.column_stack([np.sin(0.9 * (tz - .12)) + np.sin(2.3 * (tz - .12))])
+    >>> round(estimate_delay(tz, zz, t, v).delay_s, 3)
+    0.12
+    """
+    t_obs = np.asarray(t_obs, dtype=float)
+    z = np.asarray(z, dtype=float).reshape(len(t_obs), -1)
+    t_ref = np.asarray(t_ref, dtype=float)
+    ref = np.asarray(ref, dtype=float).reshape(len(t_ref), -1)
+    k = z.shape[1]
+    w = np.ones_like(z) if weights is None else np.asarray(weights, float).reshape(z.shape)
+    taus = np.arange(-max_shift_s, max_shift_s + step_s / 2, step_s)
+    nan = float("nan")
+    fail = DelayEstimate(nan, (nan, nan), taus, np.full(len(taus), np.nan), nan, 0, 0, False, reference)
+    okr = np.all(np.isfinite(ref), axis=1) & np.isfinite(t_ref)
+    t_ref, ref = t_ref[okr], ref[okr]
+    if len(t_ref) < 10 or len(t_obs) < 20:
+        return fail
+    seg = np.zeros(len(t_obs), int) if segment is None else np.asarray(segment)
+    hz = highpass(t_obs, z, highpass_s, seg) if highpass_s else z
+    # blocks for the bootstrap: within segments, block_s long
+    blk = np.zeros(len(t_obs), dtype=int)
+    nb = 0
+    for a, b in segment_bounds(seg, len(t_obs)):
+        rel = np.floor((t_obs[a:b] - t_obs[a]) / block_s).astype(int)
+        blk[a:b] = nb + rel
+        nb += int(rel.max()) + 1 if b > a else 0
+    cost_b = np.zeros((nb, len(taus)))
+    valid = np.ones(len(t_obs), bool)
+    shifted_all = []
+    for j, tau in enumerate(taus):
+        r = _interp_shifted(t_ref, ref, t_obs - tau)
+        hr = highpass(t_obs, r, highpass_s, seg) if highpass_s else r
+        shifted_all.append(hr)
+        valid &= np.all(np.isfinite(hr), axis=1)
+    valid &= np.all(np.isfinite(hz), axis=1) & np.all(np.isfinite(w), axis=1)
+    if valid.sum() < 20:
+        return fail
+    for j, hr in enumerate(shifted_all):
+        e2 = np.sum(w * (hz - hr) ** 2, axis=1)
+        cost_b[:, j] = np.bincount(blk[valid], weights=e2[valid], minlength=nb)
+    used = np.bincount(blk[valid], minlength=nb) > 0
+    cost_b = cost_b[used]
+    nb = int(used.sum())
+    total = cost_b.sum(axis=0)
+    i0 = int(np.argmin(np.abs(taus)))
+    norm = total[i0] if total[i0] > 0 else 1.0
+    i = int(np.argmin(total))
+    best = _parabola_min(taus, total, i)
+    at_edge = i in (0, len(taus) - 1)
+    rng = np.random.default_rng(seed)
+    boots = []
+    if nb >= 3:
+        for _ in range(bootstrap):
+            wts = rng.multinomial(nb, np.full(nb, 1.0 / nb))
+            c = wts @ cost_b
+            ib = int(np.argmin(c))
+            boots.append(_parabola_min(taus, c, ib))
+        lo, hi = np.quantile(boots, [alpha / 2, 1 - alpha / 2])
+    else:
+        lo = hi = nan
+    notes = []
+    if at_edge:
+        notes.append(f"minimum at the edge of the searched +-{max_shift_s:g} s: the delay may be larger")
+    return DelayEstimate(delay_s=float(best), interval_s=(float(lo), float(hi)), taus_s=taus,
+                         cost=total / norm, improvement=float(1 - total[i] / norm) if norm else nan,
+                         n=int(valid.sum()), blocks=nb, at_edge=at_edge, reference=reference, notes=notes)
+
+
+@dataclass(frozen=True)
+class MotionFit:
+    """Robust regression of one innovation axis on motion regressors.
+
+    Attributes
+    ----------
+    names : regressor names (without the intercept)
+    coef, stderr : (p,) slopes and N_eff-inflated standard errors
+    p_value : joint Wald test p-value that all slopes are zero (chi-square with p dof)
+    r2 : robust share of the innovation variance the regressors explain
+    n, n_eff : samples, effective samples of the residuals
+    """
+
+    names: tuple[str, ...]
+    coef: np.ndarray
+    stderr: np.ndarray
+    p_value: float
+    r2: float
+    n: int
+    n_eff: float
+
+    def correlated(self, alpha: float, min_r2: float = 0.1) -> bool:
+        return bool(self.p_value < alpha and self.r2 >= min_r2)
+
+
+def motion_regression(nu: np.ndarray, regressors: dict[str, np.ndarray], variance: np.ndarray | None = None,
+                      segment: np.ndarray | None = None) -> MotionFit:
+    """Huber regression ``nu = b0 + sum_j b_j x_j`` of one axis, with a Wald test of the slopes.
+
+    The covariance of the slopes is inflated by ``N / N_eff`` of the residuals (autocorrelated
+    innovations carry fewer independent samples).
+
+    >>> rng = np.random.default_rng(0); a = rng.normal(size=3000)
+    >>> f = motion_regression(0.2 * a + 0.1 * rng.normal(size=3000), {"acc": a})
+    >>> f.correlated(0.01), round(float(f.coef[0]), 2)
+    (True, 0.2)
+    """
+    nu = np.asarray(nu, dtype=float)
+    names = tuple(regressors)
+    X = np.column_stack([np.ones(len(nu))] + [np.asarray(regressors[n], float) for n in names])
+    S = np.ones_like(nu) if variance is None else np.asarray(variance, dtype=float)
+    ok = np.isfinite(nu) & np.all(np.isfinite(X), axis=1) & np.isfinite(S) & (S > 0)
+    seg = None if segment is None else np.asarray(segment)[ok]
+    nu, X, S = nu[ok], X[ok], S[ok]
+    p = len(names)
+    nan = np.full(p, np.nan)
+    if len(nu) < 10 * (p + 1):
+        return MotionFit(names, nan, nan, float("nan"), float("nan"), len(nu), float(len(nu)))
+    sd = np.sqrt(S)
+    beta, cov, sigma, w = huber_regression(nu, X, sd)
+    resid = (nu - X @ beta) / sd
+    n_eff, _ = effective_sample_size(resid, seg)
+    cov = cov * len(nu) / n_eff
+    b, C = beta[1:], cov[1:, 1:]
+    try:
+        wald = float(b @ np.linalg.solve(C, b))
+        pval = float(stats.chi2.sf(wald, p))
+    except np.linalg.LinAlgError:
+        pval = float("nan")
+    y0 = (nu - np.sum(w * nu / S) / np.sum(w / S)) / sd
+    tot = float(np.sum(w * y0**2))
+    res = float(np.sum(w * resid**2))
+    r2 = 1 - res / tot if tot > 0 else float("nan")
+    return MotionFit(names, b, np.sqrt(np.diag(C)), pval, float(r2), len(nu), float(n_eff))
+
+
+@dataclass(frozen=True)
+class LeverArmFit:
+    """Antenna offset (body x forward, y right) implied by the velocity innovations.
+
+    Attributes
+    ----------
+    offset_m : (2,) estimated (r_x, r_y) error of the configured antenna position, m
+    interval_m : (2, 2) rows (low, high) per axis
+    p_value : joint Wald test p-value of offset = 0
+    delay_slope_s : the nuisance acceleration slope (the absorbed part of any delay)
+    n, n_eff : samples and effective samples
+    """
+
+    offset_m: np.ndarray
+    interval_m: np.ndarray
+    p_value: float
+    delay_slope_s: float
+    n: int
+    n_eff: float
+
+    def significant(self, alpha: float, min_m: float = 0.15) -> bool:
+        return bool(self.p_value < alpha and float(np.hypot(*self.offset_m)) >= min_m)
+
+
+def lever_arm_fit(nu_ne: np.ndarray, var_ne: np.ndarray, yaw_rate: np.ndarray, yaw: np.ndarray,
+                  acc_ne: np.ndarray | None = None, segment: np.ndarray | None = None,
+                  alpha: float = 0.05) -> LeverArmFit:
+    """Fit ``nu = -R(psi) (omega x dr)`` (yaw-dominated) for the horizontal antenna offset error.
+
+    Stacks the N and E velocity innovations: N rows ``[w sin psi, w cos psi]``, E rows
+    ``[-w cos psi, w sin psi]`` for ``(dr_x, dr_y)``, plus an intercept per axis and (optionally) the
+    NE acceleration as a shared nuisance slope. Huber IRLS; covariance inflated by N/N_eff.
+
+    >>> rng = np.random.default_rng(1); n = 4000; w = rng.normal(0, 0.3, n); psi = rng.uniform(-3, 3, n)
+    >>> nu = np.column_stack([w * (0.6 * np.sin(psi)), w * (-0.6 * np.cos(psi))]) + 0.02 * rng.normal(size=(n, 2))
+    >>> f = lever_arm_fit(nu, np.full((n, 2), 0.02 ** 2), w, psi); np.round(f.offset_m, 2).tolist()
+    [0.6, 0.0]
+    """
+    nu = np.asarray(nu_ne, float)
+    S = np.asarray(var_ne, float)
+    w = np.asarray(yaw_rate, float)
+    psi = np.asarray(yaw, float)
+    n = len(w)
+    sp, cp = np.sin(psi), np.cos(psi)
+    rows_n = [w * sp, w * cp, np.ones(n), np.zeros(n)]
+    rows_e = [-w * cp, w * sp, np.zeros(n), np.ones(n)]
+    if acc_ne is not None:
+        acc = np.asarray(acc_ne, float)
+        rows_n.append(acc[:, 0])
+        rows_e.append(acc[:, 1])
+    X = np.vstack([np.column_stack(rows_n), np.column_stack(rows_e)])
+    y = np.concatenate([nu[:, 0], nu[:, 1]])
+    s = np.concatenate([S[:, 0], S[:, 1]])
+    seg = None if segment is None else np.concatenate([np.asarray(segment), np.asarray(segment) + 10**6])
+    ok = np.isfinite(y) & np.all(np.isfinite(X), axis=1) & np.isfinite(s) & (s > 0)
+    X, y, s = X[ok], y[ok], s[ok]
+    seg = None if seg is None else seg[ok]
+    nan2 = np.full(2, np.nan)
+    if len(y) < 100:
+        return LeverArmFit(nan2, np.full((2, 2), np.nan), float("nan"), float("nan"), len(y), float(len(y)))
+    sd = np.sqrt(s)
+    beta, cov, sigma, wts = huber_regression(y, X, sd)
+    resid = (y - X @ beta) / sd
+    n_eff, _ = effective_sample_size(resid, seg)
+    cov = cov * len(y) / n_eff
+    b, C = beta[:2], cov[:2, :2]
+    try:
+        pval = float(stats.chi2.sf(float(b @ np.linalg.solve(C, b)), 2))
+    except np.linalg.LinAlgError:
+        pval = float("nan")
+    zq = stats.norm.ppf(1 - alpha / 2)
+    se = np.sqrt(np.diag(C))
+    return LeverArmFit(offset_m=b, interval_m=np.column_stack([b - zq * se, b + zq * se]), p_value=pval,
+                       delay_slope_s=float(beta[4]) if acc_ne is not None else float("nan"), n=len(y),
+                       n_eff=float(n_eff))
