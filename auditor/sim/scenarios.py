@@ -129,7 +129,8 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in [
              {"bias_deg": Knob(8.0, "heading bias, degrees")}, _heading_bias,
              lambda k: [dict(sensor="heading", diagnoses=["biased"], acceptable=["drifting", "non_white"],
                              magnitude={"bias_deg": k["bias_deg"]})]),
-    Scenario("baro_drift", "barometer height drifts linearly (thermal drift)",
+    Scenario("baro_drift", "barometer height drifts linearly (thermal drift); baro is the only height "
+             "reference, so the estimate follows it and mainly GNSS vertical velocity disagrees",
              {"drift": Knob(0.05, "drift rate, m/s")}, _baro_drift,
              lambda k: [dict(sensor="baro_hgt", diagnoses=["drifting"], acceptable=["biased", "non_white"],
                              magnitude={"drift_m_s": k["drift"]})]),

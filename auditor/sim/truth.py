@@ -113,13 +113,11 @@ def make_trajectory(duration: float, rng: np.random.Generator, aggressiveness: f
     acc = np.zeros((n, 3))
     for i in range(3):
         vel[:, i], acc[:, i] = _second_order(vn_cmd[:, i])
+    # p, v, a stay exactly consistent (no clamping): the climb and descent commands integrate to the
+    # same height, so the flight ends on the ground (|p_D| < a few cm) without forcing it there.
     pos = np.cumsum(vel, axis=0) * DT
-    pos[:, 2] = np.minimum(pos[:, 2], 0.0)           # the ground stops the descent
     t = np.arange(n) * DT
-    in_air = (t >= takeoff + 0.5) & (t <= land + 1.0) & (pos[:, 2] < -0.2)
-    on_ground = ~in_air & (pos[:, 2] > -0.3)
-    vel[on_ground] = 0.0
-    acc[on_ground] = 0.0
+    in_air = (t >= takeoff) & (t <= land + 1.0) & (pos[:, 2] < -0.2)
 
     # heading: course over ground when moving, held in hover; smoothed like the velocity
     hspeed = np.hypot(vel[:, 0], vel[:, 1])
