@@ -37,7 +37,7 @@ at only ~0.5 µs/message ≈ 110 MB/s (PX4 messages average ~60 bytes), before a
 * Rows of the wanted topics are gathered with one numpy fancy index per (chunk, topic) on a strided
   ``(n, itemsize)`` view of the chunk and reinterpreted with the structured dtype.  Timestamps of all valid
   data messages are gathered the same way (for ``last_timestamp``).
-* The file is read in chunks (8 MiB), so peak memory is the chunk plus the selected topics' data, well
+* The file is read in chunks (1 MiB, into one reused buffer), so peak memory is the chunk plus the selected topics' data, well
   below the file size.
 Alternatives measured and rejected: pointer doubling over a per-byte ``next`` array (8 bytes × file size of
 memory, and log2(N) passes), and mmap of the whole file (its pages count towards RSS, so peak RSS would be
@@ -94,7 +94,7 @@ _U16 = struct.Struct("<H")
 _U64 = struct.Struct("<Q")
 _HDR = struct.Struct("<HB")
 
-CHUNK_SIZE = 8 << 20          # bytes per chunk of the data section (must be > 65535 + 3)
+CHUNK_SIZE = 1 << 20          # bytes per chunk of the data section (at least 128 KiB > 65535 + 3)
 _NO_SUB = np.iinfo(np.int64).max
 
 
@@ -221,7 +221,7 @@ class _Subscription:
         self.multi_id, self.msg_id, self.name, self.pos = multi_id, msg_id, name, pos
         self.field_data, self.timestamp_idx, self.dtype, self.timestamp_offset = layout
         self.itemsize = self.dtype.itemsize
-        self.chunks: list[np.ndarray] = []
+        self.buffer = bytearray()     # the selected rows, appended chunk by chunk
 
 
 def _flatten(formats: dict, name: str):
@@ -345,6 +345,7 @@ class _Reader:
         self.wanted_id = np.zeros(65536, bool)
         self._layouts: dict = {}
         self.has_sync = True
+        self._buf = self._mask = None
         self.running_max = 0
         self.n_runs = self.n_steps = self.n_candidates = 0
 
@@ -470,25 +471,36 @@ class _Reader:
 
     def _walk(self, fh, pos: int, limit: int):
         """Walk messages from ``pos``; a message is accepted only if it ends at or before ``limit``."""
+        if self._buf is None:
+            # one buffer (and one mask) for every chunk: no fresh 8 MB allocations, which glibc would
+            # keep in the heap after they are freed (RSS)
+            self._buf = memoryview(bytearray(self.chunk_size))
+            self._mask = np.empty(self.chunk_size, bool)
         while pos + 3 <= limit:
             ce = min(pos + self.chunk_size, limit)
             fh.seek(pos)
-            buf = fh.read(ce - pos)
-            res = self._walk_chunk(fh, buf, pos, ce, limit)
+            got = 0
+            while got < ce - pos:
+                k = fh.readinto(self._buf[got:ce - pos])
+                if not k:
+                    break
+                got += k
+            ce = pos + got
+            res = self._walk_chunk(fh, self._buf[:got], pos, ce, limit)
             if res is None:
                 return
             if res <= pos:
                 raise ULogReaderError("internal error: walk did not advance")  # never expected
             pos = res
 
-    @staticmethod
-    def _scan_data_headers(arr: np.ndarray, n: int):
+    def _scan_data_headers(self, arr: np.ndarray, n: int):
         """Every offset of the chunk whose type byte is 'D' and whose message would end inside the
         chunk, with the header's size and msg_id (most are payload bytes, not headers)."""
         if n < 5:
             e = np.zeros(0, np.int64)
             return e, e, e
-        h = np.flatnonzero(arr[2:n - 2] == _T_DATA)
+        mask = np.equal(arr[2:n - 2], _T_DATA, out=self._mask[:n - 4])
+        h = np.flatnonzero(mask)
         size = arr[h].astype(np.int64)
         size |= arr[h + 1].astype(np.int64) << 8
         mid = arr[h + 3].astype(np.int64)
@@ -516,7 +528,7 @@ class _Reader:
         self.n_steps += q - start
         return q
 
-    def _walk_chunk(self, fh, buf: bytes, base: int, ce: int, limit: int):
+    def _walk_chunk(self, fh, buf: memoryview, base: int, ce: int, limit: int):
         """Walk the chunk ``buf`` = file[base:ce].  Returns the absolute offset to continue from (start
         of a message that does not fit in this chunk), or None to stop reading this section."""
         u = self.u
@@ -642,7 +654,7 @@ class _Reader:
                             nextp = self._skip_garbage(arr, nextp, n)
                     elif self.has_sync:
                         # unknown type, plausible size: look for the sync magic inside the payload
-                        i = data.find(SYNC_BYTES)
+                        i = bytes(data).find(SYNC_BYTES)
                         if i >= 0:
                             u.file_corruption = True
                             nextp = p + 3 + i + len(SYNC_BYTES)
@@ -724,17 +736,16 @@ class _Reader:
                 sub = self.subs[m]
                 # one fancy index on a stride-1 view typed as the topic's structured dtype: a contiguous
                 # copy of exactly the rows, already decoded
-                sub.chunks.append(_unaligned(arr, sub.dtype)[wpos[wmid == m] + 5])
+                rows = _unaligned(arr, sub.dtype)[wpos[wmid == m] + 5]
+                sub.buffer += memoryview(rows.view(np.uint8))   # grows in place, like pyulog's
 
     def result(self) -> LeanULog:
         u = self.u
         u.last_timestamp = self.running_max
         for sub in self.subs.values():
-            if not sub.chunks:
-                continue
-            rows = sub.chunks[0] if len(sub.chunks) == 1 else np.concatenate(sub.chunks)
-            sub.chunks = []
-            u.data_list.append(Data(sub, rows))
+            if sub.buffer:
+                u.data_list.append(Data(sub, np.frombuffer(sub.buffer, sub.dtype)))
+                sub.buffer = None
         u.data_list.sort(key=lambda d: (d.name, d.multi_id))
         u.stats = {"runs": self.n_runs, "python_steps": self.n_steps, "data_messages": self.n_candidates}
         return u
