@@ -154,7 +154,20 @@ MAV_TYPES = {1: "fixed wing", 2: "quadrotor", 3: "coaxial", 4: "helicopter", 10:
 
 
 def _load(path: str):
-    """Parse the needed topics with pyulog; its warnings go to stdout, so capture them."""
+    """Read only the needed topics: the lean numpy reader, or pyulog where the reader declines.
+
+    The lean reader (parsers/ulog_reader.py) gives pyulog's exact fields and rows several times
+    faster; pyulog stays the fallback for layouts it refuses (appended data, duplicate subscriptions).
+    pyulog prints its warnings to stdout, so they are captured (``--json -`` must stay clean).
+    """
+    from .ulog_reader import ULogReaderError, ULogReaderUnsupported, read_ulog_topics
+
+    try:
+        return read_ulog_topics(path, TOPICS), []
+    except ULogReaderUnsupported:
+        pass
+    except ULogReaderError as exc:
+        raise LogError(path, f"corrupt ULog ({exc})")
     from pyulog import ULog
 
     captured = io.StringIO()
@@ -163,10 +176,6 @@ def _load(path: str):
             ulog = ULog(path, message_name_filter_list=TOPICS, disable_str_exceptions=True)
         except (IndexError, ValueError, KeyError, TypeError, AssertionError, EOFError) as exc:
             raise LogError(path, f"corrupt ULog header or definitions ({type(exc).__name__}: {exc})")
-        except Exception as exc:
-            if "magic" in str(exc).lower() or "ULog" in str(exc):
-                raise LogError(path, f"not a valid ULog ({exc})")
-            raise
     notes = [line.strip() for line in captured.getvalue().splitlines() if line.strip()]
     return ulog, notes
 

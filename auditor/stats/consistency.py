@@ -13,7 +13,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+from scipy import special
+
+# scipy.special rather than scipy.stats: the same functions (chi2.ppf = 2 gammaincinv(k/2, q),
+# binom.sf = betainc), without the ~0.5 s import of scipy.stats on every CLI start.
+
+
+def _chi2_ppf(q, dof):
+    return 2.0 * special.gammaincinv(np.asarray(dof, dtype=float) / 2.0, q)
 
 
 def nis_per_axis(innovation: np.ndarray, variance: np.ndarray) -> np.ndarray:
@@ -92,8 +99,8 @@ def chi2_band(samples: int, dof: int, alpha: float = 0.05) -> Band:
     if samples < 1 or dof < 1:
         return Band(float("nan"), float("nan"), samples, dof, alpha)
     nk = samples * dof
-    return Band(float(stats.chi2.ppf(alpha / 2, nk) / samples),
-                float(stats.chi2.ppf(1 - alpha / 2, nk) / samples), samples, dof, alpha)
+    return Band(float(_chi2_ppf(alpha / 2, nk) / samples),
+                float(_chi2_ppf(1 - alpha / 2, nk) / samples), samples, dof, alpha)
 
 
 def nees_band(runs: int, dim: int, alpha: float = 0.05) -> Band:
@@ -113,7 +120,7 @@ def chi2_gate(dof: int, probability: float = 0.99) -> float:
     >>> round(chi2_gate(2, 0.99), 2)
     9.21
     """
-    return float(stats.chi2.ppf(probability, dof))
+    return float(_chi2_ppf(probability, dof))
 
 
 def nees(error: np.ndarray, variance: np.ndarray) -> np.ndarray:
@@ -172,7 +179,7 @@ def windowed_means(values: np.ndarray, window: int, segment_id: np.ndarray | Non
 def window_bands(sizes: np.ndarray, dof: int, alpha: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """Per-window two-sided bands ``chi2_{a/2}(N_i k)/N_i, chi2_{1-a/2}(N_i k)/N_i`` (vectorised)."""
     sizes = np.asarray(sizes, dtype=float)
-    return (stats.chi2.ppf(alpha / 2, sizes * dof) / sizes, stats.chi2.ppf(1 - alpha / 2, sizes * dof) / sizes)
+    return (_chi2_ppf(alpha / 2, sizes * dof) / sizes, _chi2_ppf(1 - alpha / 2, sizes * dof) / sizes)
 
 
 def binomial_excess_pvalue(outside: int, windows: int, rate: float) -> float:
@@ -180,15 +187,18 @@ def binomial_excess_pvalue(outside: int, windows: int, rate: float) -> float:
 
     Under H0 each window is outside one side with probability ``rate`` (alpha/2 for a
     two-sided band), independently, so the count is Binomial(W, rate) and the p-value is
-    ``P(X >= outside) = binom.sf(outside - 1, W, rate)``. Testing this count instead of
+    ``P(X >= outside) = binom.sf(outside - 1, W, rate) = I_rate(outside, W - outside + 1)``. Testing this count instead of
     each window controls the family-wise false alarm: a healthy flight with 5 % of its
     windows outside a 95 % band is *expected*, not a finding.
 
     >>> round(binomial_excess_pvalue(0, 10, 0.025), 3)
     1.0
     """
-    if windows <= 0:
+    if windows <= 0 or outside <= 0:
         return 1.0
-    return float(stats.binom.sf(outside - 1, windows, rate))
+    if outside > windows:
+        return 0.0
+    # P(X >= x) for X ~ Binomial(W, p) is the regularised incomplete beta I_p(x, W - x + 1)
+    return float(special.betainc(outside, windows - outside + 1, rate))
 
 
