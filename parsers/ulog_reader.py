@@ -338,10 +338,10 @@ class _Reader:
         self.u = LeanULog()
         self.subs: dict[int, _Subscription] = {}
         # per msg_id lookup tables (index = msg_id)
-        self.exp_size = np.full(65536, -1, np.int64)      # candidate test: header size of a known sub
-        self.sub_size = np.full(65536, -1, np.int64)      # true subscription: itemsize + 2
+        self.exp_size = np.full(65536, -1, np.int32)      # candidate test: header size of a known sub
+        self.sub_size = np.full(65536, -1, np.int32)      # true subscription: itemsize + 2
         self.sub_pos = np.full(65536, _NO_SUB, np.int64)  # file offset of the 'A' message
-        self.ts_off = np.zeros(65536, np.int64)
+        self.ts_off = np.zeros(65536, np.int32)
         self.wanted_id = np.zeros(65536, bool)
         self._layouts: dict = {}
         self.has_sync = True
