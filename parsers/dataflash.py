@@ -27,7 +27,7 @@ import re
 import numpy as np
 
 from .dataflash_ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
-from .dataflash_io import DataFlash, Table, record_coverage, text
+from .dataflash_io import DataFlash, Table, text
 from .model import Event, FlightLog, LogError, Motion, StateHistory, Truth
 
 LOCATION_SCALING_FACTOR = 0.011131884502145034  # m per 1e-7 deg of latitude (AP_Common)
@@ -38,8 +38,18 @@ EV_NAMES = {10: "ARMED", 11: "DISARMED", 15: "AUTO_ARMED", 17: "LAND_COMPLETE_MA
             62: "EKF_YAW_RESET", 67: "GPS_PRIMARY_CHANGED", 163: "SURFACED", 164: "NOT_SURFACED"}
 ERR_EKF_PRIMARY = 24
 
-#: Per-core message names: the role ("1".."5", "S", "Q", "V1", "V2") -> message name.
-ROLES = ("1", "2", "3", "4", "5", "S", "Q", "V1", "V2")
+#: Per-core message names: the role ("1", "3", "4", "5", "S", "V1") -> message name.
+ROLES = ("1", "3", "4", "5", "S", "V1")
+
+#: What the parser decodes ({type: columns or None for all}); everything else is only indexed.
+WANTED: dict[str, list[str] | None] = {
+    **{f"{fam}{i}": None for fam in ("XKF", "NKF") for i in (1, 3, 4, 5, 6, 8, 9)},
+    "XKFS": None, "XKV1": None, "NKFS": None,
+    "IMU": ["TimeUS", "I", "GyrX", "GyrY", "GyrZ"], "RATE": ["TimeUS", "R", "P", "Y"],
+    "SIM": ["TimeUS", "Lat", "Lng", "Alt", "Yaw"], "SIM2": ["TimeUS", "VN", "VE", "VD"],
+    "ORGN": None, "STAT": ["TimeUS", "isFlying"],
+    "PARM": None, "MSG": None, "EV": None, "ERR": None, "MODE": None, "VER": None,
+}
 
 
 def read_dataflash(path: str) -> FlightLog:
@@ -50,9 +60,9 @@ def read_dataflash(path: str) -> FlightLog:
     """
     from . import file_sha256
 
-    df = DataFlash(path)
+    df = DataFlash(path, WANTED)
     try:
-        return _build(df, path, file_sha256(path))
+        return _build(df, path, df.sha256 or file_sha256(path))
     finally:
         df.close()
 
@@ -63,15 +73,10 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
         raise LogError(path, "DataFlash header but no FMT records (not a log, or cut in its header)")
     warnings += _integrity_warnings(df)
 
-    texts = df.recv_all(["PARM", "MSG", "EV", "ERR", "VER", "MODE"])
-    params, param_changes = _parameters(texts)
-    firmware, vehicle = _firmware(texts, params)
-    events = _events(texts)
-
-    t_all = [t["TimeUS"] for t in (df.decode(n) for n in ("XKF1", "NKF1", "IMU", "ATT", "BARO"))
-             if t is not None and "TimeUS" in t]
-    start_us = int(min(a.min() for a in t_all)) if t_all else 0
-    end_us = int(max(a.max() for a in t_all)) if t_all else 0
+    params, param_changes = _parameters(df.decode("PARM"))
+    firmware, vehicle = _firmware(df, params)
+    events = _events(df)
+    start_us, end_us = int(df.start_us or 0), int(df.end_us or 0)
 
     family, estimator, est_notes = _pick_family(df, params)
     warnings += est_notes
@@ -83,7 +88,7 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     if family is None:
         warnings.append("no EKF3 (XKF*) or EKF2 (NKF*) messages in the log: nothing to audit "
                         "(EK*_LOG_LEVEL / LOG_BITMASK may have disabled them)")
-        log.in_air, log.in_air_source = _in_air(df, texts, vehicle, None, [])
+        log.in_air, log.in_air_source = _in_air(df, end_us, vehicle, None)
         return log
 
     prefix = "EK3_" if family == "XKF" else "EK2_"
@@ -123,9 +128,8 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     log.states = _states(cores, family)
     log.motion = _motion(df, log)
     log.truth = _truth(df, log, warnings)
-    log.in_air, log.in_air_source = _in_air(df, texts, vehicle, log.motion, events)
+    log.in_air, log.in_air_source = _in_air(df, end_us, vehicle, log.motion)
     log.events.sort(key=lambda e: e.time_us)
-    warnings += [n for n in df.notes if n not in warnings]
     warnings += _rebuild_limits(log, family)
     return log
 
@@ -133,10 +137,8 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
 # -- integrity -------------------------------------------------------------------------------
 
 def _integrity_warnings(df: DataFlash) -> list[str]:
-    """Truncated last record, garbage between records, false syncs (from the index)."""
+    """Truncated last record, garbage between records, false syncs, FMT conflicts."""
     out = []
-    for name in [f.name for f in df.formats.values() if df.count(f.name)]:
-        df.offsets(name)  # fills df.cut / df.unframed
     cut = [n for n, k in df.cut.items() if k]
     if cut:
         out.append(f"log is truncated: the last {cut[0]} record is cut at byte {df.size}; "
@@ -145,46 +147,53 @@ def _integrity_warnings(df: DataFlash) -> list[str]:
     if false_sync:
         out.append(f"{false_sync} record header(s) inside garbage were not followed by a record "
                    "and were dropped")
-    covered, left = record_coverage(df)
+    covered, left = df.coverage()
     if left > 0 and not (cut and left < 256):
         out.append(f"{left} bytes ({100.0 * left / max(df.size, 1):.2g} % of the file) are not "
                    "part of any complete record (garbage between messages, unknown message "
                    "types or a cut tail); skipped")
-    bad = [m for m in df.pymavlink_messages if m.strip()]
+    bad = [m for m in df.indexer_messages if m.strip()]
     if bad:
-        out.append(f"pymavlink reported {len(bad)} problem(s) while indexing, first: "
-                   f"{bad[0].strip()[:120]}")
+        out.append(f"the indexer reported {len(bad)} problem(s), first: {bad[0].strip()[:120]}")
+    for c in df.fmt_conflicts[:3]:
+        out.append(f"FMT conflict: {c}; the first definition is used")
     return out
 
 
 # -- text messages -----------------------------------------------------------------------------
 
-def _parameters(texts) -> tuple[dict[str, float], dict[str, list[float]]]:
-    """All PARM values (last value wins) and the parameters that changed during the log."""
+def _parameters(parm: Table | None) -> tuple[dict[str, float], dict[str, list[float]]]:
+    """All PARM values as floats (last value wins) and the parameters that changed."""
     params: dict[str, float] = {}
     history: dict[str, list[float]] = {}
-    for m in texts:
-        if m.get_type() != "PARM":
-            continue
-        name, value = str(m.Name), float(m.Value)
+    if parm is None:
+        return params, history
+    for name, value in zip(parm["Name"], parm["Value"].astype(np.float64)):
+        name, value = text(name), float(value)
         if name in params and params[name] != value:
             history.setdefault(name, [params[name]]).append(value)
         params[name] = value
     return params, history
 
 
-def _firmware(texts, params) -> tuple[str, str]:
+def _rows(df: DataFlash, name: str, *cols: str):
+    """(TimeUS, col...) rows of a small text-ish message type, strings decoded."""
+    t = df.decode(name)
+    if t is None or any(c not in t for c in cols) or "TimeUS" not in t:
+        return []
+    arrays = [t["TimeUS"]] + [t[c] for c in cols]
+    out = []
+    for row in zip(*arrays):
+        out.append(tuple(text(v) if isinstance(v, (bytes, np.bytes_)) else v for v in row))
+    return out
+
+
+def _firmware(df: DataFlash, params) -> tuple[str, str]:
     """(firmware string, vehicle) from VER.FWS or the first 'Ardu*'/'APM:*' MSG."""
-    fw = ""
-    for m in texts:
-        if m.get_type() == "VER" and getattr(m, "FWS", ""):
-            fw = str(m.FWS)
-            break
+    fw = next((r[1] for r in _rows(df, "VER", "FWS") if r[1]), "")
     if not fw:
-        for m in texts:
-            if m.get_type() == "MSG" and re.match(r"(Ardu\w+|APM:\w+|ArduPilot)\b", str(m.Message)):
-                fw = str(m.Message)
-                break
+        fw = next((r[1] for r in _rows(df, "MSG", "Message")
+                   if re.match(r"(Ardu\w+|APM:\w+|ArduPilot)\b", r[1])), "")
     low = fw.lower()
     vehicle = next((v for k, v in (("copter", "copter"), ("plane", "plane"), ("rover", "rover"),
                                    ("sub", "sub"), ("heli", "copter"), ("blimp", "blimp"),
@@ -196,29 +205,28 @@ def _firmware(texts, params) -> tuple[str, str]:
     return fw or "ArduPilot (version not logged)", vehicle
 
 
-def _events(texts) -> list[Event]:
+def _events(df: DataFlash) -> list[Event]:
     out = []
-    for m in texts:
-        typ = m.get_type()
-        t = int(getattr(m, "TimeUS", 0) or 0)
-        if typ == "MSG":
-            msg = str(m.Message)
-            kind = "lane_switch" if ("primary changed" in msg or "lane switch" in msg.lower()) \
-                else "reset" if "reset" in msg.lower() else "message"
-            out.append(Event(t, kind, msg))
-        elif typ == "EV":
-            i = int(m.Id)
-            kind = "reset" if i in (60, 62) else "event"
-            out.append(Event(t, kind, f"EV {i} {EV_NAMES.get(i, '')}".strip()))
-        elif typ == "ERR":
-            sub, code = int(m.Subsys), int(m.ECode)
-            if sub == ERR_EKF_PRIMARY:
-                out.append(Event(t, "lane_switch", f"ERR EKF_PRIMARY: core {code}", instance=code))
-            else:
-                out.append(Event(t, "error", f"ERR subsystem {sub} code {code}"))
-        elif typ == "MODE":
-            out.append(Event(t, "mode", f"mode {getattr(m, 'Mode', '')} "
-                                        f"(reason {getattr(m, 'Rsn', '?')})"))
+    for t, msg in _rows(df, "MSG", "Message"):
+        kind = "lane_switch" if ("primary changed" in msg or "lane switch" in msg.lower()) \
+            else "reset" if "reset" in msg.lower() else "message"
+        out.append(Event(int(t), kind, msg))
+    for t, i in _rows(df, "EV", "Id"):
+        i = int(i)
+        out.append(Event(int(t), "reset" if i in (60, 62) else "event",
+                         f"EV {i} {EV_NAMES.get(i, '')}".strip()))
+    for t, sub, code in _rows(df, "ERR", "Subsys", "ECode"):
+        sub, code = int(sub), int(code)
+        if sub == ERR_EKF_PRIMARY:
+            out.append(Event(int(t), "lane_switch", f"ERR EKF_PRIMARY: core {code}", instance=code))
+        else:
+            out.append(Event(int(t), "error", f"ERR subsystem {sub} code {code}"))
+    mode = df.decode("MODE")
+    if mode is not None and "Mode" in mode:
+        rsn = mode.get("Rsn", np.full(len(mode), -1))
+        for t, m, r in zip(mode["TimeUS"], mode["Mode"], rsn):
+            out.append(Event(int(t), "mode", f"mode {int(m)} (reason {int(r)})"))
+    out.sort(key=lambda e: e.time_us)
     return out
 
 
@@ -248,26 +256,27 @@ def _pick_family(df: DataFlash, params) -> tuple[str | None, str, list[str]]:
 
 
 def _split_cores(df: DataFlash, fam: str) -> dict[int, dict]:
-    """{core: {role: Table, "names": {role: message name}}}."""
-    q = "XKQ" if fam == "XKF" else "NKQ"
-    names = {"1": fam + "1", "2": fam + "2", "3": fam + "3", "4": fam + "4", "5": fam + "5",
-             "S": fam + "S", "Q": q, "V1": fam[0] + "KV1", "V2": fam[0] + "KV2"}
+    """{core: {role: Table, "names": {role: message name}}}, split by the core field ``C``.
+
+    Logs without ``C`` (EKF2 before ~2019) use one message name per core: fam1..5 are core 0,
+    fam6..9 core 1 (fam6 = fam1, fam8 = fam3, fam9 = fam4; core 1 has no fam5).
+    """
+    names = {"1": fam + "1", "3": fam + "3", "4": fam + "4", "5": fam + "5", "S": fam + "S",
+             "V1": fam[0] + "KV1"}
     cores: dict[int, dict] = {}
-    x4 = df.decode(names["4"])
-    if x4 is not None and "C" in x4 or (x4 is None and df.decode(names["3"]) is not None
-                                         and "C" in df.decode(names["3"])):
+    probe = df.decode(names["4"]) or df.decode(names["3"])
+    if probe is not None and "C" in probe:
         for role in ROLES:
             t = df.decode(names[role])
             if t is None or "C" not in t:
                 continue
-            for c in np.unique(t["C"]):
+            c_col = t["C"]
+            for c in np.unique(c_col):
                 d = cores.setdefault(int(c), {"names": names})
-                d[role] = t.select(t["C"] == c)
+                d[role] = t.select(c_col == c)
         return cores
-    # legacy layout without a core field: fam1..5 = core 0, fam6..9 = core 1
-    legacy = {0: {r: names[r] for r in ("1", "2", "3", "4", "5")},
-              1: {"1": fam + "6", "2": fam + "7", "3": fam + "8", "4": fam + "9"}}
-    legacy[0]["Q"], legacy[1]["Q"] = q + "1", q + "2"
+    legacy = {0: {r: names[r] for r in ("1", "3", "4", "5")},
+              1: {"1": fam + "6", "3": fam + "8", "4": fam + "9"}}
     for c, roles in legacy.items():
         for role, name in roles.items():
             t = df.decode(name)
@@ -484,15 +493,13 @@ def _intervals(t: np.ndarray, mask: np.ndarray, merge_us: int = 0, min_us: int =
     return [(a, b) for a, b in merged if b - a >= min_us]
 
 
-def _in_air(df: DataFlash, texts, vehicle: str, motion: Motion | None, events):
+def _in_air(df: DataFlash, end: int, vehicle: str, motion: Motion | None):
     """In-air intervals and how they were found (see the module docstring for the order)."""
-    end = max([int(m.TimeUS) for m in texts if hasattr(m, "TimeUS")] +
-              ([int(motion.time_us[-1])] if motion is not None and len(motion.time_us) else [0]))
     stat = df.decode("STAT")
     if stat is not None and "isFlying" in stat and len(stat):
         t = stat["TimeUS"].astype(np.int64)
         return _intervals(t, stat["isFlying"] > 0), "STAT.isFlying (vehicle's own flying state)"
-    ev = [(int(m.TimeUS), int(m.Id)) for m in texts if m.get_type() == "EV"]
+    ev = [(int(t), int(i)) for t, i in _rows(df, "EV", "Id")]
     if vehicle in ("rover", "boat"):
         iv, start = [], None
         for t, i in ev:

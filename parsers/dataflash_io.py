@@ -1,10 +1,16 @@
-"""Low-level DataFlash (.bin) access: pymavlink's index, numpy decoding, FMT/FMTU scaling.
+"""Low-level DataFlash (.bin) access: pymavlink's Cython indexer, numpy decoding, FMT/FMTU scaling.
 
-pymavlink's :class:`DFReader_binary` is used for what it is good at: the Cython offset index
-(``offsets[type]``), FMT/FMTU/UNIT/MULT bookkeeping and the rare text messages.  The bulk
-messages (XKF*, NKF*, IMU, SIM...) are decoded here with one numpy gather per type and a
-structured dtype built from the log's own FMT record, because pymavlink turns every message into
-a Python object (~150 k msg/s, 20 s for 100 MB) while the gather runs at hundreds of MB/s.
+One pass over the file in chunks.  Each chunk (prefixed with the FMT records seen so far, so
+the indexer knows every record length) goes through pymavlink's Cython offset indexer
+``pymavlink.dfindexer.build_offsets`` - the same index ``DFReader_binary`` builds - and the
+records of the wanted types are copied out with one numpy row gather per type and viewed through
+a structured dtype built from the log's own FMT record.
+
+Why not ``DFReader_binary`` itself: it turns every message into a Python object (~150 k msg/s,
+~20-45 s for 100 MB), and even its index costs more than the file: it mmaps the whole log and
+keeps ~40 bytes of Python list per record (2.2 M records for 100 MB), so peak RSS is ~2.4x the
+file.  Chunking keeps the resident file data to one chunk.  pymavlink's DFReader remains the
+reference the tests compare every decoded field against.
 
 Scaling rule (ArduPilot ``AP_Logger/LogStructure.h``: "this multiplier information applies to
 the raw value present in the log"):
@@ -15,20 +21,23 @@ the raw value present in the log"):
   ``raw * mult`` (computed as ``raw / (1/mult)`` like pymavlink's letter scaling).  pymavlink never
   applies these: an ``H``-typed XKF4.SV with multiplier ``B`` comes back from pymavlink as the raw
   integer 29 for 0.29;
-* never both; ``TimeUS`` and other integer time stamps stay raw integers.
+* never both; ``TimeUS`` and other 64-bit integers, strings and arrays stay raw.
 """
 
 from __future__ import annotations
 
 import contextlib
 import io
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .model import LogError
 
-HEAD = b"\xa3\x95"
+FMT_ID, FMT_LEN = 0x80, 89
+FMT_DTYPE = np.dtype([("h", "S3"), ("Type", "u1"), ("Length", "u1"), ("Name", "S4"),
+                      ("Format", "S16"), ("Columns", "S64")])
 
 #: numpy type for each DataFlash format letter (little-endian, packed).
 LETTER_DTYPE = {
@@ -43,6 +52,8 @@ DEFAULT_MULTS = {"-": 0.0, "?": 1.0, "0": 1.0, "1": 1.0, "2": 100.0, "A": 1e-1, 
                  "C": 1e-3, "D": 1e-4, "E": 1e-5, "F": 1e-6, "G": 1e-7, "I": 1e-9,
                  "!": 3.6, "/": 3600.0}
 _RAW_LETTERS = set("qQnNZa")  # never scaled by FMTU (time stamps, strings, arrays)
+#: Always decoded: the metadata the decoder itself needs.
+META_TYPES = ("FMTU", "UNIT", "MULT")
 
 
 @dataclass
@@ -62,7 +73,19 @@ class Format:
     def dtype(self) -> np.dtype:
         names = ["_hdr"] + [c if c else f"_f{i}" for i, c in enumerate(self.columns)]
         fmts = ["S3"] + [LETTER_DTYPE[ch] for ch in self.letters]
+        if len(set(names)) != len(names) or len(self.columns) != len(self.letters):
+            raise ValueError(f"{self.name}: FMT columns do not match its format '{self.letters}'")
         return np.dtype({"names": names, "formats": fmts})
+
+    def subset(self, columns: list[str] | None) -> tuple[np.dtype, np.ndarray]:
+        """(packed dtype of ``columns``, byte index of those fields inside a record)."""
+        full = self.dtype
+        if columns is None:
+            return full, np.arange(self.length)
+        keep = [c for c in ["_hdr"] + list(columns) if c in full.names]
+        idx = np.concatenate([np.arange(full.fields[c][1], full.fields[c][1] +
+                                        full.fields[c][0].itemsize) for c in keep])
+        return np.dtype([(c, full.fields[c][0]) for c in keep]), idx
 
 
 @dataclass
@@ -71,12 +94,12 @@ class Table:
 
     name: str
     columns: dict[str, np.ndarray]
-    raw: np.ndarray                      # the structured (unscaled) records
     fmt: Format
+    offsets: np.ndarray                  # byte offset of each record in the file
     fmtu_scaled: dict[str, float] = field(default_factory=dict)  # column -> FMTU mult applied
 
     def __len__(self) -> int:
-        return int(self.raw.shape[0])
+        return int(self.offsets.shape[0])
 
     def __contains__(self, col: str) -> bool:
         return col in self.columns
@@ -88,161 +111,290 @@ class Table:
         return self.columns.get(col, default)
 
     def select(self, mask: np.ndarray) -> "Table":
-        return Table(self.name, {k: v[mask] for k, v in self.columns.items()}, self.raw[mask],
-                     self.fmt, self.fmtu_scaled)
+        return Table(self.name, {k: v[mask] for k, v in self.columns.items()}, self.fmt,
+                     self.offsets[mask], self.fmtu_scaled)
 
 
-def _fmt_from_pymavlink(f, mult_lookup: dict[str, float]) -> Format:
-    return Format(type_id=f.type, name=f.name, length=f.len, letters=f.format,
-                  columns=list(f.columns), instance_field=f.instance_field)
+def _load_indexer():
+    try:
+        from pymavlink.dfindexer import build_offsets
+    except ImportError:
+        build_offsets = None
+    return build_offsets
+
+
+def _parse_fmt(rec: np.ndarray) -> Format | None:
+    """A Format from one raw FMT record (None when the record is not a usable definition)."""
+    def s(b):
+        return bytes(b).split(b"\0")[0].decode("ascii", "replace")
+    letters, cols = s(rec["Format"]), s(rec["Columns"])
+    columns = cols.split(",") if cols else []
+    f = Format(type_id=int(rec["Type"]), name=s(rec["Name"]), length=int(rec["Length"]),
+               letters=letters, columns=columns)
+    try:
+        if any(ch not in LETTER_DTYPE for ch in letters) or f.dtype.itemsize != f.length:
+            return None
+    except ValueError:
+        return None
+    return f
 
 
 class DataFlash:
-    """An opened DataFlash log: pymavlink's index plus numpy decoding of any message type."""
+    """A DataFlash log indexed and decoded in one chunked pass.
 
-    def __init__(self, path: str):
-        from pymavlink import DFReader
+    ``types``: {message name: list of columns, or None for all}; ``None`` decodes every type
+    (tests).  Afterwards :meth:`decode` returns a :class:`Table` for any decoded type.
+    """
 
+    def __init__(self, path: str, types: dict[str, list[str] | None] | None = None,
+                 chunk_bytes: int = 4 << 20):
         self.path = path
+        self.size = os.path.getsize(path)
+        self.wanted = None if types is None else dict(types)
+        if self.wanted is not None:
+            for t in META_TYPES:
+                self.wanted.setdefault(t, None)
+        self.formats: dict[str, Format] = {}
+        self.by_id: dict[int, Format] = {}
+        self.counts: dict[str, int] = {}
+        self.cut: dict[str, int] = {}          # records cut by the end of the file
+        self.unframed: dict[str, int] = {}     # false syncs inside garbage, dropped
+        self.fmt_conflicts: list[str] = []
+        self.indexer_messages: list[str] = []
+        self.sha256: str | None = None
         self.notes: list[str] = []
-        # pymavlink prints diagnostics from Python *and* from its Cython indexer (C stdio), so
-        # capture at the file-descriptor level to keep ``--json -`` output clean.
-        captured: list[str] = []
+        self.start_us: int | None = None
+        self.end_us: int | None = None
+        self._parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self._cache: dict[str, Table | None] = {}
+        build_offsets = _load_indexer()
+        if build_offsets is None:
+            raise LogError(path, "pymavlink's dfindexer extension is missing (reinstall pymavlink)")
         try:
-            with capture_output(captured):
-                self._r = _IndexReader(path)
+            self._index(build_offsets, chunk_bytes)
         except LogError:
             raise
-        except Exception as exc:  # pymavlink raises bare Exceptions for bad FMT records
+        except (ValueError, IndexError, TypeError) as exc:
             raise LogError(path, f"not a readable DataFlash log ({exc})") from exc
-        self.pymavlink_messages = [ln for ln in captured if ln.strip()]
-        r = self._r
-        self.size = int(r.data_len)
-        self.buf = np.frombuffer(r.data_map, dtype=np.uint8) if self.size else np.zeros(0, np.uint8)
-        self.mult_lookup = dict(DEFAULT_MULTS)
-        self.mult_lookup.update(getattr(r, "mult_lookup", {}) or {})
-        self.formats: dict[str, Format] = {}
-        for tid, f in r.formats.items():
-            self.formats[f.name] = _fmt_from_pymavlink(f, self.mult_lookup)
-        self._cache: dict[str, Table | None] = {}
-        self._ofs_cache: dict[str, np.ndarray] = {}
-        self.cut: dict[str, int] = {}
-        self.unframed: dict[str, int] = {}
-        self._ends: np.ndarray | None = None
-        self._read_fmtu()
+        self._apply_fmtu()
 
-    # -- format metadata -------------------------------------------------------------------
-    def _read_fmtu(self) -> None:
-        """FMTU unit/multiplier characters per type (pymavlink keeps only derived unit strings)."""
-        t = self.decode("FMTU", scale=False)
-        if t is None:
-            return
-        by_id = {f.type_id: f for f in self.formats.values()}
-        for ftype, units, mults in zip(t["FmtType"], t["UnitIds"], t["MultIds"]):
-            f = by_id.get(int(ftype))
+    # -- the pass ----------------------------------------------------------------------------
+    def _index(self, build_offsets, chunk_bytes: int) -> None:
+        import hashlib
+        from concurrent.futures import ThreadPoolExecutor
+
+        prefix = b""           # every FMT record seen so far, so each chunk is self-describing
+        pos = 0
+        sha = hashlib.sha256()
+        # the file is read once: its SHA-256 is computed here, in a thread (hashlib releases the
+        # GIL), over each chunk's new bytes while the indexer works on the chunk
+        with open(self.path, "rb") as fh, ThreadPoolExecutor(max_workers=1) as hasher, \
+                capture_output(self.indexer_messages):
+            # the Cython indexer prints bad-header notes with C stdio: fds 1 and 2 are captured
+            # one reused buffer: [FMT prefix | chunk]; fresh buffers per chunk cost page faults
+            room = 256 * FMT_LEN
+            store = bytearray(room + chunk_bytes)
+            view = memoryview(store)
+            pending = None
+            while pos < self.size:
+                npre = len(prefix)
+                if pending is not None:
+                    pending.result()  # the hasher still reads the previous chunk in ``store``
+                fh.seek(pos)
+                n = fh.readinto(view[npre:npre + chunk_bytes])
+                if not n:
+                    break
+                view[:npre] = prefix
+                chunk = view[npre:npre + n]
+                at_eof = pos + n >= self.size
+                buf = view[:npre + n]
+                offs = build_offsets(buf, FMT_ID, FMT_LEN, 3, 4, 0xA3, 0x95)
+                arr = np.frombuffer(store, dtype=np.uint8, count=npre + n)
+                new_fmts = self._read_fmts(offs[FMT_ID], arr, npre)
+                # the chunk's last record may be cut by the chunk end: stop before it and
+                # start the next chunk there (at the end of the file a cut record is dropped)
+                last = max((lst[-1] for lst in offs if lst and lst[-1] >= npre), default=None)
+                limit = len(buf) if (at_eof or last is None or last == npre) else last
+                for tid, lst in enumerate(offs):
+                    if not lst:
+                        continue
+                    f = self.by_id.get(tid)
+                    if f is None:
+                        continue
+                    o = np.asarray(lst, dtype=np.int64) if self._want(f.name) else None
+                    self._take(f, lst, o, arr, npre, pos, limit)
+                del offs, arr
+                if len(prefix) + len(new_fmts) > room:
+                    raise LogError(self.path, "more than 256 FMT definitions (not a DataFlash log)")
+                prefix += new_fmts
+                advance = n if at_eof or limit <= npre else limit - npre
+                pending = hasher.submit(sha.update, chunk[:advance])
+                pos += advance
+                if at_eof:
+                    break
+            if pending is not None:
+                pending.result()
+            del chunk, buf, view
+        self.sha256 = sha.hexdigest() if pos >= self.size else None
+
+    def _read_fmts(self, lst, arr: np.ndarray, npre: int) -> bytes:
+        """Parse the chunk's new FMT records; return their raw bytes for the next prefix."""
+        new = [o for o in lst if o >= npre and o + FMT_LEN <= len(arr)]
+        if not new:
+            return b""
+        o = np.asarray(new, dtype=np.int64)
+        raw = np.lib.stride_tricks.sliding_window_view(arr, FMT_LEN)[o]
+        recs = raw.view(FMT_DTYPE).reshape(-1)
+        for rec in recs:
+            f = _parse_fmt(rec)
             if f is None:
                 continue
-            f.units = units.split(b"\0")[0].decode("ascii", "replace")
-            f.mults = mults.split(b"\0")[0].decode("ascii", "replace")
+            old = self.by_id.get(f.type_id)
+            if old is not None and (old.letters, old.length) != (f.letters, f.length):
+                self.fmt_conflicts.append(f"{old.name} redefined as {f.name} '{f.letters}'")
+                continue  # keep the first definition: records already decoded use it
+            if old is None:
+                self.by_id[f.type_id] = f
+                self.formats[f.name] = f
+        return raw.tobytes()
+
+    def _want(self, name: str) -> bool:
+        return self.wanted is None or name in self.wanted
+
+    def _take(self, f: Format, lst, o, arr, npre: int, pos: int, limit: int) -> None:
+        """Count one type's records in this chunk and copy out the wanted ones."""
+        lo = np.searchsorted(o, npre) if o is not None else _bisect(lst, npre)
+        # records starting at/after the limit belong to the next chunk
+        hi = np.searchsorted(o, limit) if o is not None else _bisect(lst, limit)
+        if hi <= lo:
+            return
+        first, lastr = lst[lo], lst[hi - 1]
+        ends_cut = lastr + f.length > len(arr)
+        if ends_cut:
+            hi -= 1
+            self.cut[f.name] = self.cut.get(f.name, 0) + 1
+        self._times(f, arr, first, lastr if not ends_cut else (lst[hi - 1] if hi > lo else None))
+        if o is None:
+            self.counts[f.name] = self.counts.get(f.name, 0) + (hi - lo)
+            return
+        o = o[lo:hi]
+        end = o + f.length
+        framed = np.ones(len(o), dtype=bool)
+        inner = end + 2 <= len(arr)
+        e = end[inner]
+        framed[inner] = (arr[e] == 0xA3) & (arr[e + 1] == 0x95)
+        if (~framed).any():
+            # a record header inside garbage is followed by garbage; but so is the last good
+            # record before a garbage block: keep an unframed record if a record ends where it
+            # starts (its predecessor is a real record)
+            bad = np.flatnonzero(~framed)
+            ok = np.isin(o[bad], self._chunk_ends(arr))
+            framed[bad[ok]] = True
+            self.unframed[f.name] = self.unframed.get(f.name, 0) + int((~ok).sum())
+            o = o[framed]
+        self.counts[f.name] = self.counts.get(f.name, 0) + len(o)
+        if not len(o):
+            return
+        cols = self.wanted.get(f.name) if self.wanted is not None else None
+        dt, idx = f.subset(cols)
+        win = np.lib.stride_tricks.sliding_window_view(arr, f.length)
+        if cols is None:
+            rows = win[o]                      # one row gather: (n, length) bytes
+        else:
+            rows = win[o[:, None], idx[None, :]]  # only the wanted fields' bytes
+        self._parts.setdefault(f.name, []).append((rows, o - npre + pos))
+
+    def _chunk_ends(self, arr) -> np.ndarray:
+        # rebuilt lazily per chunk only when an unframed record shows up (garbage logs)
+        from pymavlink.dfindexer import build_offsets
+        offs = build_offsets(memoryview(arr.tobytes()), FMT_ID, FMT_LEN, 3, 4, 0xA3, 0x95)
+        parts = [np.asarray(lst, np.int64) + self.by_id[t].length
+                 for t, lst in enumerate(offs) if lst and t in self.by_id]
+        return np.concatenate(parts) if parts else np.zeros(0, np.int64)
+
+    def _times(self, f: Format, arr, first: int, last: int | None) -> None:
+        """Track the log's first/last TimeUS from each type's first/last record per chunk."""
+        if not f.letters.startswith("Q") or not f.columns or f.columns[0] != "TimeUS":
+            return
+        for o in (first, last):
+            if o is None or o + 11 > len(arr):
+                continue
+            t = int(arr[o + 3:o + 11].view("<u8")[0])
+            if t == 0 or t > 10**15:  # zeros and garbage are not times
+                continue
+            self.start_us = t if self.start_us is None else min(self.start_us, t)
+            self.end_us = t if self.end_us is None else max(self.end_us, t)
+
+    def _apply_fmtu(self) -> None:
+        """FMTU unit/multiplier characters per type, and the MULT table."""
+        self.mult_lookup = dict(DEFAULT_MULTS)
+        mult = self.decode("MULT", scale=False)
+        if mult is not None and "Id" in mult:
+            for i, m in zip(mult["Id"], mult["Mult"]):
+                # MULT stores a float in a double: round to 7 digits as pymavlink does
+                self.mult_lookup[chr(int(i) & 0xFF)] = float("%.7g" % float(m))
+        t = self.decode("FMTU", scale=False)
+        self._cache.clear()
+        if t is None or "FmtType" not in t:
+            return
+        for ftype, units, mults in zip(t["FmtType"], t["UnitIds"], t["MultIds"]):
+            f = self.by_id.get(int(ftype))
+            if f is None:
+                continue
+            f.units = bytes(units).split(b"\0")[0].decode("ascii", "replace")
+            f.mults = bytes(mults).split(b"\0")[0].decode("ascii", "replace")
             if "#" in f.units and f.units.index("#") < len(f.columns):
                 f.instance_field = f.columns[f.units.index("#")]
 
+    # -- access ------------------------------------------------------------------------------
     def count(self, name: str) -> int:
-        f = self.formats.get(name)
-        if f is None:
-            return 0
-        return int(self._r.counts[f.type_id])
+        return int(self.counts.get(name, 0))
 
     def has(self, name: str) -> bool:
         return self.count(name) > 0
 
     def offsets(self, name: str) -> np.ndarray:
-        """Byte offsets of the complete, well-framed records of ``name``.
+        """File offsets of the decoded (complete, well-framed) records of ``name``."""
+        parts = self._parts.get(name)
+        if not parts:
+            return np.zeros(0, np.int64)
+        return np.concatenate([p[1] for p in parts])
 
-        Dropped: a record cut by the end of the file, and a record not followed by another
-        record header (0xA3 0x95) - a false sync on header bytes inside garbage.
-        """
-        if name in self._ofs_cache:
-            return self._ofs_cache[name]
-        f = self.formats[name]
-        n = self._r.counts[f.type_id]
-        ofs = np.asarray(self._r.offsets[f.type_id][:n], dtype=np.int64)
-        complete = ofs + f.length <= self.size
-        self.cut[name] = int((~complete).sum())
-        ofs = ofs[complete]
-        end = ofs + f.length
-        inner = end + 2 <= self.size
-        framed = np.ones(len(ofs), dtype=bool)
-        e = end[inner]
-        framed[inner] = (self.buf[e] == 0xA3) & (self.buf[e + 1] == 0x95)
-        framed[end == self.size] = True
-        if (~framed).any():
-            # the last good record before a garbage block is not followed by a header either:
-            # keep an unframed record if some record ends exactly where it starts
-            bad = np.flatnonzero(~framed)
-            ok = np.isin(ofs[bad], self._record_ends())
-            framed[bad[ok]] = True
-            self.unframed[name] = int((~ok).sum())
-        self._ofs_cache[name] = ofs[framed]
-        return self._ofs_cache[name]
-
-    def _record_ends(self) -> np.ndarray:
-        """End offsets of every indexed record (built only when a framing check needs it)."""
-        if self._ends is None:
-            parts = []
-            for tid, f in self._r.formats.items():
-                n = self._r.counts[tid] if tid < len(self._r.counts) else 0
-                if n:
-                    parts.append(np.asarray(self._r.offsets[tid][:n], dtype=np.int64) + f.len)
-            self._ends = np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
-        return self._ends
-
-    # -- decoding --------------------------------------------------------------------------
     def decode(self, name: str, scale: bool = True) -> Table | None:
         """All records of ``name`` as a :class:`Table`; ``None`` when the log has none."""
         key = f"{name}:{scale}"
         if key in self._cache:
             return self._cache[key]
         f = self.formats.get(name)
+        parts = self._parts.get(name)
         table = None
-        if f is not None and self.count(name):
-            ofs = self.offsets(name)
-            dt = f.dtype
-            if dt.itemsize != f.length:
-                self.notes.append(f"{name}: FMT length {f.length} does not match its format "
-                                  f"'{f.letters}' ({dt.itemsize} bytes); not decoded")
-            elif len(ofs):
-                # one gather of whole records, then a zero-copy structured view
-                idx = ofs[:, None] + np.arange(f.length, dtype=np.int64)[None, :]
-                raw = self.buf[idx].view(dt).reshape(-1)
-                cols, scaled = _scale_columns(raw, f, self.mult_lookup) if scale else (
-                    {c: raw[c] for c in raw.dtype.names if c != "_hdr"}, {})
-                table = Table(name, cols, raw, f, scaled)
+        if f is not None and parts:
+            cols = self.wanted.get(name) if self.wanted is not None else None
+            dt, _ = f.subset(cols)
+            raw = np.concatenate([p[0] for p in parts]).view(dt).reshape(-1)
+            ofs = np.concatenate([p[1] for p in parts])
+            if scale:
+                columns, scaled = _scale_columns(raw, f, self.mult_lookup)
+            else:
+                columns, scaled = {c: raw[c] for c in raw.dtype.names if c != "_hdr"}, {}
+            table = Table(name, columns, f, ofs, scaled)
         self._cache[key] = table
         return table
 
-    def recv_all(self, types: list[str]) -> list:
-        """pymavlink message objects of the (rare) text types, in log order."""
-        present = [t for t in types if self.has(t)]
-        if not present:
-            return []
-        r = self._r
-        out = []
-        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-            r.rewind()
-            while True:
-                m = r.recv_match(type=present, strict=True)
-                if m is None:
-                    break
-                out.append(m)
-            r.rewind()
-        return out
+    def coverage(self) -> tuple[int, int]:
+        """(bytes in complete records, bytes left over: garbage, unknown types, a cut tail)."""
+        covered = sum(self.count(n) * f.length for n, f in self.formats.items())
+        covered += sum(n * self.formats[k].length for k, n in self.unframed.items())
+        return covered, self.size - covered
 
     def close(self) -> None:
-        self.buf = None
+        self._parts.clear()
         self._cache.clear()
-        with contextlib.suppress(Exception):
-            self._r.close()
+
+
+def _bisect(lst, x) -> int:
+    import bisect
+    return bisect.bisect_left(lst, x)
 
 
 def _scale_columns(raw: np.ndarray, f: Format, mult_lookup: dict[str, float]):
@@ -251,6 +403,8 @@ def _scale_columns(raw: np.ndarray, f: Format, mult_lookup: dict[str, float]):
     scaled: dict[str, float] = {}
     for i, (col, letter) in enumerate(zip(f.columns, f.letters)):
         name = col if col else f"_f{i}"
+        if name not in raw.dtype.names:
+            continue
         v = raw[name]
         if letter in LETTER_SCALE:
             # pymavlink divides by 1/mult "for floating point accuracy"; do the same, bit for bit
@@ -270,29 +424,13 @@ def _scale_columns(raw: np.ndarray, f: Format, mult_lookup: dict[str, float]):
     return cols, scaled
 
 
-class _IndexReader:
-    """pymavlink's DFReader_binary without its clock search.
-
-    ``DFReader_binary.__init__`` ends with ``init_clock()``, which iterates messages in Python
-    until it finds a GPS week and, on a log without GPS time, walks the whole file.  The auditor
-    only uses ``TimeUS`` (the log's own clock), so the clock is fixed to a microsecond clock.
-    """
-
-    def __new__(cls, path: str):
-        from pymavlink import DFReader
-
-        class Reader(DFReader.DFReader_binary):
-            def init_clock(self):
-                self._rewind(keep_messages=True)
-                self.init_clock_usec()
-
-        return Reader(path, zero_time_base=True)
-
-
 @contextlib.contextmanager
 def capture_output(lines: list[str]):
-    """Redirect fds 1 and 2 (and sys.stdout/stderr) to a temp file; append its lines."""
-    import os
+    """Redirect fds 1 and 2 (and sys.stdout/stderr) to a temp file; append its lines.
+
+    pymavlink prints diagnostics both from Python and from its Cython indexer (C stdio), which
+    would otherwise corrupt ``ekf-audit check --json -`` output.
+    """
     import sys
     import tempfile
 
@@ -315,14 +453,18 @@ def capture_output(lines: list[str]):
                 finally:
                     lines.extend((o.getvalue() + e.getvalue()).splitlines())
         finally:
-            with contextlib.suppress(Exception):
-                import ctypes
-                ctypes.CDLL(None).fflush(None)  # flush C stdio buffers into the temp file
+            _flush_c_stdio()
             for fd, dup in saved:
                 os.dup2(dup, fd)
                 os.close(dup)
             tmp.seek(0)
             lines.extend(tmp.read().decode("utf-8", "replace").splitlines())
+
+
+def _flush_c_stdio() -> None:
+    with contextlib.suppress(Exception):
+        import ctypes
+        ctypes.CDLL(None).fflush(None)
 
 
 def text(b) -> str:
@@ -336,10 +478,4 @@ def text(b) -> str:
     return str(b)
 
 
-def record_coverage(df: DataFlash) -> tuple[int, int]:
-    """(bytes covered by indexed records, bytes left over) - left-over bytes are garbage/cuts."""
-    covered = sum(df.count(f.name) * f.length for f in df.formats.values())
-    return covered, df.size - covered
-
-
-__all__ = ["DataFlash", "Table", "Format", "text", "record_coverage"]
+__all__ = ["DataFlash", "Table", "Format", "text", "capture_output", "LETTER_SCALE"]

@@ -420,3 +420,37 @@ def test_ulog_renamed_bin_is_not_read_as_dataflash(tmp_path):
     p = tmp_path / "renamed.bin"
     p.write_bytes(ulogs[0].read_bytes()[:4096])
     assert detect_format(str(p)) == "ulog"
+
+
+@pytest.mark.parametrize("path", all_logs())
+def test_chunked_index_is_independent_of_chunk_size(path):
+    """Records cut by a chunk boundary are re-read from the next chunk, never lost or doubled."""
+    whole = DataFlash(str(path), chunk_bytes=1 << 30)
+    small = DataFlash(str(path), chunk_bytes=7919)   # a prime: boundaries fall mid-record
+    assert whole.counts == small.counts
+    for name in ("XKF4", "NKF4", "XKF3", "NKF3", "PARM", "MSG", "IMU"):
+        a, b = whole.decode(name), small.decode(name)
+        if a is None:
+            assert b is None
+            continue
+        assert np.array_equal(a.offsets, b.offsets)
+        for col in a.columns:
+            nan_ok = a[col].dtype.kind == "f"
+            assert np.array_equal(a[col], b[col], equal_nan=nan_ok), (name, col)
+    assert (whole.start_us, whole.end_us) == (small.start_us, small.end_us)
+
+
+@pytest.mark.parametrize("path", all_logs())
+def test_text_messages_equal_pymavlink(path):
+    r = pymavlink_reader(path)
+    theirs = [m.Message for m in pymavlink_messages(r, "MSG")]
+    ours = [e.text for e in load(path).events if e.kind in ("message", "reset", "lane_switch")
+            and not e.text.startswith(("EV ", "core ", "ERR ", "EKF primary core"))]
+    assert ours == theirs
+
+
+def test_sha256_computed_during_the_pass():
+    from parsers import file_sha256
+    p = need("pymavlink__test.BIN")
+    assert DataFlash(str(p), chunk_bytes=5000).sha256 == file_sha256(str(p))
+    assert load(p).sha256 == file_sha256(str(p))

@@ -36,6 +36,8 @@ from .truth import DT, G, Sensors, Trajectory
 
 IP, IV, IYAW, IBA, IBG = slice(0, 3), slice(3, 6), 6, slice(7, 10), 10
 NX = 11
+_GVEC = np.array([0.0, 0.0, G])
+_ZERO3 = np.zeros(3)
 
 
 def _wrap(a):
@@ -145,15 +147,6 @@ def _rot(phi, theta, psi):
     ])
 
 
-def _drot_dpsi(phi, theta, psi):
-    cf, sf, ct, st, cp, sp = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta), np.cos(psi), np.sin(psi)
-    return np.array([
-        [-ct * sp, -sf * st * sp - cf * cp, -cf * st * sp + sf * cp],
-        [ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
-        [0.0, 0.0, 0.0],
-    ])
-
-
 class _Ekf:
     def __init__(self, cfg: FilterConfig):
         self.cfg = cfg
@@ -170,22 +163,23 @@ class _Ekf:
     def predict(self, accel, gyro, phi, theta):
         x, cfg = self.x, self.cfg
         psi = x[IYAW]
-        R = _rot(phi, theta, psi)
+        cf, sf, ct, st, cp, sp = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta), np.cos(psi), np.sin(psi)
+        # R = Rz(psi) Ry(theta) Rx(phi) (body -> NED) and dR/dpsi, sharing the trigonometry
+        a_ = sf * st
+        b_ = cf * st
+        R = np.array([[ct * cp, a_ * cp - cf * sp, b_ * cp + sf * sp],
+                      [ct * sp, a_ * sp + cf * cp, b_ * sp - sf * cp],
+                      [-st, sf * ct, cf * ct]])
         fb = accel - x[IBA]
-        if cfg.cv_model:
-            a = np.zeros(3)
-        else:
-            a = R @ fb + np.array([0.0, 0.0, G])
-        c = np.cos(phi) / np.cos(theta)
+        a = _ZERO3 if cfg.cv_model else R @ fb + _GVEC
+        c = cf / ct
         x[IP] += x[IV] * DT + 0.5 * a * DT * DT
         x[IV] += a * DT
-        x[IYAW] = _wrap(psi + (gyro[1] * np.sin(phi) / np.cos(theta) + (gyro[2] - x[IBG]) * c) * DT)
+        x[IYAW] = _wrap(psi + (gyro[1] * sf / ct + (gyro[2] - x[IBG]) * c) * DT)
         F = self.F
-        if cfg.cv_model:
-            F[IV, IYAW] = 0.0
-            F[IV, IBA] = 0.0
-        else:
-            F[IV, IYAW] = _drot_dpsi(phi, theta, psi) @ fb * DT
+        if not cfg.cv_model:
+            # d(R fb)/dpsi = [-(row1 . fb), row0 . fb, 0]
+            F[IV, IYAW] = np.array([-(R[1] @ fb), R[0] @ fb, 0.0]) * DT
             F[IV, IBA] = -R * DT
         F[IYAW, IBG] = -c * DT
         self.P = F @ self.P @ F.T + self.Q
@@ -245,7 +239,7 @@ def run_filter(traj: Trajectory, sens: Sensors, cfg: FilterConfig) -> FilterRun:
         if k > 0:
             a = ekf.predict(sens.imu_accel[k], sens.imu_gyro[k], roll[k], pitch[k])
             a_nav[k] = a
-            acc_mag += 0.1 * (np.linalg.norm(a - np.array([0, 0, 0.0])) - acc_mag)   # EKF3 accNavMag LPF
+            acc_mag += 0.1 * (np.sqrt(a @ a) - acc_mag)          # EKF3 accNavMag: low-passed |a|
         while e < ne and ev_step[e] <= k:
             t_s, kind, j = events[e]
             e += 1
