@@ -20,6 +20,8 @@
    and prints seconds, MB/s, the ratio to pyulog's full parse and peak RSS, best of --repeat runs.
    CPU seconds (the child's user+sys from wait4) are printed too: on a shared machine they are a steadier
    measure than wall time.
+3. Prints MB/s of pyulog full / filtered and the lean reader on every real .ulg in ../shared/real_logs
+   (EKF_AUDITOR_REAL_LOGS overrides), in-process CPU time, best of 3.
 Targets (issue 2): the audit at least 2x faster than pyulog's full parse, peak RSS below the file size.
 """
 
@@ -234,12 +236,58 @@ def run_case(code: str) -> dict:
             "rss_mb": rep["hwm_kb"] / 1024.0}
 
 
+_REAL_LOGS_CHILD = r"""
+import glob, os
+from pyulog import ULog
+from parsers.ulog_reader import read_ulog_topics
+T = topics()
+def best(f, k=3):
+    b = 1e9
+    for _ in range(k):
+        c = time.process_time()
+        f()
+        b = min(b, time.process_time() - c)
+    return b
+res = []
+for p in sorted(glob.glob(os.path.join({logs!r}, '*.ulg'))):
+    with contextlib.redirect_stdout(io.StringIO()):
+        full = best(lambda: ULog(p))
+        filt = best(lambda: ULog(p, message_name_filter_list=T))
+    lean = best(lambda: read_ulog_topics(p, T))
+    res.append((os.path.basename(p), os.path.getsize(p), full, filt, lean))
+work = 0.0
+rows = res
+"""
+
+
+def real_logs_table(prelude: str) -> None:
+    """In-process CPU time (best of 3) per real log: pyulog full / filtered vs the lean reader."""
+    if not REAL_LOGS.is_dir() or not list(REAL_LOGS.glob("*.ulg")):
+        print(f"\n(no real logs in {REAL_LOGS}; skipped the per-log table)")
+        return
+    res = run_case(prelude + _REAL_LOGS_CHILD.format(logs=str(REAL_LOGS)))["rows"]
+    print(f"\nreal logs in {REAL_LOGS} (in-process CPU s, best of 3; MB/s = size / CPU time)")
+    hdr = f"{'log':<54} {'MB':>5} {'full MB/s':>9} {'filt MB/s':>9} {'lean MB/s':>9} {'vs full':>7} {'vs filt':>7}"
+    print(hdr)
+    print("-" * len(hdr))
+    tot = [0.0, 0.0, 0.0, 0.0]
+    for name, size, full, filt, lean in res:
+        mb = size / 1e6
+        tot = [tot[0] + mb, tot[1] + full, tot[2] + filt, tot[3] + lean]
+        print(f"{name:<54} {mb:5.2f} {mb / full:9.1f} {mb / filt:9.1f} {mb / lean:9.1f} "
+              f"{full / lean:6.1f}x {filt / lean:6.1f}x")
+    mb, full, filt, lean = tot
+    print(f"{'all ' + str(len(res)) + ' logs':<54} {mb:5.1f} {mb / full:9.1f} {mb / filt:9.1f} {mb / lean:9.1f} "
+          f"{full / lean:6.1f}x {filt / lean:6.1f}x")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--source", type=Path, default=DEFAULT_SOURCE, help="real ULog to repeat")
     ap.add_argument("--mb", type=float, default=100.0, help="size of the built log in MB (default 100)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per case; the best is reported")
     ap.add_argument("--file", type=Path, help="benchmark this ULog instead of building one")
+    ap.add_argument("--no-real-logs", action="store_true", help="skip the per-real-log MB/s table")
     args = ap.parse_args(argv)
 
     if args.file:
@@ -295,6 +343,8 @@ def main(argv=None) -> int:
         print(f"\nlean reader vs pyulog: {results['pyulog full']['work'] / lr['work']:.1f}x the full parse, "
               f"{pf['work'] / lr['work']:.1f}x the filtered parse (in-process times); same rows: "
               f"{lr['rows'] == pf['rows']}")
+    if not args.no_real_logs:
+        real_logs_table(_CHILD_PRELUDE.format(root=str(ROOT), path=""))
     print("\ntargets (issue 2): audit >= 2x faster than pyulog full parse, peak RSS < file size")
     for name in [n for n in results if n.startswith(("audit", "open_log"))]:
         r = results[name]

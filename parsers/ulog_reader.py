@@ -15,12 +15,13 @@ timestamp of any valid data message, and ``file_corruption`` is set by a bad mes
 filtered parse only looks at the filtered topics for these, so its ``last_timestamp`` can be earlier and a
 wrong-size message of an unwanted topic goes unnoticed.)
 
-How it is fast (measured on the 2-core dev VM, see benchmarks/bench_ulog.py)
-------------------------------------------------------------------------
-pyulog reads every message with two ``file.read`` calls and dispatches in Python: ~50 MB/s full,
-~80 MB/s filtered.  Even a bare pure-Python header walk (``size = b[p] | b[p+1] << 8; p += 3 + size``) runs
-at only ~0.5 µs/message ≈ 110 MB/s (PX4 messages average ~60 bytes), before any decoding — not enough for
-"the whole audit 2× faster than pyulog's full parse".  So the walk is vectorised where the file is regular:
+How it is fast (figures from benchmarks/bench_ulog.py on the shared 2-core VM; CPU time, in-process)
+-----------------------------------------------------------------------------------------------------
+pyulog reads every message with two ``file.read`` calls and dispatches in Python: ~25-50 MB/s full,
+~35-80 MB/s filtered.  Even a bare pure-Python header walk (``size = b[p] | b[p+1] << 8; p += 3 + size``,
+no decoding) measured ~0.5 µs/message, ≈ 110 MB/s with PX4's ~60-byte messages: too slow for "the whole
+audit 2x faster than pyulog's full parse" once imports and the audit itself are added.  So the walk is
+vectorised where the file is regular:
 
 * A data message is ``uint16 size, 'D', uint16 msg_id, payload``, and for a subscribed msg_id the size is
   fixed (``itemsize + 2``).  Per chunk of the file we find, with numpy, every byte position whose type byte
@@ -31,23 +32,26 @@ at only ~0.5 µs/message ≈ 110 MB/s (PX4 messages average ~60 bytes), before a
   the real message chain: ``next = pos + 3 + size``.  Where candidate *i*'s next equals candidate *i+1*
   the chain is verified in one vectorised comparison, so a whole run of consecutive data messages is
   accepted at once; a Python step is taken only at run breaks (another message type, an unknown or
-  wrong-size message, a false candidate inside a payload, corruption).  Every position the chain visits is
-  exactly the position pyulog's sequential walk visits, so the row sets are identical by construction;
-  false candidates are simply never reached.
-* Rows of the wanted topics are gathered with one numpy fancy index per (chunk, topic) on a strided
-  ``(n, itemsize)`` view of the chunk and reinterpreted with the structured dtype.  Timestamps of all valid
-  data messages are gathered the same way (for ``last_timestamp``).
-* The file is read in chunks (1 MiB, into one reused buffer), so peak memory is the chunk plus the selected topics' data, well
-  below the file size.
-Alternatives measured and rejected: pointer doubling over a per-byte ``next`` array (8 bytes × file size of
-memory, and log2(N) passes), and mmap of the whole file (its pages count towards RSS, so peak RSS would be
+  wrong-size message, a false candidate inside a payload, corruption) — ~200 runs and ~450 Python steps
+  for 1.76 M messages in the 100 MB benchmark log.  Every position the chain visits is exactly a position
+  pyulog's sequential walk visits, so the row sets are identical by construction; false candidates are
+  never reached.
+* Rows of the wanted topics are gathered with one numpy fancy index per (chunk, topic) on a stride-1 view
+  of the chunk typed as the topic's structured dtype (a contiguous, decoded copy of just those rows),
+  appended to a growing bytearray per topic.  Timestamps of all valid data messages are gathered the same
+  way (for ``last_timestamp``).
+* The file is read in 1 MiB chunks into one reused buffer, so peak memory is the selected topics' data
+  plus a few MB, far below the file size.
+Result: ~0.3 s CPU for the 100 MB log (~300 MB/s), 4-8x pyulog's full parse.  Considered and rejected
+without building them: pointer doubling over a per-byte ``next`` array (8 bytes x file size of memory and
+log2(N) passes), and mmap of the whole file (touched file pages count towards RSS, so peak RSS would reach
 the file size).  No C extension, numba or compiler: pure Python + numpy.
 
 Non-data messages and everything irregular go through a step-by-step port of pyulog 1.3.0's
 ``_read_file_data`` (same corruption rules: unknown msg_id or wrong size → row skipped and
-``file_corruption``; garbage header → advance one byte and search for the sync magic; truncated last message
-→ dropped).  What it cannot reproduce
-faithfully it refuses with :class:`ULogReaderUnsupported` so the caller can fall back to pyulog:
+``file_corruption``; garbage header → advance one byte and search for the sync magic, and with no sync
+magic left step through the garbage byte by byte, as pyulog does, but vectorised; truncated last message
+→ dropped).  What it cannot reproduce faithfully it refuses with :class:`ULogReaderUnsupported` so the caller can fall back to pyulog:
 a msg_id subscribed twice, a subscribed format without a ``timestamp`` field, appended data (FLAG_BITS
 incompat bit 0 with offsets: pyulog 1.3.0 drops every data message after the first offset, see
 ``read_data``).  An unknown incompat flag raises :class:`ULogReaderError` (pyulog refuses it too).
@@ -380,12 +384,12 @@ class _Reader:
                     fh.seek(-(3 + size), 1)
                     break
                 elif typ == _T_FLAGS:
-                    u.compat_flags = list(struct.unpack("<8B", data[0:8]))
-                    u.incompat_flags = list(struct.unpack("<8B", data[8:16]))
+                    compat = list(struct.unpack("<8B", data[0:8]))
+                    incompat = list(struct.unpack("<8B", data[8:16]))
                     offs = list(struct.unpack("<3Q", data[16:40]))
                     while offs and offs[-1] == 0:
                         offs.pop()
-                    u.appended_offsets = offs
+                    u.compat_flags, u.incompat_flags, u.appended_offsets = compat, incompat, offs
                     if u.incompat_flags[0] & ~1 or any(u.incompat_flags[1:]):
                         raise ULogReaderError("Unknown incompatible flag set: cannot parse the log")
                 else:
