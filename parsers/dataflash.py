@@ -116,7 +116,7 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
             warnings.append(f"core {core}: no {family}3/{family}4 rows; no innovation streams")
             continue
         x3, x4, xs = _align_core(x3, x4, t.get("S"))
-        rate = _rate_note(x4["TimeUS"])
+        rate = _rate_note(x4["TimeUS"], family)
         mag_scaled = bool(x3.fmtu_scaled.get("IMX"))
         log.streams += core_streams(core, x3, x4, t.get("5"), xs, t["names"], ep, hgt, hgt_note,
                                     clip, vel_axes, vel_note, mag_scaled, rate)
@@ -129,6 +129,11 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     log.motion = _motion(df, log)
     log.truth = _truth(df, log, warnings)
     log.in_air, log.in_air_source = _in_air(df, end_us, vehicle, log.motion)
+    for s in log.streams:
+        if s.sensor == "heading" and log.in_air:
+            # the firmware blocks yaw fusion on a failed test only in flight
+            s.rejected &= log.in_air_mask(s.time_us)
+            s.fused = ~s.rejected
     log.events.sort(key=lambda e: e.time_us)
     warnings += _rebuild_limits(log, family)
     return log
@@ -310,13 +315,13 @@ def _align_core(x3: Table, x4: Table, xs: Table | None):
     return x3, x4, xs
 
 
-def _rate_note(t: np.ndarray) -> str:
+def _rate_note(t: np.ndarray, fam: str) -> str:
     if len(t) < 2:
         return "single logged sample"
     dt = np.median(np.diff(t.astype(np.int64)))
     hz = 1e6 / dt if dt > 0 else float("nan")
-    return (f"XKF snapshots logged at {hz:.0f} Hz; each row's time is the log time the new "
-            "values first appeared (the fusion happened up to one log period earlier)")
+    return (f"{fam}3/{fam}4 snapshots logged at {hz:.0f} Hz; each row's time is the log time the "
+            "new values first appeared (the fusion happened up to one log period earlier)")
 
 
 def _reset_events(core: int, x4: Table) -> list[Event]:

@@ -18,6 +18,15 @@ is not logged; it is rebuilt from ``nu``, ``r`` and the gate ``g`` (param/100 si
 (0.01 m, 1 mGauss) and ``sqrt(r)`` (0.01) are quantised, so S carries a relative error of about
 ``0.01/nu + 0.01/sqrt(r)``; it is meaningful only for the larger innovations.
 
+Rejection (``rejected``): the logged ratio > 1 (the firmware's own test), except: height is
+accepted up to 3 in constant-position mode (XKF4.SS bit 7, AID_NONE on the ground); EKF3
+airspeed is also rejected while XKF4.SS bit 17 (rejecting_airspeed) is set; with
+``EK*_GLITCH_RAD <= 0`` GNSS failing the gate is clipped and fused, never rejected; a failed yaw
+test blocks fusion only in flight (applied by the caller once in-air intervals are known).
+Rows with the sensor's XKF4.TS timeout bit set are dropped as resets (the firmware resets the
+state to the measurement and zeroes the ratio); XKF4.FS faults are filter-wide, not per sensor,
+and are not used.  ``fused`` is ``not rejected``.
+
 De-duplication: XKF* are snapshots at the logging rate (10-25 Hz) while GNSS fuses at ~5 Hz, so
 values repeat.  A row enters a stream only if its (innovation, ratio) tuple differs from the
 previous row of the same core; the rest are counted as ``dropped_duplicates``.  EKF3/EKF2 write
@@ -172,6 +181,13 @@ def _stream(sensor, core, t, nu, ratio, gate, gate_name, gate_notes, kind, trk, 
     tr = np.full((len(r), k), np.nan)
     tr[:, 0] = r
     notes = list(gate_notes) + list(extra_notes)
+    undefined = int((~np.isfinite(var[:, 0])).sum())
+    if undefined:
+        notes.append(f"{undefined} of {len(r)} rows have an undefined implied variance (NaN): "
+                     "logged sqrt ratio 0 (below its 0.01 quantum) or zero innovation; their NIS "
+                     "is known (< gate^2 x 2.5e-5, or gate^2 x ratio) but not through S, so "
+                     "statistics over the finite-S rows alone are biased high; "
+                     "gate^2 x test_ratio (x dim for pooled) is the NIS on every row")
     if stale is not None:
         st = stale[keep]
         if st.any():

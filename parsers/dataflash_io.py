@@ -193,6 +193,7 @@ class DataFlash:
             # the Cython indexer prints bad-header notes with C stdio: fds 1 and 2 are captured
             # one reused buffer: [FMT prefix | chunk]; fresh buffers per chunk cost page faults
             room = 256 * FMT_LEN
+            chunk_bytes = max(1024, min(chunk_bytes, self.size))
             store = bytearray(room + chunk_bytes)
             view = memoryview(store)
             pending = None
@@ -273,7 +274,8 @@ class DataFlash:
         if ends_cut:
             hi -= 1
             self.cut[f.name] = self.cut.get(f.name, 0) + 1
-        self._times(f, arr, first, lastr if not ends_cut else (lst[hi - 1] if hi > lo else None))
+        if hi > lo:  # a cut record contributes nothing, not even its time stamp
+            self._times(f, arr, first, lst[hi - 1])
         if o is None:
             self.counts[f.name] = self.counts.get(f.name, 0) + (hi - lo)
             return

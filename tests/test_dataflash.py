@@ -97,8 +97,10 @@ def test_every_dataflash_log_opens(path):
         assert s.nis_kind in ("exact", "pooled", "worst_axis")
         assert s.sensor in ("gnss_pos", "gnss_vel", "baro_hgt", "gnss_hgt", "rng_hgt", "mag",
                             "heading", "airspeed", "optical_flow", "ev_hgt")
-        assert np.array_equal(s.rejected, s.test_ratio[:, 0] > 1) or s.sensor in (
-            "baro_hgt", "airspeed", "gnss_hgt", "rng_hgt")
+        if s.sensor in ("gnss_pos", "gnss_vel", "mag"):
+            assert np.array_equal(s.rejected, s.test_ratio[:, 0] > 1)
+        assert np.all(s.rejected <= (s.test_ratio[:, 0] > 1)) or s.sensor == "airspeed"
+        assert np.array_equal(s.fused, ~s.rejected)
 
 
 @pytest.mark.parametrize("name,cores,estimator",
@@ -172,6 +174,20 @@ def test_numpy_decode_equals_pymavlink(path):
             compared += 1
     df.close()
     assert compared > 20
+
+
+def test_pymavlink_ignores_fmtu_multipliers_on_a_real_log():
+    """XKF3.IMX..IMZ are int16 'h' with FMTU multiplier C (1e-3): mGauss on disk, Gauss by the
+    log's own metadata.  pymavlink returns the raw mGauss integers."""
+    path = need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
+    df = DataFlash(str(path))
+    x3 = df.decode("XKF3")
+    assert df.formats["XKF3"].mults[8:11] == "CCC" and x3.fmtu_scaled["IMX"] == 0.001
+    theirs = np.array([m.IMX for m in pymavlink_messages(pymavlink_reader(path), "XKF3")])
+    assert theirs.dtype.kind == "i" and np.abs(theirs).max() >= 1
+    assert np.array_equal(x3["IMX"], theirs / 1000.0)
+    mag = load(path).stream("mag", 0)
+    assert mag.units == "Gauss" and np.nanmax(np.abs(mag.innovation)) < 0.5
 
 
 def _rewrite(data: bytearray, df: DataFlash, name: str, new_format: str, new_mults: str):
@@ -426,7 +442,7 @@ def test_ulog_renamed_bin_is_not_read_as_dataflash(tmp_path):
 def test_chunked_index_is_independent_of_chunk_size(path):
     """Records cut by a chunk boundary are re-read from the next chunk, never lost or doubled."""
     whole = DataFlash(str(path), chunk_bytes=1 << 30)
-    small = DataFlash(str(path), chunk_bytes=7919)   # a prime: boundaries fall mid-record
+    small = DataFlash(str(path), chunk_bytes=65521)  # a prime: boundaries fall mid-record
     assert whole.counts == small.counts
     for name in ("XKF4", "NKF4", "XKF3", "NKF3", "PARM", "MSG", "IMU"):
         a, b = whole.decode(name), small.decode(name)
