@@ -382,6 +382,25 @@ def test_web_viewer_serves_on_localhost(tmp_path):
     assert "127.0.0.1" in seen["url"]
 
 
+def test_web_server_stops_its_process(tmp_path):
+    from auditor.timeline import viewer
+    exe = viewer.find_viewer()
+    if exe is None:
+        pytest.skip("rerun viewer binary not installed")
+    with open(exe, "rb") as fh:  # the binary itself, not the venv's Python wrapper script
+        assert fh.read(2) != b"#!"
+    rrd = write_rrd(synthetic_log(), None, tmp_path / "s.rrd")
+    server = viewer.WebServer(rrd).start()
+    try:
+        assert server.alive()
+    finally:
+        server.stop()
+    assert server.proc.poll() is not None
+    with pytest.raises(OSError):  # nothing left listening on either port
+        import socket
+        socket.create_connection(("127.0.0.1", server.web_port), timeout=0.5).close()
+
+
 # ----------------------------------------------------------------------------------------------
 # the CLI
 # ----------------------------------------------------------------------------------------------
@@ -478,3 +497,37 @@ def test_cli_view_rrd_real_log(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "RERUN=off ignored" in r.stderr
     assert out.stat().st_size > 0 and Rrd(out).reader.blueprints()
+
+
+def test_cli_view_without_display_writes_file(tmp_path):
+    from auditor.timeline import viewer
+    log_path = _real("flight-review-rs__ekf_failure.ulg")
+    _open_real("flight-review-rs__ekf_failure.ulg")
+    out = tmp_path / "fallback.rrd"
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    r = subprocess.run([sys.executable, "-m", "auditor", "view", str(log_path), "--rrd", str(out), "--viewer"],
+                       cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "cannot start the rerun viewer" in r.stderr and str(out) in r.stderr
+    assert out.stat().st_size > 0 and Rrd(out).reader.blueprints()
+    assert viewer.display_problem() is None or "no display" in viewer.display_problem()
+
+
+def test_cli_rerun_off_refuses_viewer(tmp_path):
+    log_path = _real("flight-review-rs__ekf_failure.ulg")
+    _open_real("flight-review-rs__ekf_failure.ulg")
+    r = _cli("view", str(log_path), env={"RERUN": "off"})
+    assert r.returncode == 2 and "RERUN=off" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_cli_web_prints_localhost_url():
+    from auditor.timeline import viewer
+    if viewer.find_viewer() is None:
+        pytest.skip("rerun viewer binary not installed")
+    log_path = _real("flight-review-rs__ekf_failure.ulg")
+    _open_real("flight-review-rs__ekf_failure.ulg")
+    r = _cli("view", str(log_path), "--web", "--serve-seconds", "1")
+    assert r.returncode == 0, r.stderr
+    url = r.stdout.strip().splitlines()[0]
+    assert url.startswith("http://127.0.0.1:") and "url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A" in url

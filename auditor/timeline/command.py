@@ -44,11 +44,8 @@ def _report(log, args):
     """The audit report for ``log``, or None when the audit is unavailable or was declined."""
     if args.no_audit:
         return None
-    try:
-        from auditor import audit
-    except ImportError:
-        _err("note: the audit (auditor.audit) is not available; showing streams without findings")
-        return None
+    from auditor import audit
+
     return audit(log)
 
 

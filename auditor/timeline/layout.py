@@ -58,7 +58,7 @@ def blueprint(layout: Layout):
     shares = [1.5, 2.0]
     if layout.has_phases:
         side.append(rrb.StateTimelineView(origin=P.PHASES, contents=[f"{P.PHASES}/in_air", f"{P.PHASES}/primary"],
-                                          name="Phases: in air, primary instance"))
+                                          name="Phases: in air, primary instance", time_view=_full_range(rrb)))
         shares.append(0.8)
     motion = []
     if layout.has_motion_speed:
@@ -81,7 +81,7 @@ def blueprint(layout: Layout):
         root = right
     return rrb.Blueprint(
         root,
-        rrb.TimePanel(timeline=P.TIMELINE, expanded=True, play_state="paused"),
+        rrb.TimePanel(timeline=P.TIMELINE, expanded=False, play_state="paused"),
         rrb.BlueprintPanel(expanded=False),
         rrb.SelectionPanel(expanded=False),
         auto_views=False,

@@ -58,7 +58,23 @@ def default_rrd_path(log_path: str | os.PathLike) -> Path:
 
 
 def find_viewer() -> str | None:
-    """The ``rerun`` viewer binary: on PATH, else beside this interpreter (unactivated venv)."""
+    """The rerun viewer binary itself, not the ``venv/bin/rerun`` Python wrapper.
+
+    The wrapper runs the binary as a child, so stopping the wrapper would orphan a server.
+    Order: ``RERUN_CLI_PATH``, the binary inside the installed ``rerun_cli`` package, then
+    ``rerun`` on PATH or beside this interpreter (unactivated venv).
+    """
+    import importlib.util
+
+    override = os.environ.get("RERUN_CLI_PATH")
+    if override and os.access(override, os.X_OK):
+        return override
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec and spec.origin:
+        pkg = Path(spec.origin).parent
+        for candidate in (pkg / "rerun", pkg / "rerun.exe", pkg / "Rerun.app" / "Contents" / "MacOS" / "Rerun"):
+            if candidate.is_file() and os.access(candidate, os.X_OK):
+                return str(candidate)
     exe = shutil.which("rerun")
     if exe:
         return exe
@@ -198,7 +214,7 @@ class WebServer:
             self.proc = subprocess.Popen(
                 [exe, str(self.rrd), "--serve-web", "--bind", "127.0.0.1",
                  "--web-viewer-port", str(self.web_port), "--port", str(self.grpc_port)],
-                stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
         if not _wait_ready(self.proc, [self.web_port, self.grpc_port], STARTUP_TIMEOUT_S):
             reason = _tail(self.log_file) or f"exited with status {self.proc.poll()}"
             self.stop()
@@ -208,13 +224,21 @@ class WebServer:
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
+    def _signal(self, sig) -> None:
+        try:  # the server runs in its own session: stop the whole group, children included
+            os.killpg(self.proc.pid, sig)
+        except (ProcessLookupError, PermissionError, AttributeError, OSError):
+            self.proc.send_signal(sig)
+
     def stop(self) -> None:
+        import signal
+
         if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
+            self._signal(signal.SIGTERM)
             try:
                 self.proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
-                self.proc.kill()
+                self._signal(getattr(signal, "SIGKILL", signal.SIGTERM))
                 self.proc.wait(timeout=10)
         if self.log_file is not None:
             self.log_file.unlink(missing_ok=True)
