@@ -143,9 +143,13 @@ def main() -> int:
     py = sys.executable
     check = REPO / "auditor" / "commands" / "check.py"
     runs = [("plain file read", [py, "-c", CHILD["read"], str(big)])]
+    tiny = args.log.parent / "pymavlink__test.BIN"
     if check.exists():
         runs.append(("ekf-audit check (end to end)",
                      [py, "-m", "auditor", "check", str(big), "--json", "/dev/null", "-q"]))
+        if tiny.exists():  # the CLI's fixed cost (interpreter, imports) on a 64 KiB log
+            runs.append(("ekf-audit check, 64 KiB log",
+                         [py, "-m", "auditor", "check", str(tiny), "--json", "/dev/null", "-q"]))
     else:
         print("auditor/commands/check.py not found: timing parsers.open_log as the audit")
     runs += [("parsers.open_log only", [py, "-c", CHILD["open_log"], str(big)]),
@@ -159,7 +163,14 @@ def main() -> int:
         print(f"{name:34s} {wall:8.2f} {mb / wall:9.1f} {rss:12.1f}  {note[:60]}")
     audit = res.get("ekf-audit check (end to end)", res["parsers.open_log only"])
     full = res["pymavlink iterate all"][0]
-    print(f"\nfile size {mb:.1f} MB")
+    print(f"\nfile size {mb:.1f} MB; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    if "ekf-audit check, 64 KiB log" in res:
+        fixed = res["ekf-audit check, 64 KiB log"][0]
+        print(f"ekf-audit fixed start-up cost {fixed:.2f} s; audit minus start-up "
+              f"{audit[0] - fixed:.2f} s -> pymavlink iterate-all / that = "
+              f"{full / max(audit[0] - fixed, 1e-9):.1f}x")
+    print(f"pymavlink iterate-all / parsers.open_log = "
+          f"{full / res['parsers.open_log only'][0]:.1f}x")
     print(f"pymavlink iterate-all / audit end-to-end = {full / audit[0]:.1f}x (target >= 20x)")
     print(f"pymavlink recv_match EKF / audit end-to-end = "
           f"{res['pymavlink recv_match EKF strict'][0] / audit[0]:.1f}x")

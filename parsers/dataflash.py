@@ -272,7 +272,7 @@ def _split_cores(df: DataFlash, fam: str) -> dict[int, dict]:
     probe = df.decode(names["4"]) or df.decode(names["3"])
     if probe is not None and "C" in probe:
         for role in ROLES:
-            t = df.decode(names[role])
+            t = df.take(names[role])
             if t is None or "C" not in t:
                 continue
             c_col = t["C"]
@@ -284,7 +284,7 @@ def _split_cores(df: DataFlash, fam: str) -> dict[int, dict]:
               1: {"1": fam + "6", "3": fam + "8", "4": fam + "9"}}
     for c, roles in legacy.items():
         for role, name in roles.items():
-            t = df.decode(name)
+            t = df.take(name)
             if t is not None and len(t):
                 cores.setdefault(c, {"names": dict(names, **roles)})[role] = t
     return cores
@@ -410,7 +410,7 @@ def _motion(df: DataFlash, log: FlightLog) -> Motion | None:
     vel = np.concatenate([p[1] for p in parts])[order]
     yaw = np.concatenate([p[2] for p in parts])[order]
     rate, rate_t, src = None, None, "XKF1 of the primary core (velocity NED, yaw)"
-    imu = df.decode("IMU")
+    imu = df.take("IMU")
     if imu is not None and "GyrX" in imu:
         if "I" in imu:
             imu = imu.select(imu["I"] == np.min(imu["I"]))
@@ -452,7 +452,7 @@ def geodetic_to_ned(lat, lng, alt, origin) -> np.ndarray:
 
 
 def _truth(df: DataFlash, log: FlightLog, warnings: list[str]) -> Truth | None:
-    sim = df.decode("SIM")
+    sim = df.take("SIM")
     if sim is None or "Lat" not in sim:
         return None
     origin = _origin(df)
@@ -466,7 +466,7 @@ def _truth(df: DataFlash, log: FlightLog, warnings: list[str]) -> Truth | None:
     t = sim["TimeUS"].astype(np.int64)
     pos = geodetic_to_ned(sim["Lat"], sim["Lng"], sim["Alt"].astype(np.float64), origin)
     vel = np.full_like(pos, np.nan)
-    s2 = df.decode("SIM2")
+    s2 = df.take("SIM2")
     src = "SIM (Lat, Lng, Alt AMSL, Yaw)"
     if s2 is not None and "VN" in s2 and len(s2) > 1:
         t2 = s2["TimeUS"].astype(np.float64)

@@ -82,7 +82,7 @@ class Format:
         full = self.dtype
         if columns is None:
             return full, np.arange(self.length)
-        keep = [c for c in ["_hdr"] + list(columns) if c in full.names]
+        keep = [c for c in columns if c in full.names]
         idx = np.concatenate([np.arange(full.fields[c][1], full.fields[c][1] +
                                         full.fields[c][0].itemsize) for c in keep])
         return np.dtype([(c, full.fields[c][0]) for c in keep]), idx
@@ -194,13 +194,17 @@ class DataFlash:
             # one reused buffer: [FMT prefix | chunk]; fresh buffers per chunk cost page faults
             room = 256 * FMT_LEN
             chunk_bytes = max(1024, min(chunk_bytes, self.size))
-            store = bytearray(room + chunk_bytes)
-            view = memoryview(store)
-            pending = None
+            # two buffers, alternated: the hasher reads one while the next chunk fills the other
+            stores = [bytearray(room + chunk_bytes) for _ in range(2 if self.size > chunk_bytes
+                                                                   else 1)]
+            busy: list = [None] * len(stores)
+            k = 0
             while pos < self.size:
                 npre = len(prefix)
-                if pending is not None:
-                    pending.result()  # the hasher still reads the previous chunk in ``store``
+                k = (k + 1) % len(stores)
+                store, view = stores[k], memoryview(stores[k])
+                if busy[k] is not None:
+                    busy[k].result()  # the hasher may still read this buffer's previous chunk
                 fh.seek(pos)
                 n = fh.readinto(view[npre:npre + chunk_bytes])
                 if not n:
@@ -229,12 +233,13 @@ class DataFlash:
                     raise LogError(self.path, "more than 256 FMT definitions (not a DataFlash log)")
                 prefix += new_fmts
                 advance = n if at_eof or limit <= npre else limit - npre
-                pending = hasher.submit(sha.update, chunk[:advance])
+                busy[k] = hasher.submit(sha.update, chunk[:advance])
                 pos += advance
                 if at_eof:
                     break
-            if pending is not None:
-                pending.result()
+            for fut in busy:
+                if fut is not None:
+                    fut.result()
             del chunk, buf, view
         self.sha256 = sha.hexdigest() if pos >= self.size else None
 
@@ -304,7 +309,10 @@ class DataFlash:
             rows = win[o]                      # one row gather: (n, length) bytes
         else:
             rows = win[o[:, None], idx[None, :]]  # only the wanted fields' bytes
-        self._parts.setdefault(f.name, []).append((rows, o - npre + pos))
+        file_ofs = o - npre + pos
+        if self.size < 2**31:
+            file_ofs = file_ofs.astype(np.int32)  # half the memory for the bulk types
+        self._parts.setdefault(f.name, []).append((rows, file_ofs))
 
     def _chunk_ends(self, arr) -> np.ndarray:
         # rebuilt lazily per chunk only when an unframed record shows up (garbage logs)
@@ -381,6 +389,14 @@ class DataFlash:
                 columns, scaled = {c: raw[c] for c in raw.dtype.names if c != "_hdr"}, {}
             table = Table(name, columns, f, ofs, scaled)
         self._cache[key] = table
+        return table
+
+    def take(self, name: str) -> Table | None:
+        """:meth:`decode`, then release the raw records (peak memory: each type once)."""
+        table = self.decode(name)
+        self._parts.pop(name, None)
+        self._cache.pop(f"{name}:True", None)
+        self._cache.pop(f"{name}:False", None)
         return table
 
     def coverage(self) -> tuple[int, int]:
