@@ -213,17 +213,17 @@ def test_nis_and_band(synthetic_rrd):
     t, v = rrd.scalars(P.nis_path(1, "gnss_vel", "sample"))
     np.testing.assert_array_equal(t, s.time_us)
     np.testing.assert_allclose(v, nis(s.innovation, s.innovation_variance))
-    # band from chi2_band with the report's window (40) and k = 3
-    tb, band = rrd.scalars(P.nis_path(1, "gnss_vel", "band"))
-    b = chi2_band(40, 3, 0.05)
-    np.testing.assert_allclose(band[0], [b.low, b.high, 3.0])
-    assert tb[0] == s.time_us[0] and tb[-1] == s.time_us[-1]
-    # the report's own band wins when it gives one
-    _, band0 = rrd.scalars(P.nis_path(0, "gnss_vel", "band"))
-    np.testing.assert_allclose(band0[0], [2.4, 3.6, 3.0])
+    # per-window bands (windows of 40..79 samples, report window 40, k = 3), E[NIS] = k
+    from auditor.stats.consistency import window_bands
+    _, band = rrd.scalars(P.nis_path(1, "gnss_vel", "band"))
+    lo, hi = window_bands(np.array([40.0, 79.0]), 3, 0.05)
+    eps = 1e-12
+    assert lo[0] - eps <= band[:, 0].min() and band[:, 0].max() <= lo[1] + eps
+    assert hi[1] - eps <= band[:, 1].min() and band[:, 1].max() <= hi[0] + eps
+    assert np.all(band[:, 2] == 3.0)
     # window means: 100-sample windows for ekf0, 40 for ekf1, inside the in-air phase
     _, means = rrd.scalars(P.nis_path(1, "gnss_vel", "window_mean"))
-    assert len(means) > 10 and means.max() > b.high  # the burst is visible as a window mean
+    assert len(means) > 10 and means.max() > hi[0]  # the burst is visible as a window mean
     # the NaN-variance row of baro was dropped, not logged as NaN
     t_b, v_b = rrd.scalars(P.nis_path(0, "baro_hgt", "sample"))
     assert len(t_b) == log.stream("baro_hgt", 0).n - 1 and np.isfinite(v_b).all()
@@ -310,10 +310,10 @@ def test_no_report_means_no_findings_no_flags(tmp_path):
     rrd = Rrd(path)
     assert not rrd.texts("/findings")
     assert "/ekf0/gnss_vel/innovation/N" in rrd.entities()
-    # window falls back to 50 samples
+    # window falls back to 50 samples: every window holds 50..99 samples
     _, band = rrd.scalars(P.nis_path(1, "gnss_vel", "band"))
-    b = chi2_band(50, 3)
-    np.testing.assert_allclose(band[0][:2], [b.low, b.high])
+    assert chi2_band(50, 3).low - 1e-12 <= band[:, 0].min() and band[:, 0].max() <= chi2_band(99, 3).low + 1e-12
+    assert chi2_band(99, 3).high - 1e-12 <= band[:, 1].min() and band[:, 1].max() <= chi2_band(50, 3).high + 1e-12
 
 
 def test_report_with_missing_keys(tmp_path):
@@ -487,6 +487,40 @@ def test_real_log_roundtrip(name, tmp_path):
             np.testing.assert_array_equal(t, s.time_us[s.rejected])
     if report:
         assert len(rrd.texts("/findings")) == len(report.get("findings") or [])
+
+
+@pytest.mark.parametrize("name", ["flight-review-rs__ekf_failure.ulg",
+                                  "ardupilot-log-diagnosis__log_0036_mechanical_failure.bin"])
+def test_window_means_are_the_reports_windows(name, tmp_path):
+    """The plotted NIS window means reproduce the report's window counts above/below its band."""
+    from auditor import audit
+    log = _open_real(name)
+    report = audit(log)
+    rrd = Rrd(write_rrd(log, report, tmp_path / "w.rrd"))
+    checked = 0
+    for e in report["sensors"]:
+        if not e.get("window"):
+            continue
+        tm, means = rrd.scalars(P.nis_path(e["instance"], e["sensor"], "window_mean"))
+        tb, band = rrd.scalars(P.nis_path(e["instance"], e["sensor"], "band"))
+        np.testing.assert_array_equal(tm, tb)
+        # two rows per window: at its first and at its last sample
+        assert len(means) == 2 * e["windows"]
+        np.testing.assert_array_equal(means[0::2], means[1::2])
+        means, low, high = means[0::2], band[0::2, 0], band[0::2, 1]
+        assert len(means) == e["windows"]
+        assert int((means > high).sum()) == e["windows_high"] and int((means < low).sum()) == e["windows_low"]
+        assert np.all(band[:, 2] == e["dim"])
+        checked += 1
+    assert checked, "no evaluated stream in the report"
+
+
+def test_findings_carry_the_fix(tmp_path):
+    report = synthetic_report()
+    report["findings"][0]["fix"] = {"param": "EKF2_GPS_V_NOISE", "current": 0.5, "suggested": 0.9, "why": "x"}
+    rrd = Rrd(write_rrd(synthetic_log(), report, tmp_path / "fix.rrd"))
+    texts = [r[2] for r in rrd.texts("/findings")]
+    assert any("fix: EKF2_GPS_V_NOISE 0.5 → 0.9" in x for x in texts)
 
 
 def test_cli_view_rrd_real_log(tmp_path):

@@ -235,44 +235,7 @@ def _log_stream(w: _Writer, stream: InnovationStream, entry: dict | None, primar
             w.scalars(spath, t_ns, cols)
         lay.innovation.append((ipath, spath))
 
-    # NIS: per sample, window means, and the chi-square band for a window mean
-    eps = stream_nis(stream)
-    finite = np.isfinite(eps)
-    if finite.any():
-        k = int((entry or {}).get("dim") or stream.dim or 1)
-        window = lay.window
-        band = None
-        rep_band = (entry or {}).get("nis_band")
-        if isinstance(rep_band, (list, tuple)) and len(rep_band) == 2 and all(
-                isinstance(v, (int, float)) and np.isfinite(v) for v in rep_band):
-            band = (float(rep_band[0]), float(rep_band[1]))
-        else:
-            b = chi2_band(window, k, 0.05)
-            if np.isfinite(b.low):
-                band = (b.low, b.high)
-        sample = P.nis_path(inst, sensor, "sample")
-        w.style_lines(sample, names=f"NIS per sample (k={k})", colors=NIS_SAMPLE_COLOR, widths=1.0)
-        w.scalars(sample, t_ns[finite], eps[finite])
-        lay.nis.append(sample)
-        used, seg = select(stream, finite)
-        te, ve = t_ns[used], eps[used]
-        win = windowed_means(ve, window, seg)
-        if len(win.start):
-            mean = P.nis_path(inst, sensor, "window_mean")
-            w.style_lines(mean, names=f"mean NIS over {window} samples", colors=NIS_MEAN_COLOR,
-                          widths=2.5, policy="MinMax", interpolation="StepAfter")
-            w.scalars(mean, te[win.start], win.mean)
-            lay.nis.append(mean)
-        bpath = P.nis_path(inst, sensor, "band")
-        if band:
-            w.style_lines(bpath, names=[f"χ² band low (N={window}, k={k})", "χ² band high", f"E[NIS] = {k}"],
-                          colors=[BAND_COLOR, BAND_COLOR, (100, 100, 100)], widths=[1.5, 1.5, 1.0],
-                          policy="Off")
-            w.constant(bpath, t0, t1, [band[0], band[1], float(k)])
-        else:
-            w.style_lines(bpath, names=[f"E[NIS] = {k}"], colors=[(100, 100, 100)], policy="Off")
-            w.constant(bpath, t0, t1, [float(k)])
-        lay.nis.append(bpath)
+    _log_nis(w, stream, entry, lay, select, t_ns, t0, t1)
 
     # the autopilot's own test ratio, the gate at 1, and rejected samples as crosses
     tr = np.asarray(stream.test_ratio, float).reshape(stream.n, -1)
@@ -307,32 +270,92 @@ def _log_stream(w: _Writer, stream: InnovationStream, entry: dict | None, primar
     return lay
 
 
-def _window_selection(log: FlightLog, report: dict | None):
-    """``select(stream, finite) -> (mask, segment ids)``: the samples the audit averaged.
+def _window_rows(win, te: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row times and window index for step lines: two rows per window, at its first and its
+    last sample, so each window is drawn over exactly the samples it averaged."""
+    times = np.column_stack([te[win.start], te[win.stop - 1]]).ravel()
+    return times.astype(np.int64), np.repeat(np.arange(len(win.start)), 2)
+
+
+def _log_nis(w: _Writer, stream: InnovationStream, entry: dict | None, lay: StreamLayout,
+             select: "WindowSelection", t_ns: np.ndarray, t0: int, t1: int) -> None:
+    """NIS per sample, the audit's window means, and each window's chi-square band."""
+    eps = stream_nis(stream)
+    finite = np.isfinite(eps)
+    if not finite.any():
+        return
+    inst, sensor = stream.instance, stream.sensor
+    k = int((entry or {}).get("dim") or stream.dim or 1)
+    window, alpha = lay.window, select.alpha
+    sample = P.nis_path(inst, sensor, "sample")
+    w.style_lines(sample, names=f"NIS per sample (k={k})", colors=NIS_SAMPLE_COLOR, widths=1.0)
+    w.scalars(sample, t_ns[finite], eps[finite])
+    lay.nis.append(sample)
+
+    used, seg = select(stream, finite)
+    te, ve = t_ns[used], eps[used]
+    win = windowed_means(ve, window, seg)
+    bpath = P.nis_path(inst, sensor, "band")
+    band_names = [f"χ² band low ({100 * (1 - alpha):g} %, N≈{window}, k={k})", "χ² band high", f"E[NIS] = {k}"]
+    band_style = dict(colors=[BAND_COLOR, BAND_COLOR, (100, 100, 100)], widths=[1.5, 1.5, 1.0])
+    if len(win.start):
+        rows, which = _window_rows(win, te)
+        sizes = (win.stop - win.start).astype(float)
+        try:
+            from auditor.stats.consistency import window_bands
+            low, high = window_bands(sizes, k, alpha)
+        except ImportError:  # pragma: no cover - older statistics module: one band for all
+            b = chi2_band(window, k, alpha)
+            low, high = np.full(len(sizes), b.low), np.full(len(sizes), b.high)
+        mean = P.nis_path(inst, sensor, "window_mean")
+        w.style_lines(mean, names=f"mean NIS per window (≈{window} samples)", colors=NIS_MEAN_COLOR,
+                      widths=2.5, policy="MinMax", interpolation="StepAfter")
+        w.scalars(mean, rows, win.mean[which])
+        lay.nis.append(mean)
+        w.style_lines(bpath, names=band_names, policy="Off", interpolation="StepAfter", **band_style)
+        w.scalars(bpath, rows, np.column_stack([low[which], high[which], np.full(len(which), float(k))]))
+    else:  # too few samples for a window: the nominal band for N samples, as a reference
+        b = chi2_band(window, k, alpha)
+        w.style_lines(bpath, names=band_names, policy="Off", **band_style)
+        w.constant(bpath, t0, t1, [b.low, b.high, float(k)])
+    lay.nis.append(bpath)
+
+
+class WindowSelection:
+    """Which samples the audit averaged into NIS windows, and how they are split.
 
     Mirrors ``auditor.audit.evaluate_stream``: in-air rows only (unless the report's config
     included the ground, or in-air is unknown), windows split at phases and data gaps, so the
     plotted window means are the report's windows.
     """
-    cfg = (report or {}).get("config") if isinstance(report, dict) else None
-    cfg = cfg if isinstance(cfg, dict) else {}
-    include_ground = bool(cfg.get("include_ground")) or (log.in_air_source or "").startswith("unknown")
-    gap_factor = float(cfg.get("gap_factor") or 10.0)
-    try:
-        from auditor.audit import _segments as audit_segments
-    except ImportError:  # pragma: no cover - audit engine absent: phases only
-        audit_segments = None
 
-    def select(stream: InnovationStream, finite: np.ndarray):
-        mask = finite if include_ground or not log.in_air else finite & log.in_air_mask(stream.time_us)
+    def __init__(self, log: FlightLog, report: dict | None):
+        cfg = report.get("config") if isinstance(report, dict) else None
+        cfg = cfg if isinstance(cfg, dict) else {}
+        self.log = log
+        self.include_ground = bool(cfg.get("include_ground")) or \
+            (log.in_air_source or "").startswith("unknown")
+        try:
+            self.alpha = float(cfg.get("alpha") or 0.05)
+            self.gap_factor = float(cfg.get("gap_factor") or 10.0)
+        except (TypeError, ValueError):
+            self.alpha, self.gap_factor = 0.05, 10.0
+        try:
+            from auditor.audit import _segments
+        except ImportError:  # pragma: no cover - audit engine absent: phases only
+            _segments = None
+        self._segments = _segments
+
+    def __call__(self, stream: InnovationStream, finite: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(mask of rows used, segment id per used row)``."""
+        log = self.log
+        mask = finite if self.include_ground or not log.in_air else finite & log.in_air_mask(stream.time_us)
         t = stream.time_us[mask]
-        if audit_segments is not None:
-            seg = audit_segments(t, log.in_air, gap_factor)
+        if self._segments is not None:
+            seg = self._segments(t, log.in_air, self.gap_factor)
         else:
             seg = np.searchsorted(np.array([a for a, _ in log.in_air], dtype=np.int64), t, side="right")
         return mask, np.asarray(seg)
-
-    return select
 
 
 def _log_motion(w: _Writer, log: FlightLog, lay: Layout) -> None:
@@ -428,13 +451,27 @@ def _log_findings(w: _Writer, log: FlightLog, report: dict | None, lay: Layout) 
                 span = f" (t = {float(f['t_start']):.1f}–{float(f['t_end']):.1f} s)"
             except (TypeError, ValueError):
                 span = ""
-        text = f"[{f.get('code', '?')}] {where}{f.get('message', '')}{span}"
+        text = f"[{f.get('code', '?')}] {where}{f.get('message', '')}{span}{_fix_text(f.get('fix'))}"
         times, texts, levels = groups.setdefault(P.finding_path(f), ([], [], []))
         times.append(t_ns); texts.append(text); levels.append(P.LEVELS.get(sev, "INFO"))
     for path, (times, texts, levels) in groups.items():
         order = np.argsort(np.asarray(times), kind="stable")
         w.text(path, np.asarray(times)[order], [texts[i] for i in order], [levels[i] for i in order])
     lay.has_findings = bool(findings)
+
+
+def _fix_text(fix) -> str:
+    """`` — fix: PARAM 0.5 → 0.3`` from a finding's ``fix`` dict (empty when there is none)."""
+    if not isinstance(fix, dict) or not fix.get("param"):
+        return ""
+
+    def num(v):
+        return f"{v:.4g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+    current, suggested = num(fix.get("current")), num(fix.get("suggested"))
+    if current and suggested:
+        return f" — fix: {fix['param']} {current} → {suggested}"
+    return f" — see {fix['param']}" + (f" (now {current})" if current else "")
 
 
 def _summary_markdown(log: FlightLog, report: dict | None, lay: Layout) -> str:
@@ -523,7 +560,7 @@ def _record(rr, log, report, application_id, recording_id):
             continue
         rank = P.SEVERITY_RANK.get(str(f.get("severity") or "").lower(), 0)
         worst[key] = max(worst.get(key, 0), rank)
-    select = _window_selection(log, report)
+    select = WindowSelection(log, report)
     for stream in log.streams:
         s_lay = _log_stream(w, stream, entries.get((stream.instance, stream.sensor)),
                             stream.instance in prim, select)
