@@ -84,8 +84,9 @@ def build_big_log(src: Path, dst: Path, target_mb: float) -> tuple[int, int]:
 
 
 CHILD = {
-    "read": "import sys\nwith open(sys.argv[1],'rb',buffering=0) as f:\n    b=bytearray(1<<22)\n"
-            "    n=0\n    while True:\n        k=f.readinto(b)\n        if not k: break\n        n+=k\n",
+    "read": "import sys\nwith open(sys.argv[1],'rb',buffering=0) as f:\n"
+            "    b=bytearray(1<<22)\n    n=0\n    while True:\n"
+            "        k=f.readinto(b)\n        if not k: break\n        n+=k\n",
     "open_log": "import sys, time\nsys.path.insert(0, %r)\nt=time.perf_counter()\n"
                 "from parsers import open_log\nlog=open_log(sys.argv[1])\n"
                 "print(f'{sum(s.n for s in log.streams)} stream rows, in-process "
@@ -163,7 +164,8 @@ def main() -> int:
         print(f"{name:34s} {wall:8.2f} {mb / wall:9.1f} {rss:12.1f}  {note[:60]}")
     audit = res.get("ekf-audit check (end to end)", res["parsers.open_log only"])
     full = res["pymavlink iterate all"][0]
-    print(f"\nfile size {mb:.1f} MB; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    load = os.getloadavg()[0]
+    print(f"\nfile size {mb:.1f} MB; load average {load:.1f} on {os.cpu_count()} CPUs")
     if "ekf-audit check, 64 KiB log" in res:
         fixed = res["ekf-audit check, 64 KiB log"][0]
         print(f"ekf-audit fixed start-up cost {fixed:.2f} s; audit minus start-up "

@@ -70,7 +70,8 @@ def read_dataflash(path: str) -> FlightLog:
 def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     warnings: list[str] = []
     if set(df.formats) <= {"FMT"}:
-        raise LogError(path, "DataFlash header but no FMT records (not a log, or cut in its header)")
+        raise LogError(path, "DataFlash header but no FMT records "
+                             "(not a log, or cut in its header)")
     warnings += _integrity_warnings(df)
 
     params, param_changes = _parameters(df.decode("PARM"))
@@ -80,7 +81,8 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
 
     family, estimator, est_notes = _pick_family(df, params)
     warnings += est_notes
-    metadata = {"vehicle_type": vehicle, "AHRS_EKF_TYPE": f"{params.get('AHRS_EKF_TYPE', float('nan')):g}"}
+    metadata = {"vehicle_type": vehicle,
+                "AHRS_EKF_TYPE": f"{params.get('AHRS_EKF_TYPE', float('nan')):g}"}
     log = FlightLog(path=path, format="dataflash", autopilot="ArduPilot", firmware=firmware,
                     vehicle=vehicle, start_us=start_us, end_us=end_us, sha256=sha, streams=[],
                     in_air=[], in_air_source="", parameters=params, primary=[], events=events,
@@ -517,7 +519,7 @@ def _in_air(df: DataFlash, end: int, vehicle: str, motion: Motion | None):
             iv.append((start, end))
         if iv:
             return iv, "rover/boat never flies: in_air = armed intervals (EV 10/15 .. 11)"
-        if any(i in (10, 15) for _, i in ev) is False and motion is None:
+        if motion is None:
             return [], "rover/boat, never armed in this log"
     elif any(i == 28 for _, i in ev):
         iv, start = [], None

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .dataflash_io import DataFlash, Table
+from .dataflash_io import Table
 from .model import InnovationStream, Provenance
 
 # (sensor) -> (gate param suffix, default gate in hundredths of sigma, noise suffix, delay param)
@@ -220,8 +220,9 @@ def core_streams(core: int, x3: Table, x4: Table, x5: Table | None, xs: Table | 
     """All innovation streams of one core from its (time-aligned) XKF3/XKF4 rows."""
     out: list[InnovationStream] = []
     t = x3["TimeUS"].astype(np.int64)
-    ts = x4["TS"].astype(np.int64)
-    ss = x4["SS"].astype(np.int64)
+    zero = np.zeros(len(t), dtype=np.int64)
+    ts = x4["TS"].astype(np.int64) if "TS" in x4 else zero   # absent in exotic formats
+    ss = x4["SS"].astype(np.int64) if "SS" in x4 else zero
     n3, n4 = names["3"], names["4"]
 
     def ratio(col):

@@ -22,8 +22,6 @@ EKF3_LOGS = {"GCS_USV__00000001.BIN": 2,
 EKF2_LOGS = {"ardupilot-log-diagnosis__log_0036_mechanical_failure.bin": 2,
              "autonomous-soaring__2023-11-23_22-29-21.bin": 2,
              "pymavlink__test.BIN": 2}
-SITL = {"GCS_USV__00000001.BIN", "masterthesis-target-system__baseline_20260406_010254__00000001.BIN",
-        "autonomous-soaring__2023-11-23_22-29-21.bin"}
 COMPARED_TYPES = ("XKF1", "XKF2", "XKF3", "XKF4", "XKF5", "XKFS", "XKV1", "XKV2", "NKF1", "NKF2",
                   "NKF3", "NKF4", "NKF5", "NKF6", "NKF8", "NKF9", "SIM", "SIM2", "ORGN")
 
@@ -321,7 +319,7 @@ def test_changed_rows_rule():
     assert changed_rows(nu, ratio).tolist() == [True, False, True, False, True]
 
 
-# -- truth ------------------------------------------------------------------------------------------
+# -- truth --------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name,limit", [
     ("GCS_USV__00000001.BIN", 0.5),
@@ -365,7 +363,7 @@ def test_motion_and_states():
     assert np.all(st.position_var[np.isfinite(st.position_var)] >= 0)
 
 
-# -- bad input ----------------------------------------------------------------------------------------
+# -- bad input ----------------------------------------------------------------------------
 
 SRC = "masterthesis-target-system__baseline_20260406_010254__00000001.BIN"
 
