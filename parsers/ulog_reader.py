@@ -52,7 +52,7 @@ Non-data messages and everything irregular go through a step-by-step port of pyu
 ``file_corruption``; garbage header → advance one byte and search for the sync magic, and with no sync
 magic left step through the garbage byte by byte, as pyulog does, but vectorised; truncated last message
 → dropped).  What it cannot reproduce faithfully it refuses with :class:`ULogReaderUnsupported` so the caller can fall back to pyulog:
-a msg_id subscribed twice, a subscribed format without a ``timestamp`` field, appended data (FLAG_BITS
+a msg_id subscribed twice, appended data (FLAG_BITS
 incompat bit 0 with offsets: pyulog 1.3.0 drops every data message after the first offset, see
 ``read_data``).  An unknown incompat flag raises :class:`ULogReaderError` (pyulog refuses it too).
 """
@@ -347,6 +347,8 @@ class _Reader:
         self.sub_pos = np.full(65536, _NO_SUB, np.int64)  # file offset of the 'A' message
         self.ts_off = np.zeros(65536, np.int32)
         self.wanted_id = np.zeros(65536, bool)
+        self.stopper = np.zeros(65536, bool)              # subscriptions without an 8-byte timestamp
+        self.n_stoppers = 0
         self._layouts: dict = {}
         self.has_sync = True
         self._buf = self._mask = None
@@ -583,6 +585,15 @@ class _Reader:
                 j = int(np.searchsorted(cand, p))
                 if j < len(cand) and cand[j] == p:
                     k = int(run_ends[np.searchsorted(run_ends, j)])
+                    if self.n_stoppers:
+                        hit = np.flatnonzero(self.stopper[cmid[j:k + 1]])
+                        if len(hit):
+                            # pyulog keeps this row, then fails to unpack its timestamp (struct.error)
+                            # and stops reading the file
+                            runs_j.append(j)
+                            runs_k.append(j + int(hit[0]))
+                            stop = True
+                            break
                     runs_j.append(j)
                     runs_k.append(k)
                     self.n_runs += 1
@@ -616,7 +627,9 @@ class _Reader:
                             f"msg_id {msg_id} subscribed twice ({self.subs[msg_id].name!r}, {name!r})")
                     sub = _Subscription(multi_id, msg_id, name, lay, base + p)
                     if sub.timestamp_offset + 8 > sub.itemsize:
-                        raise ULogReaderUnsupported(f"topic {name!r} has no uint64 'timestamp' field")
+                        # no 8 bytes of 'timestamp' in the message: its first row ends pyulog's read
+                        self.stopper[msg_id] = True
+                        self.n_stoppers += 1
                     self.subs[msg_id] = sub
                     self.sub_size[msg_id] = sub.itemsize + 2
                     self.sub_pos[msg_id] = base + p
@@ -710,8 +723,12 @@ class _Reader:
         vpos = pos[valid]
         vmid = mids[valid]
         # timestamps of all valid data messages -> last_timestamp (pyulog full-parse semantics)
-        if len(vpos):
-            toff = vpos + 5 + self.ts_off[vmid]
+        tpos, tmid = vpos, vmid
+        if self.n_stoppers:
+            has_ts = ~self.stopper[vmid]
+            tpos, tmid = vpos[has_ts], vmid[has_ts]
+        if len(tpos):
+            toff = tpos + 5 + self.ts_off[tmid]
             ts = _unaligned(arr, np.dtype("<u8"))[toff]
             cm = np.maximum.accumulate(ts)
             if int(cm[-1]) > self.running_max:
@@ -724,7 +741,7 @@ class _Reader:
         for p, kind, payload in events:
             lt = self.running_max
             if cm is not None:
-                i = int(np.searchsorted(vpos, p))
+                i = int(np.searchsorted(tpos, p))
                 if i > 0 and int(cm[i - 1]) > lt:
                     lt = int(cm[i - 1])
             if kind == "P":

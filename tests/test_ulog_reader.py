@@ -273,6 +273,25 @@ def test_appended_data_is_refused_for_pyulog(tmp_path):
     _compare_with_pyulog(out)
 
 
+@needs_logs
+def test_topic_without_timestamp_field(tmp_path):
+    """A format whose 'timestamp' field is renamed: pyulog keeps the topic's first row, fails to unpack
+    its timestamp and silently stops reading the file there.  We reproduce that, not crash or refuse."""
+    src = next((p for p in ULOGS if "ekf_failure" in p.name), ULOGS[0])
+    raw = src.read_bytes()
+    for topic in (b"vehicle_status", b"estimator_status"):
+        at = raw.find(b"F" + topic + b":uint64_t timestamp;")   # the FORMAT message's type byte + text
+        if at < 0:
+            pytest.skip(f"{src.name} has no FORMAT {topic.decode()!r} starting with a uint64 timestamp")
+        cut = at + 1 + len(topic) + len(b":uint64_t timestam")
+        out = tmp_path / "no_timestamp.ulg"
+        out.write_bytes(raw[:cut] + b"X" + raw[cut + 1:])
+        ref, lean = _compare_with_pyulog(out)
+        d = {x.name: x for x in lean.data_list}
+        assert len(d[topic.decode()].data["timestamX"]) == 1
+        assert lean.last_timestamp < _pyulog_full(str(src)).last_timestamp
+
+
 def test_not_a_ulog(tmp_path):
     p = tmp_path / "x.ulg"
     p.write_bytes(b"")
