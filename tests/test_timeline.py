@@ -301,7 +301,8 @@ def test_blueprint_view_names():
     from auditor.timeline.layout import tab_name
     from auditor.timeline.recording import record
     _, lay = record(synthetic_log(), synthetic_report())
-    assert tab_name(lay.streams[0]).startswith("⚠ ekf1 gnss_vel (overconfident)")
+    assert tab_name(lay.streams[0]) == "⚠ ekf1 gnss_vel (overconfident)"
+    assert tab_name(lay.streams[1]) == "⚠ ekf1 mag (bias)"
     assert not lay.streams[-1].flagged
 
 
@@ -363,6 +364,43 @@ def test_native_view_with_broken_display_falls_back(tmp_path, monkeypatch):
     result = viewer.open_native(log, None, rrd=tmp_path / "given.rrd")
     assert result.mode == "file" and result.rrd == tmp_path / "given.rrd"
     assert Rrd(result.rrd).entities()
+
+
+def test_native_viewer_receives_the_recording(tmp_path, monkeypatch):
+    """With an X server (Xvfb) the native viewer starts and holds the recording and blueprint."""
+    import shutil
+    import time
+    from auditor.timeline import viewer
+    xvfb = shutil.which("Xvfb")
+    if xvfb is None or viewer.find_viewer() is None or not sys.platform.startswith("linux"):
+        pytest.skip("needs Xvfb and the rerun viewer binary to run the native viewer without a screen")
+    display = f":{40 + os.getpid() % 50}"
+    x = subprocess.Popen([xvfb, display, "-screen", "0", "1280x800x24"], stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(1.0)
+        if x.poll() is not None:
+            pytest.skip("Xvfb did not start")
+        monkeypatch.setenv("DISPLAY", display)
+        result = viewer.open_native(synthetic_log(str(tmp_path / "flight.ulg")), synthetic_report())
+        if result.mode == "file":
+            pytest.skip(f"no usable graphics under Xvfb: {result.message}")
+        assert result.mode == "native" and result.pid and result.url.startswith("rerun+http://127.0.0.1:")
+        try:
+            from rerun.experimental import ViewerClient
+            state = None
+            for _ in range(50):
+                state = ViewerClient(result.url).get_state()
+                if state.recordings and state.views:
+                    break
+                time.sleep(0.2)
+            assert any("ekf-audit" in r.store_id for r in state.recordings)
+            assert any(v.name.startswith("NIS") for v in state.views)
+        finally:
+            os.kill(result.pid, 15)
+    finally:
+        x.terminate()
+        x.wait(timeout=10)
 
 
 def test_web_viewer_serves_on_localhost(tmp_path):

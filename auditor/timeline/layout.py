@@ -12,12 +12,14 @@ def _full_range(rrb):
 
 
 def tab_name(s: StreamLayout) -> str:
+    """``⚠ ekf1 gnss_vel (overconfident, non_white)`` for a flagged stream, else its verdict."""
     name = f"ekf{s.instance} {s.sensor}"
+    words = [s.verdict] if s.verdict in P.FLAG_VERDICTS else []
+    words += [d for d in s.diagnoses if d not in words]
     if s.flagged:
-        name = f"⚠ {name}" + (f" ({s.verdict})" if s.verdict in P.FLAG_VERDICTS else " (diagnosed)")
-    elif s.verdict:
-        name += f" ({s.verdict})"
-    return name
+        shown = ", ".join(words[:3]) + (", …" if len(words) > 3 else "")
+        return f"⚠ {name}" + (f" ({shown})" if shown else "")
+    return name + (f" ({s.verdict})" if s.verdict else "")
 
 
 def _stream_tab(rrb, s: StreamLayout):
@@ -30,10 +32,11 @@ def _stream_tab(rrb, s: StreamLayout):
             origin=base, contents=contents, name=f"{s.sensor} {axis} innovation [{s.units}], ±σ, ±gate·σ",
             axis_x=_full_range(rrb), plot_legend=rrb.PlotLegend(visible=True)))
     if s.nis:
+        axis_y = rrb.ScalarAxis(range=(0.0, s.nis_ymax), zoom_lock=False) if s.nis_ymax else None
         views.append(rrb.TimeSeriesView(
             origin=base, contents=list(s.nis),
-            name=f"NIS (k={s.dim}): window mean vs χ² band, N={s.window}",
-            axis_x=_full_range(rrb), plot_legend=rrb.PlotLegend(visible=True)))
+            name=f"NIS (k={s.dim}): window means vs χ² band, N≈{s.window}",
+            axis_x=_full_range(rrb), axis_y=axis_y, plot_legend=rrb.PlotLegend(visible=True)))
     if s.test_ratio or s.rejected:
         contents = list(s.test_ratio) + ([s.rejected] if s.rejected else [])
         views.append(rrb.TimeSeriesView(

@@ -104,6 +104,17 @@ def is_flagged(entry: dict | None) -> bool:
     return entry.get("verdict") in FLAG_VERDICTS or bool(entry.get("diagnoses"))
 
 
+def diagnoses_of(entry: dict | None) -> list[str]:
+    """The report's diagnoses as short names (entries may be strings or dicts with a code/name)."""
+    out = []
+    for d in (entry or {}).get("diagnoses") or []:
+        if isinstance(d, dict):
+            d = d.get("name") or d.get("code") or ""
+        if d:
+            out.append(str(d))
+    return out
+
+
 def window_of(entry: dict | None) -> int:
     """The NIS window (samples) the report used for this sensor, else :data:`DEFAULT_WINDOW`."""
     try:

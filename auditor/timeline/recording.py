@@ -55,6 +55,8 @@ class StreamLayout:
     worst_severity: int = 0
     dim: int = 1
     window: int = P.DEFAULT_WINDOW
+    diagnoses: list[str] = field(default_factory=list)
+    nis_ymax: float | None = None   # y range of the NIS view: the windows and band, not the spikes
 
 
 @dataclass
@@ -203,7 +205,7 @@ def _log_stream(w: _Writer, stream: InnovationStream, entry: dict | None, primar
     lay = StreamLayout(instance=inst, sensor=sensor, units=stream.units, axes=tuple(stream.axes),
                        flagged=P.is_flagged(entry), verdict=(entry or {}).get("verdict"),
                        primary=bool(entry["primary"]) if entry and "primary" in entry else primary,
-                       dim=stream.dim, window=P.window_of(entry))
+                       dim=stream.dim, window=P.window_of(entry), diagnoses=P.diagnoses_of(entry))
     if stream.n == 0:
         return lay
     t0, t1 = int(t_ns.min()), int(t_ns.max())
@@ -314,10 +316,14 @@ def _log_nis(w: _Writer, stream: InnovationStream, entry: dict | None, lay: Stre
         lay.nis.append(mean)
         w.style_lines(bpath, names=band_names, policy="Off", interpolation="StepAfter", **band_style)
         w.scalars(bpath, rows, np.column_stack([low[which], high[which], np.full(len(which), float(k))]))
+        finite_means = win.mean[np.isfinite(win.mean)]
+        lay.nis_ymax = 1.2 * float(max(np.max(high), finite_means.max() if len(finite_means) else 0.0, k))
     else:  # too few samples for a window: the nominal band for N samples, as a reference
         b = chi2_band(window, k, alpha)
         w.style_lines(bpath, names=band_names, policy="Off", **band_style)
         w.constant(bpath, t0, t1, [b.low, b.high, float(k)])
+        if np.isfinite(b.high):
+            lay.nis_ymax = 1.2 * float(max(b.high, np.nanpercentile(eps[finite], 95), k))
     lay.nis.append(bpath)
 
 

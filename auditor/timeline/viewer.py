@@ -140,8 +140,9 @@ class ViewResult:
 
     mode: str
     rrd: Path | None = None
-    url: str | None = None
+    url: str | None = None      # web: the page to open; native: the viewer's gRPC URL
     message: str = ""
+    pid: int | None = None      # native: the viewer process (left running for the user)
 
 
 def _fallback(log, report, rrd, reason, application_id) -> ViewResult:
@@ -175,13 +176,16 @@ def open_native(log: FlightLog, report: dict | None, *, rrd: str | os.PathLike |
         if proc.poll() is None:
             proc.terminate()
         return _fallback(log, report, rrd, reason, application_id)
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
     rec = build_recording(log, report, application_id=application_id)
-    rec.connect_grpc(f"rerun+http://127.0.0.1:{port}/proxy")
+    rec.connect_grpc(url)
     rec.flush(timeout_sec=120)
     rec.disconnect()
     if proc.poll() is not None:  # it died while receiving: keep the data anyway
         return _fallback(log, report, rrd, _tail(err) or "the viewer exited", application_id)
-    result = ViewResult("native", message=f"opened the rerun viewer (pid {proc.pid}) on {log.path}")
+    err.unlink(missing_ok=True)
+    result = ViewResult("native", url=url, pid=proc.pid,
+                        message=f"opened the rerun viewer (pid {proc.pid}) on {log.path}")
     if rrd:
         result.rrd = write_rrd(log, report, rrd, application_id=application_id)
     return result
