@@ -47,7 +47,7 @@ WANTED: dict[str, list[str] | None] = {
     "XKFS": None, "XKV1": None, "NKFS": None,
     "IMU": ["TimeUS", "I", "GyrX", "GyrY", "GyrZ"], "RATE": ["TimeUS", "R", "P", "Y"],
     "SIM": ["TimeUS", "Lat", "Lng", "Alt", "Yaw"], "SIM2": ["TimeUS", "VN", "VE", "VD"],
-    "ORGN": None, "STAT": ["TimeUS", "isFlying"],
+    "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status"],
     "PARM": None, "MSG": None, "EV": None, "ERR": None, "MODE": None, "VER": None,
 }
 
@@ -112,6 +112,7 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     if hgt is None:
         warnings.append(f"height innovations not exported: {hgt_note}")
 
+    fixes = _gps_fixes(df)
     for core, t in sorted(cores.items()):
         x3, x4 = t.get("3"), t.get("4")
         if x3 is None or x4 is None or not len(x3) or not len(x4):
@@ -121,10 +122,11 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
         rate = _rate_note(x4["TimeUS"], family)
         mag_scaled = bool(x3.fmtu_scaled.get("IMX"))
         log.streams += core_streams(core, x3, x4, t.get("5"), xs, t["names"], ep, hgt, hgt_note,
-                                    clip, vel_axes, vel_note, mag_scaled, rate)
+                                    clip, vel_axes, vel_note, mag_scaled, rate, fixes)
         events += _reset_events(core, x4)
     if not log.streams:
         warnings.append("EKF messages present but every sample is empty (sensors not fused)")
+    _gnss_fusion_notes(fixes, log.streams)
 
     log.primary = _primary(df, family, cores, events)
     log.states = _states(cores, family)
@@ -290,6 +292,31 @@ def _split_cores(df: DataFlash, fam: str) -> dict[int, dict]:
             if t is not None and len(t):
                 cores.setdefault(c, {"names": dict(names, **roles)})[role] = t
     return cores
+
+
+def _gps_fixes(df: DataFlash) -> np.ndarray | None:
+    """Arrival times of the 3-D fixes of GPS instance 0 (None when GPS is not logged)."""
+    gps = df.take("GPS")
+    if gps is None or "Status" not in gps:
+        return None
+    sel = gps["Status"] >= 3
+    if "I" in gps:
+        sel &= gps["I"] == 0
+    return np.unique(gps["TimeUS"][sel].astype(np.int64))
+
+
+def _gnss_fusion_notes(fixes: np.ndarray | None, streams) -> None:
+    """Say how the de-duplicated GNSS rows compare with the fixes that arrived meanwhile."""
+    if fixes is None:
+        return
+    for s in streams:
+        if not s.sensor.startswith("gnss") or s.n < 2:
+            continue
+        n_fix = int(np.searchsorted(fixes, s.time_us[-1], "right") -
+                    np.searchsorted(fixes, s.time_us[0]))
+        s.provenance.notes.append(
+            f"{n_fix} 3-D GPS fixes (instance 0) arrived over this stream's span; {s.n} rows kept "
+            "(value changes, plus fixes whose fusion repeated the quantised values)")
 
 
 def _hold_index(t_from: np.ndarray, t_to: np.ndarray) -> np.ndarray:

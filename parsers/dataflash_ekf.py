@@ -29,7 +29,10 @@ and are not used.  ``fused`` is ``not rejected``.
 
 De-duplication: XKF* are snapshots at the logging rate (10-25 Hz) while GNSS fuses at ~5 Hz, so
 values repeat.  A row enters a stream only if its (innovation, ratio) tuple differs from the
-previous row of the same core; the rest are counted as ``dropped_duplicates``.  EKF3/EKF2 write
+previous row of the same core; the rest are counted as ``dropped_duplicates``.  For GNSS
+streams a GPS fix whose fusion left the quantised values unchanged (common in SITL, where
+innovations are 0.00-0.02) is credited back to the first row after its arrival
+(:func:`credit_fixes`), at most one row per fix.  EKF3/EKF2 write
 the GNSS *velocity* innovations only when velocity is fused, so while velocity is rejected SV
 changes and IVN..IVD stay frozen: such rows are kept (the ratio is a new test) but their
 innovation and variance are set to NaN (stale), counted in the provenance notes.
@@ -63,6 +66,7 @@ TIMEOUT_BIT = {"gnss_pos": 0, "gnss_vel": 1, "baro_hgt": 2, "gnss_hgt": 2, "rng_
                "ev_hgt": 2, "mag": 3, "heading": 3, "airspeed": 4}
 
 SS_CONST_POS_MODE = 1 << 7       # nav_filter_status.const_pos_mode (AID_NONE)
+SS_USING_GPS = 1 << 13           # position fused from GPS within the last 4 s
 SS_REJECTING_AIRSPEED = 1 << 17  # EKF3 only
 
 
@@ -146,6 +150,25 @@ def changed_rows(*cols: np.ndarray) -> np.ndarray:
     return new
 
 
+def credit_fixes(t: np.ndarray, new: np.ndarray, fix_us: np.ndarray | None) -> np.ndarray:
+    """Add the GNSS fusions that the value-change rule merged (identical quantised values).
+
+    For each GPS fix j (arrival time a_j), look at the log rows in [a_j, a_{j+1}): if none of
+    them changed, the fix was fused with the same quantised innovation and ratio as before, and
+    the first of those rows is counted as a new fusion.  Each fix adds at most one row and a
+    fix already visible as a changed row adds nothing, so fusions are never counted twice.
+    """
+    if fix_us is None or len(fix_us) == 0 or len(t) == 0:
+        return new
+    lo = np.searchsorted(t, fix_us, side="left")
+    hi = np.append(lo[1:], np.searchsorted(t, fix_us[-1] + 1_000_000, side="left"))
+    cs = np.concatenate([[0], np.cumsum(new)])
+    silent = (hi > lo) & (cs[hi] - cs[lo] == 0)
+    out = new.copy()
+    out[lo[silent]] = True
+    return out
+
+
 def implied_variance(nu: np.ndarray, ratio: np.ndarray, gate: float, kind: str) -> np.ndarray:
     """Innovation variance implied by the logged squared ratio (see the module docstring).
 
@@ -216,8 +239,13 @@ def _stream(sensor, core, t, nu, ratio, gate, gate_name, gate_notes, kind, trk, 
 def core_streams(core: int, x3: Table, x4: Table, x5: Table | None, xs: Table | None,
                  names: dict[str, str], params: EkfParams, hgt_sensor: str | None,
                  hgt_note: str, clip_mode: bool, vel_axes: int, vel_note: str,
-                 mag_units_scaled: bool, rate_note: str) -> list[InnovationStream]:
-    """All innovation streams of one core from its (time-aligned) XKF3/XKF4 rows."""
+                 mag_units_scaled: bool, rate_note: str,
+                 gps_fix_us: np.ndarray | None = None) -> list[InnovationStream]:
+    """All innovation streams of one core from its (time-aligned) XKF3/XKF4 rows.
+
+    ``gps_fix_us``: arrival times of the GPS fixes, to recover GNSS fusions whose quantised
+    values repeat (:func:`credit_fixes`); None keeps the plain value-change rule.
+    """
     out: list[InnovationStream] = []
     t = x3["TimeUS"].astype(np.int64)
     zero = np.zeros(len(t), dtype=np.int64)
@@ -244,8 +272,10 @@ def core_streams(core: int, x3: Table, x4: Table, x5: Table | None, xs: Table | 
     nu = np.column_stack([x3[c] for c in cols])
     r = ratio("SV")
     g, gname, gnotes = params.gate(sensor)
-    new = changed_rows(nu, x4["SV"])
-    invalid = (r == 0) & np.all(nu == 0, axis=1)
+    new = credit_fixes(t, changed_rows(nu, x4["SV"]), gps_fix_us)
+    # all-zero rows are "not fusing GPS" unless the filter says it is using GPS (perfect SITL)
+    using_gps = (ss & SS_USING_GPS) != 0
+    invalid = (r == 0) & np.all(nu == 0, axis=1) & ~using_gps
     stale = np.zeros(len(t), bool)
     stale[1:] = (r[1:] > 1) & np.all(nu[1:] == nu[:-1], axis=1)
     rej = (r > 1) & (not clip_mode)
@@ -260,8 +290,8 @@ def core_streams(core: int, x3: Table, x4: Table, x5: Table | None, xs: Table | 
     nu = np.column_stack([x3["IPN"], x3["IPE"]])
     r = ratio("SP")
     g, gname, gnotes = params.gate(sensor)
-    new = changed_rows(nu, x4["SP"])
-    invalid = (r == 0) & np.all(nu == 0, axis=1)
+    new = credit_fixes(t, changed_rows(nu, x4["SP"]), gps_fix_us)
+    invalid = (r == 0) & np.all(nu == 0, axis=1) & ~using_gps
     resets = timeout(sensor)
     # a NE position reset (OFN/OFE change) makes that row's innovation a reset artefact
     if "OFN" in x4:
@@ -280,6 +310,8 @@ def core_streams(core: int, x3: Table, x4: Table, x5: Table | None, xs: Table | 
         r = ratio("SH")
         g, gname, gnotes = params.gate(sensor)
         new = changed_rows(nu, x4["SH"])
+        if sensor == "gnss_hgt":
+            new = credit_fixes(t, new, gps_fix_us)
         invalid = (r == 0) & (nu[:, 0] == 0)
         # AID_NONE on the ground: the firmware accepts height up to a ratio of 3
         limit = np.where(ss & SS_CONST_POS_MODE, 3.0, 1.0)

@@ -275,6 +275,41 @@ def test_exact_nis_equals_gate_times_logged_ratio_squared(name):
     assert checked > 10
 
 
+def test_optical_flow_from_xkf5(tmp_path):
+    """No shared log fuses flow; write flow values into a copy's XKF5 records (NI, FIX, FIY)."""
+    src = need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
+    df = DataFlash(str(src))
+    ofs = df.offsets("XKF5")
+    assert df.formats["XKF5"].letters.startswith("QBBhh")
+    df.close()
+    data = np.frombuffer(bytearray(src.read_bytes()), dtype=np.uint8).copy()
+    i = np.arange(len(ofs))
+    ni = (10 + i % 40).astype(np.uint8)             # 100 x max flow test ratio (not a sqrt)
+    fix = (100 + i % 50).astype("<i2")              # 1000 x rad/s
+    fiy = (-30 - i % 7).astype("<i2")
+    # record: header(3) TimeUS(8) C(1) NI(1) FIX(2) FIY(2)
+    data[ofs + 12] = ni
+    data[(ofs + 13)[:, None] + np.arange(2)] = fix.view(np.uint8).reshape(-1, 2)
+    data[(ofs + 15)[:, None] + np.arange(2)] = fiy.view(np.uint8).reshape(-1, 2)
+    p = tmp_path / "flow.bin"
+    p.write_bytes(data.tobytes())
+    log = open_log(p)
+    flow = [s for s in log.streams if s.sensor == "optical_flow"]
+    assert len(flow) == 1 and flow[0].instance == 0     # XKF5 is logged for the primary only
+    s = flow[0]
+    assert (s.nis_kind, s.test_ratio_kind, s.axes, s.units) == ("worst_axis", "max_over_axes",
+                                                                ("X", "Y"), "rad/s")
+    assert (s.gate, s.gate_param, s.noise_param, s.delay_param) == (
+        3.0, "EK3_FLOW_I_GATE", "EK3_FLOW_M_NSE", "EK3_FLOW_DELAY")
+    assert s.n == len(ofs)
+    assert np.array_equal(s.test_ratio[:, 0], ni / 100.0)
+    assert np.isnan(s.test_ratio[:, 1]).all()
+    assert np.array_equal(s.innovation[:, 0], fix / 1000.0)
+    worst = np.max(s.innovation ** 2, axis=1)
+    assert np.allclose(s.innovation_variance[:, 0], worst / (9.0 * ni / 100.0))
+    assert np.array_equal(s.rejected, ni > 100)
+
+
 def test_implied_variance_pooled_and_worst_axis():
     nu = np.array([[3.0, 4.0], [0.0, 0.0], [1.0, 1.0]])
     r = np.array([1.0, 0.5, 0.0])
@@ -302,10 +337,17 @@ def test_deduplicated_rows_are_new_fusions(path):
             rows = len(df.decode("NKF3" if s.instance == 0 else "NKF8"))
         p = s.provenance
         assert s.n + p.dropped_duplicates + p.dropped_invalid + p.dropped_resets == rows
-        # a kept row repeats the previous kept row only if a different (dropped) row came between
+        # a kept row repeats the previous kept row only if a different (dropped) row came
+        # between, or (GNSS) a GPS fix arrived since the previous row
         same = np.all((s.innovation[1:] == s.innovation[:-1]) |
                       (np.isnan(s.innovation[1:]) & np.isnan(s.innovation[:-1])), axis=1) & \
             (s.test_ratio[1:, 0] == s.test_ratio[:-1, 0])
+        if s.sensor.startswith("gnss") and df.decode("GPS") is not None:
+            gps = df.decode("GPS")
+            fixes = np.sort(gps["TimeUS"][gps["Status"] >= 3].astype(np.int64))
+            t = s.time_us
+            arrived = np.searchsorted(fixes, t[1:], "right") > np.searchsorted(fixes, t[:-1], "right")
+            same &= ~arrived
         assert same.sum() <= p.dropped_invalid + p.dropped_resets, (s.sensor, s.instance)
     df.close()
     gnss = [s for s in log.streams if s.sensor == "gnss_pos"]
@@ -468,3 +510,15 @@ def test_sha256_computed_during_the_pass():
     p = need("pymavlink__test.BIN")
     assert DataFlash(str(p), chunk_bytes=5000).sha256 == file_sha256(str(p))
     assert load(p).sha256 == file_sha256(str(p))
+
+
+def test_gps_fix_crediting_counts_each_fix_at_most_once():
+    from parsers.dataflash_ekf import credit_fixes
+    t = np.arange(0, 1000, 100)                     # 10 Hz log rows
+    changed = np.zeros(10, bool)
+    changed[[0, 3]] = True                          # fusions visible as value changes
+    fixes = np.array([5, 205, 405, 605, 805])       # 5 Hz fixes
+    out = credit_fixes(t, changed, fixes)
+    # fix 0 -> row 1 (rows 1-2 unchanged), fix 205 -> row 3 already changed, then rows 5, 7, 9
+    assert np.flatnonzero(out).tolist() == [0, 1, 3, 5, 7, 9]
+    assert credit_fixes(t, changed, None) is changed
