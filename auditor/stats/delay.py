@@ -137,6 +137,9 @@ class DelayEstimate:
     at_edge: bool
     reference: str = ""
     notes: list[str] = field(default_factory=list)
+    sd_s: float = float("nan")
+    coef: np.ndarray | None = None
+    coef_sd: np.ndarray | None = None
 
     @property
     def significant(self) -> bool:
@@ -169,7 +172,7 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
                    max_shift_s: float = 0.5, step_s: float = 0.005, highpass_s: float | None = 4.0,
                    segment: np.ndarray | None = None, weights: np.ndarray | None = None,
                    block_s: float = 10.0, bootstrap: int = 400, alpha: float = 0.05,
-                   seed: int = 0, reference: str = "") -> DelayEstimate:
+                   seed: int = 0, reference: str = "", nuisance: np.ndarray | None = None) -> DelayEstimate:
     """Delay of observations ``z`` relative to a reference signal ``ref`` by time alignment.
 
     Parameters
@@ -182,6 +185,9 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
     segment : (n,) segment ids of the observations (no moving average across a gap)
     weights : (n, k) per-sample weights (e.g. 1/S, zero for glitches); default 1
     block_s, bootstrap, alpha : block-bootstrap interval settings
+    nuisance : (n, k, p) optional regressors fitted jointly at every shift (weighted least squares
+        on the high-passed residual), e.g. the lever-arm signature; their coefficients at the best
+        shift and bootstrap intervals are returned (``coef``, ``coef_interval``)
 
     Returns
     -------
@@ -215,7 +221,6 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
         rel = np.floor((t_obs[a:b] - t_obs[a]) / block_s).astype(int)
         blk[a:b] = nb + rel
         nb += int(rel.max()) + 1 if b > a else 0
-    cost_b = np.zeros((nb, len(taus)))
     valid = np.ones(len(t_obs), bool)
     shifted_all = []
     for j, tau in enumerate(taus):
@@ -223,38 +228,90 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
         hr = highpass(t_obs, r, highpass_s, seg) if highpass_s else r
         shifted_all.append(hr)
         valid &= np.all(np.isfinite(hr), axis=1)
+    F = None
+    if nuisance is not None:
+        F = np.asarray(nuisance, float).reshape(len(t_obs), k, -1)
+        F = np.stack([highpass(t_obs, F[:, :, q], highpass_s, seg) if highpass_s else F[:, :, q]
+                      for q in range(F.shape[2])], axis=2)
+        valid &= np.all(np.isfinite(F), axis=(1, 2))
     valid &= np.all(np.isfinite(hz), axis=1) & np.all(np.isfinite(w), axis=1)
     if valid.sum() < 20:
         return fail
-    for j, hr in enumerate(shifted_all):
-        e2 = np.sum(w * (hz - hr) ** 2, axis=1)
-        cost_b[:, j] = np.bincount(blk[valid], weights=e2[valid], minlength=nb)
-    used = np.bincount(blk[valid], minlength=nb) > 0
-    cost_b = cost_b[used]
+    bv = blk[valid]
+    used = np.bincount(bv, minlength=nb) > 0
+    remap = np.cumsum(used) - 1
+    bv = remap[bv]
     nb = int(used.sum())
-    total = cost_b.sum(axis=0)
+    T = len(taus)
+    e2_b = np.zeros((nb, T))
+    pq = 0 if F is None else F.shape[2]
+    A_b = np.zeros((nb, pq, pq))
+    c_b = np.zeros((nb, T, pq))
+    wv = w[valid]
+    if F is not None:
+        Fv = F[valid]
+        A = np.einsum("nk,nkp,nkq->npq", wv, Fv, Fv)
+        for q in range(pq):
+            for q2 in range(pq):
+                A_b[:, q, q2] = np.bincount(bv, weights=A[:, q, q2], minlength=nb)
+    for j, hr in enumerate(shifted_all):
+        e = (hz - hr)[valid]
+        e2_b[:, j] = np.bincount(bv, weights=np.sum(wv * e * e, axis=1), minlength=nb)
+        if F is not None:
+            c = np.einsum("nk,nkp,nk->np", wv, Fv, e)
+            for q in range(pq):
+                c_b[:, j, q] = np.bincount(bv, weights=c[:, q], minlength=nb)
+
+    def curve(weights_b):
+        e2 = weights_b @ e2_b
+        if F is None:
+            return e2, None
+        A = np.einsum("b,bpq->pq", weights_b, A_b)
+        c = np.einsum("b,btp->tp", weights_b, c_b)
+        try:
+            beta = np.linalg.solve(A + 1e-12 * np.eye(pq), c.T).T       # (T, p)
+        except np.linalg.LinAlgError:
+            return e2, None
+        return e2 - np.einsum("tp,tp->t", beta, c), beta
+
+    total, beta_all = curve(np.ones(nb))
     i0 = int(np.argmin(np.abs(taus)))
     norm = total[i0] if total[i0] > 0 else 1.0
     i = int(np.argmin(total))
     best = _parabola_min(taus, total, i)
     at_edge = i in (0, len(taus) - 1)
+    coef = None if beta_all is None else beta_all[i]
     rng = np.random.default_rng(seed)
-    boots = []
+    boots, boot_coef = [], []
     if nb >= 3:
         for _ in range(bootstrap):
-            wts = rng.multinomial(nb, np.full(nb, 1.0 / nb))
-            c = wts @ cost_b
+            wts = rng.multinomial(nb, np.full(nb, 1.0 / nb)).astype(float)
+            c, b = curve(wts)
             ib = int(np.argmin(c))
             boots.append(_parabola_min(taus, c, ib))
+            if b is not None:
+                boot_coef.append(b[ib])
         lo, hi = np.quantile(boots, [alpha / 2, 1 - alpha / 2])
+        # delete-one-block jackknife: the bootstrap under-states the spread with few blocks
+        jack = []
+        for b in range(nb):
+            wts = np.ones(nb)
+            wts[b] = 0.0
+            c, _ = curve(wts)
+            jack.append(_parabola_min(taus, c, int(np.argmin(c))))
+        jack = np.asarray(jack)
+        sd_jack = float(np.sqrt((nb - 1) / nb * np.sum((jack - jack.mean()) ** 2)))
+        sd = max(float(np.std(boots)), sd_jack)
     else:
-        lo = hi = nan
+        lo = hi = sd = nan
+    coef_sd = np.std(np.asarray(boot_coef), axis=0) if boot_coef else None
     notes = []
     if at_edge:
         notes.append(f"minimum at the edge of the searched +-{max_shift_s:g} s: the delay may be larger")
     return DelayEstimate(delay_s=float(best), interval_s=(float(lo), float(hi)), taus_s=taus,
                          cost=total / norm, improvement=float(1 - total[i] / norm) if norm else nan,
-                         n=int(valid.sum()), blocks=nb, at_edge=at_edge, reference=reference, notes=notes)
+                         n=int(valid.sum()), blocks=nb, at_edge=at_edge, reference=reference, notes=notes,
+                         sd_s=float(sd), coef=coef, coef_sd=coef_sd)
 
 
 @dataclass(frozen=True)
