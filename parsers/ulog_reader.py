@@ -51,10 +51,11 @@ Non-data messages and everything irregular go through a step-by-step port of pyu
 ``_read_file_data`` (same corruption rules: unknown msg_id or wrong size → row skipped and
 ``file_corruption``; garbage header → advance one byte and search for the sync magic, and with no sync
 magic left step through the garbage byte by byte, as pyulog does, but vectorised; truncated last message
-→ dropped).  What it cannot reproduce faithfully it refuses with :class:`ULogReaderUnsupported` so the caller can fall back to pyulog:
-a msg_id subscribed twice, appended data (FLAG_BITS
-incompat bit 0 with offsets: pyulog 1.3.0 drops every data message after the first offset, see
-``read_data``).  An unknown incompat flag raises :class:`ULogReaderError` (pyulog refuses it too).
+→ dropped; a topic without an 8-byte ``timestamp`` → its first row ends the read).  What it cannot
+reproduce faithfully it refuses with :class:`ULogReaderUnsupported` so the caller can fall back to pyulog:
+a msg_id subscribed twice, appended data (FLAG_BITS incompat bit 0 with offsets: pyulog 1.3.0 drops every
+data message after the first offset, see ``read_data``).  An unknown incompat flag, a bad magic or a file
+shorter than the header raise :class:`ULogReaderError` (pyulog refuses those too).
 """
 
 from __future__ import annotations
