@@ -14,9 +14,15 @@ is not logged; it is rebuilt from ``nu``, ``r`` and the gate ``g`` (param/100 si
   which is exact on the worst axis and a lower bound elsewhere; NIS_3 lies in ``[g^2 r, 3 g^2 r]``.
 
 ``S`` is NaN where it is undefined: the logged sqrt ratio is 0 (below its 0.01 quantum, so
-``r < 2.5e-5`` and ``S`` would be infinite) or ``sum(nu^2)`` is 0 (S would be 0).  Both ``nu``
+``r < 1e-4`` and ``S`` would be infinite) or ``sum(nu^2)`` is 0 (S would be 0).  Both ``nu``
 (0.01 m, 1 mGauss) and ``sqrt(r)`` (0.01) are quantised, so S carries a relative error of about
 ``0.01/nu + 0.01/sqrt(r)``; it is meaningful only for the larger innovations.
+
+Quantisation of the ratio: the firmware writes ``(int16_t)(100 * sqrt(r))`` (EKF2 and EKF3,
+``AP_NavEKF*_Logging.cpp``), a truncation, so a logged value ``k/100`` means
+``sqrt(r)`` in ``[k/100, (k+1)/100)``.  ``test_ratio`` is the logged value squared, exactly as
+logged (the NIS ``g^2 (sqrt r)^2`` reproduces the log); it is biased low by up to
+``(2k+1)/10^4`` - a large relative error below a logged 0.1, negligible near the gate.
 
 Rejection (``rejected``): the logged ratio > 1 (the firmware's own test), except: height is
 accepted up to 3 in constant-position mode (XKF4.SS bit 7, AID_NONE on the ground); EKF3
@@ -207,8 +213,8 @@ def _stream(sensor, core, t, nu, ratio, gate, gate_name, gate_notes, kind, trk, 
     undefined = int((~np.isfinite(var[:, 0])).sum())
     if undefined:
         notes.append(f"{undefined} of {len(r)} rows have an undefined implied variance (NaN): "
-                     "logged sqrt ratio 0 (below its 0.01 quantum) or zero innovation; their NIS "
-                     "is known (< gate^2 x 2.5e-5, or gate^2 x ratio) but not through S, so "
+                     "logged sqrt ratio 0 (truncated below 0.01) or zero innovation; their NIS "
+                     "is known (< gate^2 x 1e-4, or gate^2 x ratio) but not through S, so "
                      "statistics over the finite-S rows alone are biased high; "
                      "gate^2 x test_ratio (x dim for pooled) is the NIS on every row")
     if stale is not None:
