@@ -578,6 +578,8 @@ def _rebuild_limits(log: FlightLog, fam: str) -> list[str]:
     out = ["innovation variances are not logged by ArduPilot; S is rebuilt from the logged "
            "sqrt(test ratio) and the gate (exact for one-axis sensors, pooled for GNSS, "
            "worst-axis for the 3-axis magnetometer)"]
+    out.append("the firmware truncates the logged sqrt(test ratio) to 0.01 steps: small NIS "
+               "values (logged ratio < 0.1) are biased low, and a logged 0 leaves S undefined")
     if fam == "NKF":
         out.append("EKF2 logs no covariance (no NKV): NEES against truth cannot use P")
     if any(s.sensor == "gnss_vel" and s.dim == 3 for s in log.streams):

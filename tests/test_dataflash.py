@@ -310,6 +310,37 @@ def test_optical_flow_from_xkf5(tmp_path):
     assert np.array_equal(s.rejected, ni > 100)
 
 
+def test_airspeed_exact_nis(tmp_path):
+    """No shared log fuses airspeed; write IVT (XKF3) and SVT (XKF4) into a copy."""
+    src = need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
+    df = DataFlash(str(src))
+    f3, f4 = df.formats["XKF3"], df.formats["XKF4"]
+    o3, o4 = df.offsets("XKF3"), df.offsets("XKF4")
+    at3 = f3.dtype.fields["IVT"][1]
+    at4 = f4.dtype.fields["SVT"][1]
+    ts4 = f4.dtype.fields["TS"][1]
+    df.close()
+    data = np.frombuffer(bytearray(src.read_bytes()), dtype=np.uint8).copy()
+    i = np.arange(len(o3))
+    ivt = (50 + i % 97).astype("<i2")               # 100 x m/s
+    svt = (20 + i % 113).astype("<i2")              # 100 x sqrt(tas test ratio)
+    data[(o3 + at3)[:, None] + np.arange(2)] = ivt.view(np.uint8).reshape(-1, 2)
+    data[(o4 + at4)[:, None] + np.arange(2)] = svt.view(np.uint8).reshape(-1, 2)
+    data[o4 + ts4] &= 0xEF                          # clear the airspeed timeout bit (TS bit 4)
+    p = tmp_path / "tas.bin"
+    p.write_bytes(data.tobytes())
+    log = open_log(p)
+    s = log.stream("airspeed", 0)
+    assert s is not None and (s.nis_kind, s.gate, s.gate_param) == ("exact", 4.0, "EK3_EAS_I_GATE")
+    rows = np.flatnonzero(DataFlash(str(p)).decode("XKF3")["C"] == 0)
+    assert s.n == len(rows)
+    logged = svt[rows] / 100.0
+    assert np.allclose(s.gate ** 2 * s.test_ratio[:, 0], (s.gate * logged) ** 2, rtol=1e-12)
+    assert np.allclose(s.innovation[:, 0] ** 2 / s.innovation_variance[:, 0],
+                       (s.gate * logged) ** 2, rtol=1e-9)
+    assert np.array_equal(s.rejected, logged > 1)
+
+
 def test_implied_variance_pooled_and_worst_axis():
     nu = np.array([[3.0, 4.0], [0.0, 0.0], [1.0, 1.0]])
     r = np.array([1.0, 0.5, 0.0])
