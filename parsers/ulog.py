@@ -163,11 +163,17 @@ def _load(path: str):
     from .ulog_reader import ULogReaderError, ULogReaderUnsupported, read_ulog_topics
 
     try:
-        return read_ulog_topics(path, TOPICS), []
+        ulog = read_ulog_topics(path, TOPICS)
+        missing = sorted(getattr(ulog, "missing_message_ids", []) or [])
+        notes = [f"data messages with unsubscribed message id(s) {', '.join(map(str, missing[:5]))} were skipped"] \
+            if missing else []
+        return ulog, notes
     except ULogReaderUnsupported:
         pass
     except ULogReaderError as exc:
         raise LogError(path, f"corrupt ULog ({exc})")
+    except Exception:  # noqa: BLE001 - safety net: a reader bug must not lose a log pyulog can read
+        pass
     from pyulog import ULog
 
     captured = io.StringIO()
