@@ -197,9 +197,9 @@ def read_ulog(path: str) -> FlightLog:
     params = {k: float(v) for k, v in ulog.initial_parameters.items()}
     warnings: list[str] = []
     if ulog.file_corruption:
-        warnings.append("pyulog reports file corruption; data after corrupted sections may be missing")
+        warnings.append("the ULog is corrupt (bad message sizes or ids); data in corrupted sections is missing")
     for n in parser_notes[:3]:
-        warnings.append(f"pyulog: {n}")
+        warnings.append(f"ULog reader: {n}")
     changed = [(t, n, v) for t, n, v in ulog.changed_parameters if n.startswith("EKF2_")]
     if changed:
         names = sorted({n for _, n, _ in changed})
