@@ -297,7 +297,6 @@ def test_blueprint_in_file_flagged_first(synthetic_rrd):
 
 
 def test_blueprint_view_names():
-    import rerun.blueprint as rrb  # noqa: F401
     from auditor.timeline.layout import tab_name
     from auditor.timeline.recording import record
     _, lay = record(synthetic_log(), synthetic_report())

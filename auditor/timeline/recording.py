@@ -68,9 +68,6 @@ class Layout:
     has_turn_rate: bool = False
     has_phases: bool = False
     has_events: bool = False
-    has_findings: bool = False
-    start_ns: int = 0
-    end_ns: int = 0
 
 
 @contextmanager
@@ -120,7 +117,7 @@ class _Writer:
             kwargs["interpolation_mode"] = interpolation
         self.rec.log(path, self.rr.SeriesLines(**kwargs), static=True)
 
-    def scalars(self, path, t_ns, values, extra_columns=()) -> int:
+    def scalars(self, path, t_ns, values) -> int:
         """Log ``values`` (n,) or (n, m) at ``t_ns``, dropping rows with any non-finite value."""
         values = np.asarray(values, dtype=np.float64)
         finite = np.isfinite(values) if values.ndim == 1 else np.isfinite(values).all(axis=1)
@@ -128,9 +125,7 @@ class _Writer:
             return 0
         if not finite.all():
             t_ns, values = np.asarray(t_ns)[finite], values[finite]
-        columns = list(self.rr.Scalars.columns(scalars=values))
-        columns.extend(extra_columns)
-        self.rec.send_columns(path, indexes=self.index(t_ns), columns=columns)
+        self.rec.send_columns(path, indexes=self.index(t_ns), columns=self.rr.Scalars.columns(scalars=values))
         return int(finite.sum())
 
     def constant(self, path, t0_ns, t1_ns, values) -> None:
@@ -397,7 +392,7 @@ def _log_motion(w: _Writer, log: FlightLog, lay: Layout) -> None:
 
 def _log_phases(w: _Writer, log: FlightLog, lay: Layout) -> None:
     rr = w.rr
-    start, end = int(log.start_us) * 1000, int(log.end_us) * 1000
+    start = int(log.start_us) * 1000
     state_api = hasattr(rr, "StateChange") and hasattr(rr, "StateConfiguration")
 
     def lane(path, times_ns, states, values, colors):
@@ -435,7 +430,6 @@ def _log_phases(w: _Writer, log: FlightLog, lay: Layout) -> None:
                  for e in ev]
         w.text(f"{P.PHASES}/events", [int(e.time_us) * 1000 for e in ev], texts, levels)
         lay.has_events = True
-    lay.start_ns, lay.end_ns = start, end
 
 
 def _log_findings(w: _Writer, log: FlightLog, report: dict | None, lay: Layout) -> None:
@@ -448,8 +442,9 @@ def _log_findings(w: _Writer, log: FlightLog, report: dict | None, lay: Layout) 
         except (TypeError, ValueError):
             t_ns = int(log.start_us) * 1000
         sev = str(f.get("severity") or "info").lower()
+        message = str(f.get("message") or "")
         where = ""
-        if f.get("sensor"):
+        if f.get("sensor") and str(f["sensor"]) not in message:  # audit messages name it already
             where = (f"ekf{f['instance']} " if f.get("instance") is not None else "") + f"{f['sensor']}: "
         span = ""
         if f.get("t_start") is not None and f.get("t_end") is not None:
@@ -457,13 +452,12 @@ def _log_findings(w: _Writer, log: FlightLog, report: dict | None, lay: Layout) 
                 span = f" (t = {float(f['t_start']):.1f}–{float(f['t_end']):.1f} s)"
             except (TypeError, ValueError):
                 span = ""
-        text = f"[{f.get('code', '?')}] {where}{f.get('message', '')}{span}{_fix_text(f.get('fix'))}"
+        text = f"[{f.get('code', '?')}] {where}{message}{span}{_fix_text(f.get('fix'))}"
         times, texts, levels = groups.setdefault(P.finding_path(f), ([], [], []))
         times.append(t_ns); texts.append(text); levels.append(P.LEVELS.get(sev, "INFO"))
     for path, (times, texts, levels) in groups.items():
         order = np.argsort(np.asarray(times), kind="stable")
         w.text(path, np.asarray(times)[order], [texts[i] for i in order], [levels[i] for i in order])
-    lay.has_findings = bool(findings)
 
 
 def _fix_text(fix) -> str:
