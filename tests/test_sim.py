@@ -279,3 +279,15 @@ def test_parsers_open_simulated_dataflash(ap_healthy, bin_10hz):
     # one row per distinct fusion seen at 10 Hz: the logged innovations are the filter's, to 0.01 m
     assert set(np.round(s.innovation[:, 0], 2)) <= set(np.round(f["innov"][:, 0], 2)) | {0.0}
     assert {"gnss_vel", "gnss_pos", "heading"} <= {x.sensor for x in log.streams}
+
+
+def test_lever_arm_velocity_innovations_follow_the_rotation_term():
+    # z = v + R (w x r): the innovation h(x) - z carries -R (w x r), strongest in turns
+    res = run_scenario("lever_arm", "px4", 120, seed=2, lever_x=0.8, lever_y=0.0, lever_z=0.0)
+    f = res.run.fusions["gnss_vel"]
+    air = _in_air(res, f)
+    k = f["step"][air]
+    r = np.array([0.8, 0.0, 0.0])
+    lever_v = np.einsum("nij,nj->ni", res.traj.rot[k], np.cross(res.traj.rate_body[k], r))[:, :2].ravel()
+    slope = np.polyfit(lever_v, f["innov"][air, :2].ravel(), 1)[0]
+    assert -1.3 < slope < -0.3, slope

@@ -17,7 +17,8 @@ import numpy as np
 
 from .dataflash_formats import FORMATS, MULTS, UNITS
 from .ekf import DT, IBA, IBG, IP, IV, IYAW
-from .ulog_writer import BOOT_US, REF_LAT, REF_LON, _held, _pick, _quat, _unwrap_predict, ne_to_latlon
+from .truth import BOOT_US
+from .ulog_writer import REF_LAT, REF_LON, _held, _pick, _quat, _unwrap_predict, ne_to_latlon
 
 HEAD = b"\xa3\x95"
 FIRMWARE = "ArduCopter V4.4.4 (865cffa5)"     # the reference log's firmware (message layouts match it)

@@ -10,7 +10,7 @@ import numpy as np
 
 from .ekf import FilterConfig, FilterRun, run_filter
 from .scenarios import SCENARIOS, SIM_SENSORS, resolve_knobs
-from .truth import SensorModel, Sensors, Trajectory, make_sensors, make_trajectory
+from .truth import BOOT_US, SensorModel, Sensors, Trajectory, make_sensors, make_trajectory
 
 FORMATS = ("ulog", "dataflash")
 RATES = {"ulog": ("full", "2hz"), "dataflash": ("10hz", "25hz")}
@@ -77,11 +77,18 @@ def label(res: SimResult, fmt: str, rate: str) -> dict:
         "faulty_sensors": faulty,
         "healthy_sensors": [s for s in SIM_SENSORS if s not in faulty],
         "expected_verdict": expected,
-        "in_air_s": [float(res.traj.takeoff_s), float(res.traj.land_s)],
+        "in_air_us": _in_air_us(res.traj),          # log clock (time_us), first/last airborne instant
         "filter_assumed": asdict(res.run.config),
         "true_sensor_model": asdict(m),
         "true_imu_bias": {"accel": res.sensors.accel_bias.tolist(), "gyro": res.sensors.gyro_bias.tolist()},
     }
+
+
+def _in_air_us(traj: Trajectory) -> list[int]:
+    air = np.flatnonzero(traj.in_air)
+    if not len(air):
+        return []
+    return [BOOT_US + int(round(traj.t[air[0]] * 1e6)), BOOT_US + int(round(traj.t[air[-1]] * 1e6))]
 
 
 def write_log(res: SimResult, out_path: str, fmt: str = "ulog", rate: str | None = None,

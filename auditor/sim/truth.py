@@ -27,6 +27,7 @@ import numpy as np
 G = 9.80665
 DT = 0.01          # truth / IMU / filter step (100 Hz)
 W_N = 1.6          # rad/s, bandwidth of the simulated position controller
+BOOT_US = 20_000_000   # log clock of simulation time 0: logs start 20 s after boot, like real ones
 
 
 @dataclass

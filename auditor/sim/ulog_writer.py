@@ -25,10 +25,10 @@ from pyulog import ULog
 
 from .ekf import IBA, IBG, IP, IV, IYAW, DT
 from .px4_formats import FORMATS
+from .truth import BOOT_US
 
 REF_LAT, REF_LON = 47.397742, 8.545594        # PX4 SITL default home
 EARTH_R = 6378137.0
-BOOT_US = 20_000_000                          # log starts 20 s after boot, like a real log
 _NP = {"uint64_t": "<u8", "int64_t": "<i8", "uint32_t": "<u4", "int32_t": "<i4", "uint16_t": "<u2",
        "int16_t": "<i2", "uint8_t": "u1", "int8_t": "i1", "float": "<f4", "double": "<f8", "bool": "u1",
        "char": "i1"}
