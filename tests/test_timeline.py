@@ -492,20 +492,13 @@ REAL = [
 ]
 
 
-def _audit_or_none(log):
-    try:
-        from auditor import audit
-    except ImportError:
-        return None
-    return audit(log)
-
-
 @pytest.mark.parametrize("name", REAL)
 def test_real_log_roundtrip(name, tmp_path):
     log = _open_real(name)
     if not log.streams:
         pytest.skip(f"{name}: parser found no innovation streams")
-    report = _audit_or_none(log)
+    from auditor import audit
+    report = audit(log)
     rrd = Rrd(write_rrd(log, report, tmp_path / "real.rrd"))
     assert rrd.reader.blueprints()
     ents = rrd.entities()
@@ -522,8 +515,7 @@ def test_real_log_roundtrip(name, tmp_path):
         if s.rejected.any():
             t, _ = rrd.scalars(P.rejected_path(s.instance, s.sensor))
             np.testing.assert_array_equal(t, s.time_us[s.rejected])
-    if report:
-        assert len(rrd.texts("/findings")) == len(report.get("findings") or [])
+    assert len(rrd.texts("/findings")) == len(report["findings"])
 
 
 @pytest.mark.parametrize("name", ["flight-review-rs__ekf_failure.ulg",
