@@ -291,3 +291,14 @@ def test_lever_arm_velocity_innovations_follow_the_rotation_term():
     lever_v = np.einsum("nij,nj->ni", res.traj.rot[k], np.cross(res.traj.rate_body[k], r))[:, :2].ravel()
     slope = np.polyfit(lever_v, f["innov"][air, :2].ravel(), 1)[0]
     assert -1.3 < slope < -0.3, slope
+
+
+def test_colored_gnss_noise_makes_position_innovations_correlated():
+    res = run_scenario("gnss_colored", "px4", 120, seed=2, corr_time=5.0)
+    f = res.run.fusions["gnss_pos"]
+    nu = f["innov"][_in_air(res, f), 0]
+    lag1 = np.corrcoef(nu[:-1], nu[1:])[0, 1]
+    assert lag1 > 0.3, lag1
+    h = run_scenario("healthy", "px4", 120, seed=2).run.fusions["gnss_pos"]
+    nu_h = h["innov"][_in_air(res, h), 0]
+    assert abs(np.corrcoef(nu_h[:-1], nu_h[1:])[0, 1]) < 0.15

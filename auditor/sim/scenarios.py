@@ -90,6 +90,10 @@ def _glitches(k, m, f):
     m.glitch_len_s = k["glitch_len"]
 
 
+def _colored(k, m, f):
+    m.gnss_pos_corr_s = k["corr_time"]
+
+
 def _cv(k, m, f):
     f["cv_model"] = True
 
@@ -141,6 +145,12 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in [
              lambda k: [dict(sensor="gnss_pos", diagnoses=["glitches"], acceptable=[],
                              magnitude={"bursts_per_min": k["glitch_rate"], "jump_m": k["glitch_jump"],
                                         "burst_s": k["glitch_len"]})]),
+    Scenario("gnss_colored", "GNSS position noise is time-correlated (multipath/atmosphere, Gauss-Markov) "
+             "with the claimed sigma, while the filter assumes white noise (the state follows the slow error, "
+             "so NIS comes out low)",
+             {"corr_time": Knob(5.0, "correlation time of the position noise, s")}, _colored,
+             lambda k: [dict(sensor="gnss_pos", diagnoses=["non_white"], acceptable=["underconfident", "drifting"],
+                             magnitude={"corr_time_s": k["corr_time"]})]),
     Scenario("unmodelled_dynamics", "constant-velocity filter (ignores the accelerometer) on a turning, "
              "accelerating vehicle", {"aggressiveness": Knob(1.0, "0..1 scales the top leg speed 5..15 m/s")},
              _cv,

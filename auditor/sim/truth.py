@@ -12,7 +12,7 @@ heading is the course over ground while moving, so a turn is a coordinated (bank
 Sensors (``Sensors``) sample this truth:
 
 * IMU at the truth rate: ``gyro = w_b + b_g + n_g``, ``accel = R_nb^T (a - g) + b_a + n_a``.
-* GNSS at 5-10 Hz, arriving ``lag`` seconds after the instant it describes, antenna at ``lever_arm``
+* GNSS at 5-10 Hz (position noise white, or Gauss-Markov with ``gnss_pos_corr_s``), arriving ``lag`` seconds after the instant it describes, antenna at ``lever_arm``
   (body frame): ``p = p(t-lag) + R r + n_p + glitch``, ``v = v(t-lag) + R (w x r) + n_v``.
 * Barometer at 20 Hz: ``h = -p_D + n_b + drift * t``.
 * Magnetometer heading at 10 Hz: ``psi = psi(t-lag) + bias + n_psi``.
@@ -158,6 +158,7 @@ class SensorModel:
     gnss_lag_s: float = 0.110
     gnss_pos_sigma: float = 0.5         # m, horizontal; vertical is 1.5x
     gnss_vel_sigma: float = 0.3         # m/s, horizontal; vertical is 1.5x
+    gnss_pos_corr_s: float = 0.0        # > 0: position noise is first-order Gauss-Markov with this time constant
     lever_arm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     glitch_rate_per_min: float = 0.0    # GNSS multipath bursts
     glitch_len_s: float = 2.0
@@ -228,7 +229,16 @@ def make_sensors(traj: Trajectory, m: SensorModel, rng: np.random.Generator) -> 
         v = v + np.einsum("nij,nj->ni", rot, np.cross(traj.rate_body[k], r))
     sp = np.array([m.gnss_pos_sigma, m.gnss_pos_sigma, 1.5 * m.gnss_pos_sigma])
     sv = np.array([m.gnss_vel_sigma, m.gnss_vel_sigma, 1.5 * m.gnss_vel_sigma])
-    p = p + rng.normal(0, 1, p.shape) * sp
+    white = rng.normal(0, 1, p.shape)
+    if m.gnss_pos_corr_s > 0:
+        # Gauss-Markov: e_k = phi e_{k-1} + sqrt(1 - phi^2) w_k keeps the stationary sigma, adds memory
+        phi = np.exp(-1.0 / (m.gnss_rate_hz * m.gnss_pos_corr_s))
+        e = np.empty_like(white)
+        e[0] = white[0]
+        for j in range(1, len(e)):
+            e[j] = phi * e[j - 1] + np.sqrt(1 - phi * phi) * white[j]
+        white = e
+    p = p + white * sp
     v = v + rng.normal(0, 1, v.shape) * sv
     glitch = np.zeros(len(gt), bool)
     if m.glitch_rate_per_min > 0 and m.glitch_jump_m > 0:
