@@ -11,7 +11,7 @@ Two cases:
 
 Usage::
 
-    python benchmarks/bench_timeline.py [--source LOG] [--mb 100] [--hours 1.0] [--keep]
+    python benchmarks/bench_timeline.py [--source LOG] [--mb 100] [--hours 1.0] [--log BIG_LOG ...]
 
 Files go to ``benchmarks/_work/`` (git-ignored); the big log is reused when present.
 """
@@ -129,13 +129,13 @@ def _points(log) -> int:
     return int(n)
 
 
-def bench_real(source: Path, mb: float) -> None:
+def bench_real(source: Path, mb: float, big: Path | None = None) -> None:
     from auditor import audit
     from auditor.timeline import write_rrd
     from parsers import open_log
 
     WORK.mkdir(parents=True, exist_ok=True)
-    big = WORK / f"big_{source.stem}_{int(mb)}MB.ulg"
+    big = big or WORK / f"big_{source.stem}_{int(mb)}MB.ulg"
     if not big.exists():
         t = time.perf_counter()
         build_big_ulog(source, big, int(mb * 1e6))
@@ -148,7 +148,7 @@ def bench_real(source: Path, mb: float) -> None:
     _timed("write_rrd", lambda: write_rrd(log, report, rrd), res)   # cold: includes rerun/pyarrow imports
     _timed("write_rrd_warm", lambda: write_rrd(log, report, rrd), res)
     samples = sum(s.n for s in log.streams)
-    print(f"[real] {big.name}: {big.stat().st_size / 1e6:.1f} MB log, {log.duration_s / 60:.0f} min, "
+    print(f"[real] {big.name}: {big.stat().st_size / 1e6:.1f} MB {log.format} log, {log.duration_s / 60:.0f} min, "
           f"{len(log.streams)} streams, {samples} innovation samples, ~{_points(log) / 1e6:.2f} M points")
     print(f"[real]   parse {res['parse']:.2f} s | audit {res['audit']:.2f} s | "
           f"write_rrd {res['write_rrd']:.2f} s cold (incl. rerun import), {res['write_rrd_warm']:.2f} s warm | "
@@ -203,6 +203,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--source", type=Path, default=DEFAULT_SOURCE, help="real ULog to repeat")
     ap.add_argument("--mb", type=float, default=100.0, help="size of the repeated log (MB)")
+    ap.add_argument("--log", type=Path, action="append", default=[],
+                    help="also time an existing big log (any format), e.g. benchmarks/_work/*.bin")
     ap.add_argument("--hours", type=float, default=1.0, help="duration of the synthetic high-rate flight")
     ap.add_argument("--skip-real", action="store_true")
     ap.add_argument("--skip-synthetic", action="store_true")
@@ -212,6 +214,8 @@ def main(argv=None) -> int:
             bench_real(args.source, args.mb)
         else:
             print(f"[real] skipped: {args.source} not found (set EKF_AUDITOR_REAL_LOGS)")
+    for path in args.log:
+        bench_real(args.source, args.mb, big=path)
     if not args.skip_synthetic:
         bench_synthetic(args.hours)
     return 0
