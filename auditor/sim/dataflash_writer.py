@@ -89,7 +89,12 @@ class _Writer:
             if ch in _SCALE:
                 v = np.round(np.asarray(v, float) * _SCALE[ch])
             np_t = _NP.get(ch)
-            if np_t in _NP_RANGE:
+            if ch in "ch":
+                # firmware casts (int16_t)(100 * x): saturate to int32, then keep the low 16 bits, so an
+                # XKF4 ratio above 327.67 comes out negative exactly as in a real log
+                v = np.clip(np.nan_to_num(np.asarray(v, float)), -2 ** 31, 2 ** 31 - 1).astype(np.int64)
+                v = ((v + 2 ** 15) % 2 ** 16) - 2 ** 15
+            elif np_t in _NP_RANGE:
                 lo, hi = _NP_RANGE[np_t]
                 v = np.clip(np.nan_to_num(np.asarray(v, float)), lo, hi)
             arr[c] = v
