@@ -498,10 +498,13 @@ def _truth(df: DataFlash, log: FlightLog, warnings: list[str]) -> Truth | None:
     s2 = df.take("SIM2")
     src = "SIM (Lat, Lng, Alt AMSL, Yaw)"
     if s2 is not None and "VN" in s2 and len(s2) > 1:
-        t2 = s2["TimeUS"].astype(np.float64)
+        # SIM2 runs at the scheduler rate (~400 Hz): interpolate from the bracketing samples only
+        t2 = s2["TimeUS"].astype(np.int64)
+        i = np.searchsorted(t2, t)
+        near = np.unique(np.clip(np.concatenate([i - 1, i]), 0, len(t2) - 1))
         for k, c in enumerate(("VN", "VE", "VD")):
-            vel[:, k] = np.interp(t.astype(np.float64), t2, s2[c].astype(np.float64),
-                                  left=np.nan, right=np.nan)
+            vel[:, k] = np.interp(t.astype(np.float64), t2[near].astype(np.float64),
+                                  s2[c][near].astype(np.float64), left=np.nan, right=np.nan)
         src += "; SIM2 VN/VE/VD interpolated onto SIM times"
     yaw = np.radians(sim["Yaw"].astype(np.float64)) if "Yaw" in sim else None
     return Truth(time_us=t, position_ned=pos, velocity_ned=vel, yaw=yaw, source=src,

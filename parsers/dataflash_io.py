@@ -370,8 +370,11 @@ class DataFlash:
             return np.zeros(0, np.int64)
         return np.concatenate([p[1] for p in parts])
 
-    def decode(self, name: str, scale: bool = True) -> Table | None:
-        """All records of ``name`` as a :class:`Table`; ``None`` when the log has none."""
+    def decode(self, name: str, scale: bool = True, release: bool = False) -> Table | None:
+        """All records of ``name`` as a :class:`Table`; ``None`` when the log has none.
+
+        ``release``: free each chunk's raw records as they are copied (see :meth:`take`).
+        """
         key = f"{name}:{scale}"
         if key in self._cache:
             return self._cache[key]
@@ -381,8 +384,21 @@ class DataFlash:
         if f is not None and parts:
             cols = self.wanted.get(name) if self.wanted is not None else None
             dt, _ = f.subset(cols)
-            raw = np.concatenate([p[0] for p in parts]).view(dt).reshape(-1)
-            ofs = np.concatenate([p[1] for p in parts])
+            total = sum(len(p[1]) for p in parts)
+            raw = np.empty(total, dtype=dt)
+            ofs = np.empty(total, dtype=np.int64)
+            flat = raw.view(np.uint8).reshape(total, dt.itemsize)
+            k = 0
+            for j in range(len(parts)):
+                rows, o = parts[j]
+                flat[k:k + len(o)] = rows
+                ofs[k:k + len(o)] = o
+                k += len(o)
+                if release:
+                    parts[j] = None  # peak memory: the output plus one chunk
+                del rows, o
+            if release:
+                self._parts.pop(name, None)
             if scale:
                 columns, scaled = _scale_columns(raw, f, self.mult_lookup)
             else:
@@ -393,7 +409,7 @@ class DataFlash:
 
     def take(self, name: str) -> Table | None:
         """:meth:`decode`, then release the raw records (peak memory: each type once)."""
-        table = self.decode(name)
+        table = self.decode(name, release=True)
         self._parts.pop(name, None)
         self._cache.pop(f"{name}:True", None)
         self._cache.pop(f"{name}:False", None)
