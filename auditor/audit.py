@@ -105,7 +105,7 @@ class StreamContext:
         return self.result.record
 
 
-def _segments(time_us: np.ndarray, in_air: list[tuple[int, int]], gap_factor: float) -> np.ndarray:
+def segments(time_us: np.ndarray, in_air: list[tuple[int, int]], gap_factor: float) -> np.ndarray:
     """Segment id per sample: a new segment at each in-air phase and at each data gap."""
     if len(time_us) < 2:
         return np.zeros(len(time_us), dtype=int)
@@ -177,7 +177,7 @@ def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> St
         rec["reason"] = reason
         return result
 
-    result.segment = _segments(s.time_us[mask], log.in_air, cfg.gap_factor)
+    result.segment = segments(s.time_us[mask], log.in_air, cfg.gap_factor)
     window = _window_length(n, cfg)
     w = windowed_means(result.nis, window, result.segment)
     if len(w.mean) < cfg.min_windows:

@@ -56,9 +56,13 @@ def run(args) -> int:
         if not args.quiet:
             render_terminal(report, console)
         if args.rrd:
-            from ..timeline import write_rrd
-            write_rrd(log, report, args.rrd)
-            print(f"wrote {args.rrd}", file=sys.stderr)
+            from ..timeline import TimelineError, write_rrd
+            try:
+                write_rrd(log, report, args.rrd)
+                print(f"wrote {args.rrd}", file=sys.stderr)
+            except (TimelineError, OSError) as exc:
+                print(f"error: {args.rrd}: cannot write the recording ({exc})", file=sys.stderr)
+                bad = True
     if args.json:
         text = to_json(reports[0] if len(reports) == 1 else reports)
         if json_to_stdout:

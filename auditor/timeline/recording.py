@@ -342,7 +342,7 @@ class WindowSelection:
         except (TypeError, ValueError):
             self.alpha, self.gap_factor = 0.05, 10.0
         try:
-            from auditor.audit import _segments
+            from auditor.audit import segments as _segments
         except ImportError:  # pragma: no cover - audit engine absent: phases only
             _segments = None
         self._segments = _segments
