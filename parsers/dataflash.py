@@ -2,9 +2,12 @@
 
 Public entry point: :func:`read_dataflash` (called by :func:`parsers.open_log`).
 
-Reading: pymavlink indexes the file and handles FMT/FMTU/UNIT/MULT and the rare text messages
-(PARM, MSG, EV, ERR, VER, MODE); the bulk messages are decoded with numpy from that index
-(:mod:`parsers.dataflash_io`).  EKF streams are rebuilt in :mod:`parsers.dataflash_ekf`.
+Reading (:mod:`parsers.dataflash_io`): one chunked pass with pymavlink's Cython offset indexer;
+every wanted type (EKF, IMU, SIM, PARM, MSG, EV, ...) is decoded with numpy from the log's own
+FMT/FMTU/MULT records.  pymavlink's ``DFReader`` is not used at run time (it builds Python
+objects per message and keeps its index as Python lists, ~2.4x the file in RAM); the tests
+check every decoded field against it.  EKF streams are rebuilt in :mod:`parsers.dataflash_ekf`
+(NIS formulas, de-duplication and rejection rules are documented there).
 
 Choices documented here because checks depend on them:
 
@@ -12,8 +15,12 @@ Choices documented here because checks depend on them:
   core 0 and NKF6-9 core 1).
 * ``in_air``: STAT.isFlying when logged (Plane, old Copter); else the EV events NOT_LANDED (28)
   .. LAND_COMPLETE (18)/DISARMED (11); for Rover/Boat the armed intervals (ARMED 10 ..
-  DISARMED 11); else, as a fallback, motion of the primary core (XKF1 horizontal speed > 1 m/s or
-  height change > 1 m from the first sample, gaps < 3 s merged).  ``in_air_source`` says which.
+  DISARMED 11); else, as a fallback, motion of the primary core (XKF1 horizontal speed > 1 m/s
+  or |VD| > 0.5 m/s, gaps < 3 s merged, runs < 2 s dropped).  ``in_air_source`` says which.
+* ``primary``: XKF4.PI over time (the same on every core's rows); changes become
+  ``primary_change`` events, ERR subsystem 24 and "primary changed" MSG texts ``lane_switch``.
+* ``parameters``: every PARM as float, last value wins; a gate/noise/delay parameter that
+  changed during the log is named in ``warnings``.
 * ``states``: XKF1 position/velocity/yaw for every core; XKV1 variances (P diagonal at the
   delayed fusion horizon, ~2 Hz) exist only for the primary core and are held onto XKF1 times.
 * ``truth``: SIM (lat, lng, AMSL alt, yaw) converted to NED about the EKF origin (ORGN type 0),
@@ -530,6 +537,20 @@ def _intervals(t: np.ndarray, mask: np.ndarray, merge_us: int = 0, min_us: int =
     return [(a, b) for a, b in merged if b - a >= min_us]
 
 
+def _event_intervals(ev, starts, ends, end: int) -> list[tuple[int, int]]:
+    """[(t_start, t_end)] from EV ids: open at a ``starts`` id, close at an ``ends`` id."""
+    iv, start = [], None
+    for t, i in ev:
+        if i in starts and start is None:
+            start = t
+        elif i in ends and start is not None:
+            iv.append((start, t))
+            start = None
+    if start is not None:
+        iv.append((start, end))  # still in the air when the log ends
+    return iv
+
+
 def _in_air(df: DataFlash, end: int, vehicle: str, motion: Motion | None):
     """In-air intervals and how they were found (see the module docstring for the order)."""
     stat = df.decode("STAT")
@@ -538,35 +559,18 @@ def _in_air(df: DataFlash, end: int, vehicle: str, motion: Motion | None):
         return _intervals(t, stat["isFlying"] > 0), "STAT.isFlying (vehicle's own flying state)"
     ev = [(int(t), int(i)) for t, i in _rows(df, "EV", "Id")]
     if vehicle in ("rover", "boat"):
-        iv, start = [], None
-        for t, i in ev:
-            if i in (10, 15) and start is None:
-                start = t
-            elif i == 11 and start is not None:
-                iv.append((start, t))
-                start = None
-        if start is not None:
-            iv.append((start, end))
+        iv = _event_intervals(ev, (10, 15), (11,), end)
         if iv:
             return iv, "rover/boat never flies: in_air = armed intervals (EV 10/15 .. 11)"
         if motion is None:
             return [], "rover/boat, never armed in this log"
     elif any(i == 28 for _, i in ev):
-        iv, start = [], None
-        for t, i in ev:
-            if i == 28 and start is None:
-                start = t
-            elif i in (18, 11) and start is not None:
-                iv.append((start, t))
-                start = None
-        if start is not None:
-            iv.append((start, end))
-        return iv, "EV NOT_LANDED (28) .. LAND_COMPLETE (18) / DISARMED (11)"
+        return (_event_intervals(ev, (28,), (18, 11), end),
+                "EV NOT_LANDED (28) .. LAND_COMPLETE (18) / DISARMED (11)")
     if motion is not None and len(motion.time_us) > 1:
         v = motion.velocity_ned
         hs = np.hypot(v[:, 0], v[:, 1])
-        # height change from the primary core's own first position is not in Motion; use speed
-        # and climb rate integrated: |VD| > 0.5 m/s or horizontal speed > 1 m/s
+        # moving: horizontal speed > 1 m/s or climb/sink > 0.5 m/s
         moving = (hs > 1.0) | (np.abs(v[:, 2]) > 0.5)
         iv = _intervals(motion.time_us, moving, merge_us=3_000_000, min_us=2_000_000)
         if vehicle in ("rover", "boat"):
