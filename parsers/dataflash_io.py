@@ -295,7 +295,8 @@ class DataFlash:
             # record before a garbage block: keep an unframed record if a record ends where it
             # starts (its predecessor is a real record)
             bad = np.flatnonzero(~framed)
-            ok = np.isin(o[bad], self._chunk_ends(arr))
+            # (a chunk starts where the previous chunk's last record starts: also a real record)
+            ok = np.isin(o[bad], self._chunk_ends(arr)) | (o[bad] == npre)
             framed[bad[ok]] = True
             self.unframed[f.name] = self.unframed.get(f.name, 0) + int((~ok).sum())
             o = o[framed]
@@ -418,7 +419,6 @@ class DataFlash:
     def coverage(self) -> tuple[int, int]:
         """(bytes in complete records, bytes left over: garbage, unknown types, a cut tail)."""
         covered = sum(self.count(n) * f.length for n, f in self.formats.items())
-        covered += sum(n * self.formats[k].length for k, n in self.unframed.items())
         return covered, self.size - covered
 
     def close(self) -> None:
