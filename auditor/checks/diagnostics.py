@@ -19,7 +19,7 @@ from scipy import stats
 from ..stats.bias import effective_sample_size, trend_test, zero_mean_test
 from ..stats.consistency import chi2_band, nees, nis_per_axis, window_bands, windowed_means
 from ..stats.delay import estimate_delay, integrate, lever_arm_fit, motion_regression, unwrap_angle
-from ..stats.whiteness import normalised_innovations, whiteness
+from ..stats.whiteness import acf_shape, normalised_innovations, whiteness
 from . import Check, Fix, register
 
 DIAGNOSES = ("overconfident", "underconfident", "biased", "drifting", "non_white", "time_delay", "glitches")
@@ -34,7 +34,7 @@ MIN_RHO_FLAGGED = 0.5    # when the NIS verdict already flags the stream, a wron
 MIN_BIAS_SIGMA = 0.3     # |mean| / typical sqrt(S)
 MIN_DRIFT_SIGMA = 1.0    # fitted change over the flight / typical sqrt(S)
 MIN_DELAY_S = 0.040      # smaller delays are within what the estimator resolves on a short flight
-MAX_GLITCH_FRACTION = 0.1
+MAX_GLITCH_FRACTION = 0.25     # outliers beyond this share are the stream, not glitches
 MIN_LEVER_M = 0.2
 
 ANGLE_SENSORS = {"heading", "ev_yaw", "gnss_yaw"}
@@ -185,7 +185,7 @@ class InnovationsNotWhite(Check):
             tau = w.n / max(n_eff, 1.0)
             significant = bool(np.isfinite(w.p_value) and w.p_value < alpha)
             effect = w.max_abs_rho >= min_rho or (not flagged and tau >= MIN_TAU_INT)
-            non_white = significant and effect and w.shape != "alternating"
+            non_white = significant and effect
             entry = {"axis": ctx.stream.axes[a], "ljung_box": round(float(w.ljung_box), 3),
                      "ljung_box_p": float(w.p_value), "breach_fraction": round(w.breach_fraction, 3),
                      "shape": w.shape, "rho1": round(float(np.nan_to_num(w.rho[0])), 3),
@@ -205,12 +205,13 @@ class InnovationsNotWhite(Check):
             return []
         _diagnose(rec, "non_white")
         a, w, tau = max(bad, key=lambda b: b[1].max_abs_rho)
-        shape = w.shape
+        shape = acf_shape(w.rho, w.band, min_rho=0.1)     # the shape of a long tail of small rho too
+        rec["whiteness"]["shape"] = shape
         axes = ", ".join(ctx.stream.axes[b[0]] for b in bad)
         msg = (f"{rec['sensor']} (EKF {rec['instance']}): innovations not white on {axes}: "
                f"rho_1 = {w.rho[0]:.2f}, max |rho| = {w.max_abs_rho:.2f} over {w.lags} lags, "
                f"N/N_eff = {tau:.1f}, Ljung-Box p = {w.p_value:.1e}, shape {shape}")
-        if shape == "decaying" or shape == "other":
+        if shape in ("decaying", "other", "white"):
             param = _process_noise_param(ctx)
             cur = _param(ctx, param)
             factor = float(min(3.0, math.sqrt(max(tau, 1.0))))
@@ -541,10 +542,11 @@ class Glitches(Check):
     """What it detects
     ----------------
     Isolated bursts of outliers on an otherwise consistent stream: samples the autopilot rejected,
-    or whose NIS exceeds the chi-square 1 - 1e-5 quantile, grouped into bursts (gaps under 1 s),
-    covering at most 10 % of the in-air samples, while the NIS *outside* the bursts is consistent
+    beyond its gate's chance rate, or whose NIS no consistent sample reaches (chi-square quantile
+    1 - alpha/N, Bonferroni over the N samples), grouped into bursts (gaps under 1 s), while the
+    NIS *outside* the bursts is consistent
     (median window mean within [1/1.5, 1.5] x dim) and the bursts are short against the time
-    between them.
+    between them (at most a quarter of the samples and of the flight).
 
     Why it matters
     --------------
@@ -584,6 +586,9 @@ class Glitches(Check):
         out = extreme | (rej if excess else False)
         if not extreme.any() or out.mean() > MAX_GLITCH_FRACTION:
             return []
+        # one or two marginal outliers are a heavy tail (rebuilt pooled NIS), not a glitch burst
+        if extreme.sum() < 3 and float(np.max(r.nis[extreme])) < 50 * s.dim:
+            return []
         if "non_white" in rec["diagnoses"] or "overconfident" in rec["diagnoses"]:
             return []   # the outliers belong to a stream that is inconsistent outside them too
         runs = _runs(out, t, 1.0)
@@ -602,7 +607,7 @@ class Glitches(Check):
             return []
         durations = [t[b] - t[a] for a, b in runs]
         span = t[-1] - t[0]
-        if sum(durations) > 0.2 * span:
+        if sum(durations) > MAX_GLITCH_FRACTION * span:
             return []
         _diagnose(rec, "glitches")
         fused = int(np.sum(out & ~rej))
@@ -753,9 +758,25 @@ def _delay_interval(est, alpha):
     return est.delay_s - z * est.sd_s, est.delay_s + z * est.sd_s
 
 
-def _delay_diagnosed(est, lo, hi) -> bool:
-    return bool(np.isfinite(est.delay_s) and np.isfinite(lo) and np.isfinite(hi) and (lo > 0 or hi < 0)
-                and abs(est.delay_s) >= MIN_DELAY_S and not est.at_edge)
+def _delay_diagnosed(est, lo, hi, current_s: float | None = None) -> bool:
+    """Significant, large enough, inside the searched range, and physically possible.
+
+    A negative shift means the configured delay is too large; it cannot exceed the configured
+    delay itself (the data cannot be older than zero delay) - a larger negative shift means the
+    reference lags the observation (a filter that lags the motion: unmodelled dynamics), not a
+    timing error.
+    """
+    if not (np.isfinite(est.delay_s) and np.isfinite(lo) and np.isfinite(hi)):
+        return False
+    edge = abs(est.delay_s) > abs(est.taus_s[-1]) - 3 * abs(est.taus_s[1] - est.taus_s[0])
+    possible = est.delay_s > -(current_s if current_s is not None else 0.0) - MIN_DELAY_S
+    return bool((lo > 0 or hi < 0) and abs(est.delay_s) >= MIN_DELAY_S and not est.at_edge and not edge
+                and possible)
+
+
+def _current_delay_s(ctx) -> float | None:
+    cur = _param(ctx, ctx.stream.delay_param)
+    return None if cur is None else float(cur) / 1000.0
 
 
 @register
@@ -815,7 +836,7 @@ class TimeDelay(Check):
         lo, hi = _delay_interval(est, alpha)
         t, nu, S, y, seg = _used(ctx)
         corr = self._naive(ctx, t, nu, S, seg)
-        delay_ok = _delay_diagnosed(est, lo, hi)
+        delay_ok = _delay_diagnosed(est, lo, hi, _current_delay_s(ctx))
         rec["motion"] = {
             "correlated": corr.get("correlated", False), "delay_s": _r(est.delay_s, 4),
             "delay_interval_s": [_r(lo, 4), _r(hi, 4)], "time_delay": delay_ok,
@@ -895,7 +916,7 @@ class TimeDelay(Check):
             return []
         est, zsrc, unbiased = got
         lo, hi = _delay_interval(est, ctx.stream_alpha / FAMILIES)
-        delay_ok = _delay_diagnosed(est, lo, hi)
+        delay_ok = _delay_diagnosed(est, lo, hi, _current_delay_s(vctx))
         rec = ctx.record
         rec["motion"] = {"correlated": None, "delay_s": _r(est.delay_s, 4), "delay_interval_s": [_r(lo, 4), _r(hi, 4)],
                          "time_delay": delay_ok, "reference": est.reference,

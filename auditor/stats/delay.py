@@ -101,8 +101,9 @@ def highpass(t_s: np.ndarray, x: np.ndarray, window_s: float, segment: np.ndarra
         ok = np.isfinite(xs)
         c = np.vstack([np.zeros((1, xs.shape[1])), np.cumsum(np.where(ok, xs, 0.0), axis=0)])
         cn = np.vstack([np.zeros((1, xs.shape[1])), np.cumsum(ok, axis=0)])
-        lo = np.searchsorted(ts, ts - half, side="left")
-        hi = np.searchsorted(ts, ts + half, side="right")
+        eps = 1e-9 * (1.0 + float(np.max(np.abs(ts)))) if len(ts) else 0.0   # symmetric despite rounding
+        lo = np.searchsorted(ts, ts - half - eps, side="left")
+        hi = np.searchsorted(ts, ts + half + eps, side="right")
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = (c[hi] - c[lo]) / (cn[hi] - cn[lo])
         out[a:b] = xs - mean
