@@ -138,7 +138,7 @@ def _pick(values: np.ndarray, idx: np.ndarray, fill=0.0) -> np.ndarray:
     return out
 
 
-def _lpf(t_us, innov, test_ratio, gate_tau=0.5):
+def _lpf(t_us, innov, test_ratio, tau=0.5):
     """PX4 ``updateAidSourceStatus`` filtered innovation and signed test ratio (tau 0.5 s, clamp 4)."""
     n, k = innov.shape
     fi = np.zeros_like(innov)
@@ -148,7 +148,7 @@ def _lpf(t_us, innov, test_ratio, gate_tau=0.5):
     cur_t = np.zeros(k)
     for j in range(n):
         dt = 1.0 if last_t is None else min(max((t_us[j] - last_t) * 1e-6, 0.001), 1.0)
-        alpha = dt / (dt + gate_tau)
+        alpha = dt / (dt + tau)
         cur_t = cur_t + alpha * (np.sign(innov[j]) * test_ratio[j] - cur_t)
         cur_i = cur_i + alpha * (innov[j] - cur_i)
         cur_t = np.clip(cur_t, -4.0, 4.0)
@@ -185,7 +185,8 @@ def px4_parameters(res) -> dict[str, float | int]:
         "EKF2_MULTI_IMU": 0,
         "MAV_TYPE": 2, "SYS_AUTOSTART": 10016, "SYS_HITL": 0,
     }
-    return {k: (float(v) if isinstance(v, float) else int(v)) for k, v in p.items()}
+    # pyulog writes Python ints as int32 and everything else as float, like PX4's two param types
+    return {k: (v if isinstance(v, int) else float(v)) for k, v in p.items()}
 
 
 def write_ulog(res, path: str, rate: str, label: dict) -> None:
@@ -343,7 +344,7 @@ def write_ulog(res, path: str, rate: str, label: dict) -> None:
     now_us = t_us[rows]
     yaw_now = _unwrap_predict(run, traj)
 
-    def vlp_common(k):
+    def vlp_common():
         return {"ref_timestamp": BOOT_US, "ref_lat": REF_LAT, "ref_lon": REF_LON, "ref_alt": sens.model.baro_amsl,
                 "xy_valid": 1, "z_valid": 1, "v_xy_valid": 1, "v_z_valid": 1, "xy_global": 1, "z_global": 1,
                 "heading_good_for_control": 1, "vxy_max": np.inf, "vz_max": np.inf, "hagl_min": np.inf,
@@ -354,7 +355,7 @@ def write_ulog(res, path: str, rate: str, label: dict) -> None:
         return {key: np.broadcast_to(v, (k,)) for key, v in d.items()}
 
     a_now = run.a_nav[rows]
-    d = vlp_common(len(rows))
+    d = vlp_common()
     d.update({"timestamp": now_us, "timestamp_sample": now_us,
               "x": p_now[rows, 0], "y": p_now[rows, 1], "z": p_now[rows, 2], "vx": v_now[rows, 0],
               "vy": v_now[rows, 1], "vz": v_now[rows, 2], "z_deriv": v_now[rows, 2],
@@ -366,7 +367,7 @@ def write_ulog(res, path: str, rate: str, label: dict) -> None:
     log.add_topic("vehicle_local_position", bc(d))
 
     rows = np.arange(0, n, 2 if full else 10)       # SITL groundtruth 50 Hz; 10 Hz in the 2 Hz profile
-    d = vlp_common(len(rows))
+    d = vlp_common()
     d.update({"timestamp": t_us[rows], "timestamp_sample": t_us[rows],
               "x": traj.pos[rows, 0], "y": traj.pos[rows, 1], "z": traj.pos[rows, 2],
               "vx": traj.vel[rows, 0], "vy": traj.vel[rows, 1], "vz": traj.vel[rows, 2],
@@ -383,7 +384,8 @@ def write_ulog(res, path: str, rate: str, label: dict) -> None:
     log.add_topic("vehicle_attitude_groundtruth", {"timestamp": t_us[rows], "timestamp_sample": t_us[rows],
                                                    **{f"q[{i}]": qt[:, i] for i in range(4)}})
     rows = np.arange(0, n, 1 if full else 2)
-    w = sens.imu_gyro[rows] - np.array([0.0, 0.0, 1.0]) * run.x[rows, IBG][:, None]
+    w = sens.imu_gyro[rows].copy()
+    w[:, 2] -= run.x[rows, IBG]                     # bias-corrected, as vehicle_angular_velocity is
     log.add_topic("vehicle_angular_velocity", {"timestamp": t_us[rows], "timestamp_sample": t_us[rows],
                                                **{f"xyz[{i}]": w[:, i] for i in range(3)}})
 
