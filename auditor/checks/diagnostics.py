@@ -211,7 +211,16 @@ class InnovationsNotWhite(Check):
         msg = (f"{rec['sensor']} (EKF {rec['instance']}): innovations not white on {axes}: "
                f"rho_1 = {w.rho[0]:.2f}, max |rho| = {w.max_abs_rho:.2f} over {w.lags} lags, "
                f"N/N_eff = {tau:.1f}, Ljung-Box p = {w.p_value:.1e}, shape {shape}")
-        if shape in ("decaying", "other", "white"):
+        severity = "warn"
+        if shape in ("decaying", "other", "white") and rec["verdict"] == "underconfident":
+            # correlated AND smaller than S: coloured sensor noise covered by an inflated R - the
+            # usual, safe compromise (real GNSS and baro); not a reason to raise Q
+            severity = "info"
+            fix = Fix(ctx.stream.noise_param, _param(ctx, ctx.stream.noise_param), None,
+                      "the innovations are time-correlated but smaller than S: the sensor's noise is coloured "
+                      "(GNSS and baro errors wander) and the measurement noise is inflated to cover it; keep "
+                      "it unless the filter visibly lags the vehicle (see the delay and NEES findings)")
+        elif shape in ("decaying", "other", "white"):
             param = _process_noise_param(ctx)
             cur = _param(ctx, param)
             factor = float(min(3.0, math.sqrt(max(tau, 1.0))))
@@ -233,7 +242,7 @@ class InnovationsNotWhite(Check):
                       f"an oscillating autocorrelation{ptxt} is an unmodelled periodic dynamic (vibration "
                       f"aliasing, an antenna lever arm rotating with the vehicle, a control-loop "
                       f"oscillation); no noise parameter fixes it: find and model or remove the source")
-        return [self.finding("warn", msg, sensor=rec["sensor"], instance=rec["instance"],
+        return [self.finding(severity, msg, sensor=rec["sensor"], instance=rec["instance"],
                              t_start=float(t[0]), t_end=float(t[-1]), fix=fix)]
 
 
@@ -482,7 +491,8 @@ class RejectedFixes(Check):
     innovation and variance would have passed points at a logging or gate mismatch); counts and
     percentages per flight phase (ground, hover, cruise). A finding is raised when the in-air
     rejection rate exceeds what the gate rejects by chance from a consistent sensor
-    (2 Phi(-gate) per axis; binomial test at the stream's alpha).
+    (2 Phi(-gate) per axis; binomial test at the stream's alpha) and is at least 3x that chance
+    rate and 2 %.
 
     Why it matters
     --------------
@@ -521,7 +531,9 @@ class RejectedFixes(Check):
         p0 = info["chance_fraction"]
         p = float(stats.binom.sf(k_air - 1, n_air, p0))
         info["in_air_p_value"] = p
-        if p >= ctx.stream_alpha or k_air / n_air < 0.01:
+        # significance AND effect: at least 3x the chance rate (and 2 %): real innovations are a
+        # little heavier-tailed than Gaussian, so a 1.8 % rate at a 2.6-sigma gate is not a finding
+        if p >= ctx.stream_alpha or k_air / n_air < max(0.02, 3 * p0):
             return []
         longest = max(info["intervals"], key=lambda iv: iv["t_end"] - iv["t_start"])
         msg = (f"{s.sensor} (EKF {s.instance}): {k_air} of {n_air} in-air fixes rejected "
@@ -751,14 +763,18 @@ def _estimate_stream_delay(ctx):
 
 
 def _delay_interval(est, alpha):
-    """delay +- z_{1-alpha/2} sd, sd = max(bootstrap, jackknife) spread over blocks."""
-    if not np.isfinite(est.sd_s):
+    """delay +- t_{1-alpha/2, B-1} sd, sd = max(bootstrap, jackknife) spread over the B blocks.
+
+    Student's t with B - 1 degrees of freedom: with few blocks (a short flight) the spread itself
+    is uncertain, and the interval widens accordingly.
+    """
+    if not np.isfinite(est.sd_s) or est.blocks < 3:
         return float("nan"), float("nan")
-    z = stats.norm.ppf(1 - alpha / 2)
-    return est.delay_s - z * est.sd_s, est.delay_s + z * est.sd_s
+    q = stats.t.ppf(1 - alpha / 2, est.blocks - 1)
+    return est.delay_s - q * est.sd_s, est.delay_s + q * est.sd_s
 
 
-def _delay_diagnosed(est, lo, hi, current_s: float | None = None) -> bool:
+def _delay_diagnosed(est, lo, hi, current_s: float | None = None, unbiased: bool = True) -> bool:
     """Significant, large enough, inside the searched range, and physically possible.
 
     A negative shift means the configured delay is too large; it cannot exceed the configured
@@ -770,6 +786,10 @@ def _delay_diagnosed(est, lo, hi, current_s: float | None = None) -> bool:
         return False
     edge = abs(est.delay_s) > abs(est.taus_s[-1]) - 3 * abs(est.taus_s[1] - est.taus_s[0])
     possible = est.delay_s > -(current_s if current_s is not None else 0.0) - MIN_DELAY_S
+    if not unbiased and est.delay_s < 0:
+        # a corrected reference (ArduPilot's output predictor) lags the motion by its own time
+        # constant: a negative shift against it is the predictor's lag, not the sensor's timing
+        return False
     return bool((lo > 0 or hi < 0) and abs(est.delay_s) >= MIN_DELAY_S and not est.at_edge and not edge
                 and possible)
 
@@ -836,7 +856,7 @@ class TimeDelay(Check):
         lo, hi = _delay_interval(est, alpha)
         t, nu, S, y, seg = _used(ctx)
         corr = self._naive(ctx, t, nu, S, seg)
-        delay_ok = _delay_diagnosed(est, lo, hi, _current_delay_s(ctx))
+        delay_ok = _delay_diagnosed(est, lo, hi, _current_delay_s(ctx), unbiased)
         rec["motion"] = {
             "correlated": corr.get("correlated", False), "delay_s": _r(est.delay_s, 4),
             "delay_interval_s": [_r(lo, 4), _r(hi, 4)], "time_delay": delay_ok,
@@ -916,7 +936,7 @@ class TimeDelay(Check):
             return []
         est, zsrc, unbiased = got
         lo, hi = _delay_interval(est, ctx.stream_alpha / FAMILIES)
-        delay_ok = _delay_diagnosed(est, lo, hi, _current_delay_s(vctx))
+        delay_ok = _delay_diagnosed(est, lo, hi, _current_delay_s(vctx), unbiased)
         rec = ctx.record
         rec["motion"] = {"correlated": None, "delay_s": _r(est.delay_s, 4), "delay_interval_s": [_r(lo, 4), _r(hi, 4)],
                          "time_delay": delay_ok, "reference": est.reference,
@@ -1023,6 +1043,8 @@ def nees_series(log, instance: int | None = None, in_air_only: bool = True):
     """
     if log.truth is None or not log.states:
         return {}
+    if in_air_only and not log.in_air and not log.in_air_source.startswith("unknown"):
+        return {}      # the vehicle never flew: like the NIS, not evaluated (bench logs: include ground)
     inst = instance if instance is not None else (log.primary[0][1] if log.primary else min(log.states))
     st = log.states.get(inst) or log.states[min(log.states)]
     tr = log.truth
@@ -1064,7 +1086,7 @@ def nees_summary(log, config=None) -> dict | None:
     band, windows, windows_high, windows_low, p_high, verdict, nis_ratio}}}``; None without truth.
     The windows are 1 s of state samples or longer; the band is the chi-square time-average band.
     """
-    series = nees_series(log)
+    series = nees_series(log, in_air_only=not getattr(config, "include_ground", False))
     if not series:
         return None
     alpha = getattr(config, "alpha", 0.05)
@@ -1176,5 +1198,6 @@ class NeesOverconfident(Check):
             fix = Fix(param, cur, round(cur * factor, 4) if cur is not None else None,
                       f"the filter's {group} covariance is {g['nees_ratio']:.1f}x too small against truth; raise the "
                       f"process noise by sqrt(NEES ratio) = {factor:.2f} (capped at 3x)")
-            findings.append(self.finding("fail" if unseen else "warn", msg, fix=fix))
+            msg += f" (truth: {summary['truth']}; a frame or clock mismatch between truth and the EKF also inflates NEES)"
+            findings.append(self.finding("warn", msg, fix=fix))
         return findings
