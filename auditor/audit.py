@@ -15,7 +15,9 @@ import numpy as np
 
 from parsers.model import FlightLog, InnovationStream
 
-from .stats.consistency import binomial_excess_pvalue, chi2_band, nis, window_bands, windowed_means
+from .stats.consistency import (
+    binomial_excess_pvalue, chi2_band, dequantised_ratio, nis, window_bands, windowed_means, worst_axis_to_chi2_1,
+)
 
 SCHEMA_VERSION = 1
 
@@ -105,6 +107,30 @@ class StreamContext:
         return self.result.record
 
 
+def stream_nis(s: InnovationStream) -> tuple[np.ndarray, int]:
+    """Per-sample NIS of a stream and its degrees of freedom, by how the log lets it be rebuilt.
+
+    * ``per_axis`` (PX4): ``sum_i nu_i^2 / S_ii``, dof = dim.
+    * ``exact`` (one axis, ArduPilot): ``gate^2 * r`` from the logged ratio, dof 1.
+    * ``pooled`` (ArduPilot GNSS): the firmware logs r = sum nu^2 / (gate^2 sum S), so
+      ``dim * gate^2 * r`` = sum nu_i^2 / mean(S); E = dim, its distribution approximately chi2(dim).
+    * ``worst_axis`` (ArduPilot 3-axis mag): m = gate^2 * r = max_i nu_i^2/S_ii, mapped to an
+      equivalent chi2(1) value (:func:`worst_axis_to_chi2_1`), dof 1.
+
+    The ArduPilot kinds use the ratio, not nu^2/S: rows whose truncated ratio reads 0 have no
+    implied S but a known, tiny NIS, and dropping them would bias the test high.
+    """
+    if s.nis_kind == "per_axis" or not s.gate:
+        return nis(s.innovation, s.innovation_variance), s.dim
+    r = s.test_ratio[:, 0] if s.test_ratio.ndim == 2 else s.test_ratio
+    value = dequantised_ratio(r, s.ratio_quantum) * s.gate**2
+    if s.nis_kind == "exact":
+        return value, 1
+    if s.nis_kind == "pooled":
+        return s.dim * value, s.dim
+    return worst_axis_to_chi2_1(value, s.dim), 1
+
+
 def segments(time_us: np.ndarray, in_air: list[tuple[int, int]], gap_factor: float) -> np.ndarray:
     """Segment id per sample: a new segment at each in-air phase and at each data gap."""
     if len(time_us) < 2:
@@ -128,7 +154,7 @@ def _window_length(n: int, cfg: AuditConfig) -> int:
 
 def _base_record(log: FlightLog, s: InnovationStream) -> dict:
     return {
-        "sensor": s.sensor, "instance": s.instance, "primary": False, "dim": s.dim,
+        "sensor": s.sensor, "instance": s.instance, "primary": False, "dim": s.dim, "dof": s.dim,
         "samples": 0, "logged_samples": s.n, "rate_hz": None, "nis_mean": None, "nis_ratio": None,
         "nis_band": None, "window": None, "windows": 0, "windows_high": 0, "windows_low": 0,
         "effect": None, "p_high": None, "p_low": None, "verdict": "not_evaluated", "reason": None,
@@ -146,7 +172,8 @@ def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> St
         dt = np.diff(s.time_us)
         if len(dt) and np.median(dt) > 0:
             rec["rate_hz"] = round(float(1e6 / np.median(dt)), 3)
-    per_sample = nis(s.innovation, s.innovation_variance)
+    per_sample, dof = stream_nis(s)
+    rec["dof"] = dof
     finite = np.isfinite(per_sample)
     air_unknown = log.in_air_source.startswith("unknown")
     if cfg.include_ground or air_unknown:
@@ -165,8 +192,8 @@ def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> St
     if s.sensor in PSEUDO_MEASUREMENTS:
         reason = PSEUDO_MEASUREMENTS[s.sensor]
     elif not finite.any():
-        reason = "no innovation variance logged" if np.all(np.isnan(s.innovation_variance)) else \
-            "innovation variance could not be rebuilt from the log"
+        reason = ("no innovation variance logged" if s.nis_kind == "per_axis" else
+                  "neither innovation variance nor test ratio logged for this sensor")
     elif not log.in_air and not in_air.any():
         reason = "the vehicle never left the ground in this log (use --include-ground for bench logs)"
     elif not in_air.any():
@@ -184,16 +211,16 @@ def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> St
         rec["reason"] = (f"only {len(w.mean)} windows of {window} samples fit in the in-air data "
                          f"(need {cfg.min_windows})")
         return result
-    band = chi2_band(window, s.dim, cfg.alpha)  # the nominal band; each window is tested against its own
-    low, high = window_bands(w.size, s.dim, cfg.alpha)
+    band = chi2_band(window, dof, cfg.alpha)  # the nominal band; each window is tested against its own
+    low, high = window_bands(w.size, dof, cfg.alpha)
     result.window, result.win_start, result.win_stop, result.win_mean = window, w.start, w.stop, w.mean
     result.win_low, result.win_high = low, high
     rec.update({
         "nis_mean": round(float(np.mean(result.nis)), 4),
-        "nis_ratio": round(float(np.mean(result.nis) / s.dim), 4),
-        # the effect size the verdict uses: median window mean / dim, so one glitch burst cannot make
+        "nis_ratio": round(float(np.mean(result.nis) / dof), 4),
+        # the effect size the verdict uses: median window mean / dof, so one glitch burst cannot make
         # a stream "overconfident" (nor hide that most of it is underconfident)
-        "effect": round(float(np.median(w.mean) / s.dim), 4),
+        "effect": round(float(np.median(w.mean) / dof), 4),
         "nis_band": [round(band.low, 4), round(band.high, 4)],
         "window": window, "windows": int(len(w.mean)),
         "windows_high": int(np.sum(w.mean > high)), "windows_low": int(np.sum(w.mean < low)),

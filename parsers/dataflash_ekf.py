@@ -239,6 +239,8 @@ def _stream(sensor, core, t, nu, ratio, gate, gate_name, gate_notes, kind, trk, 
         nis_kind=kind, test_ratio_kind=trk, gate_param=gate_name,
         noise_param=noise or params.noise(sensor), delay_param=delay_param,
         rate_note=rate_note,
+        # firmware logs (int)(100 * sqrt(ratio)): truncated to 0.01
+        ratio_quantum=0.01 if ratio_is_sqrt else None,
     )
 
 

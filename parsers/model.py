@@ -83,6 +83,7 @@ class InnovationStream:
     observation: np.ndarray | None = None           # (n, k) if logged
     observation_variance: np.ndarray | None = None  # (n, k) if logged (R)
     rate_note: str | None = None        # e.g. "logged at 2 Hz (decimated)"
+    ratio_quantum: float | None = None  # the logged sqrt(test ratio) is truncated to multiples of this
 
     @property
     def dim(self) -> int:
@@ -109,7 +110,7 @@ class InnovationStream:
             test_ratio_kind=self.test_ratio_kind, gate_param=self.gate_param,
             noise_param=self.noise_param, delay_param=self.delay_param,
             observation=pick(self.observation), observation_variance=pick(self.observation_variance),
-            rate_note=self.rate_note,
+            rate_note=self.rate_note, ratio_quantum=self.ratio_quantum,
         )
 
 

@@ -68,3 +68,22 @@ def test_binomial_excess_controls_false_alarms():
     assert binomial_excess_pvalue(5, 100, 0.025) > 0.01
     assert binomial_excess_pvalue(20, 100, 0.025) < 1e-6
     assert binomial_excess_pvalue(0, 10, 0.025) == 1.0
+
+
+def test_worst_axis_maps_to_chi2_1():
+    from auditor.stats.consistency import worst_axis_to_chi2_1
+    rng = np.random.default_rng(7)
+    worst = rng.chisquare(1, size=(100_000, 3)).max(axis=1)
+    z = worst_axis_to_chi2_1(worst, 3)
+    assert z.mean() == pytest.approx(1.0, abs=0.02)
+    assert stats.kstest(z, "chi2", args=(1,)).statistic < 0.01
+    assert np.isfinite(worst_axis_to_chi2_1(np.array([1e4]), 3)).all()
+
+
+def test_dequantised_ratio_removes_truncation_bias():
+    from auditor.stats.consistency import dequantised_ratio
+    rng = np.random.default_rng(8)
+    r = (rng.normal(size=200_000) / 5.0) ** 2          # NIS / gate^2 with gate 5
+    logged = (np.floor(100 * np.sqrt(r)) / 100) ** 2    # what ArduPilot writes, squared
+    assert (logged * 25).mean() < 0.95                  # truncated: biased low
+    assert (dequantised_ratio(logged, 0.01) * 25).mean() == pytest.approx(1.0, abs=0.01)

@@ -539,7 +539,7 @@ def test_window_means_are_the_reports_windows(name, tmp_path):
         means, low, high = means[0::2], band[0::2, 0], band[0::2, 1]
         assert len(means) == e["windows"]
         assert int((means > high).sum()) == e["windows_high"] and int((means < low).sum()) == e["windows_low"]
-        assert np.all(band[:, 2] == e["dim"])
+        assert np.all(band[:, 2] == e["dof"])  # the expected value line: E[NIS] = degrees of freedom
         checked += 1
     assert checked, "no evaluated stream in the report"
 

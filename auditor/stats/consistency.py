@@ -70,6 +70,49 @@ def nis(innovation: np.ndarray, variance: np.ndarray) -> np.ndarray:
     return per_axis.sum(axis=1)
 
 
+def dequantised_ratio(ratio: np.ndarray, quantum: float | None) -> np.ndarray:
+    """Undo the truncation of a logged square-root test ratio.
+
+    ArduPilot logs ``floor(100 * sqrt(r)) / 100``: a logged value q means sqrt(r) lies in
+    [q, q + quantum). Taking sqrt(r) uniform in that interval, ``E[r] = (a^2 + a b + b^2) / 3``
+    with a = q, b = q + quantum; without this, every ratio below 1e-4 reads as exactly 0 and the
+    NIS is biased low.
+
+    >>> float(dequantised_ratio(np.array([0.0]), 0.01)[0]) * 3e4
+    1.0
+    """
+    r = np.asarray(ratio, dtype=float)
+    if not quantum:
+        return r
+    a = np.sqrt(np.clip(r, 0, None))
+    b = a + quantum
+    return (a * a + a * b + b * b) / 3.0
+
+
+def worst_axis_to_chi2_1(max_nis: np.ndarray, axes: int) -> np.ndarray:
+    """Map the max over k independent chi-square(1) values to an equivalent chi-square(1) value.
+
+    Only max_i nu_i^2/S_ii is known for a k-axis sensor whose log holds the worst axis (ArduPilot
+    magnetometer). Under H0, P(max <= x) = F_1(x)^k, so ``F_1^-1(F_1(m)^k)`` is chi-square(1)
+    again and the usual band applies with one degree of freedom. Computed through survival
+    functions so large values stay finite.
+
+    >>> median_of_max = 2 * special.gammaincinv(0.5, 0.5 ** (1 / 3))   # median of the max of 3
+    >>> round(float(worst_axis_to_chi2_1(np.array([median_of_max]), 3)[0]), 4)  # -> median of chi2(1)
+    0.4549
+    """
+    m = np.clip(np.asarray(max_nis, dtype=float), 0, None)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sf1 = special.gammaincc(0.5, m / 2.0)                     # P(chi2_1 > m)
+        sf_max = -np.expm1(axes * np.log1p(-sf1))                 # 1 - (1 - sf1)^k
+        out = 2.0 * special.gammainccinv(0.5, sf_max)
+    # far in the tail P(max > m) ~ k P(chi2_1 > m): the equivalent value is m - 2 ln k
+    tail = ~np.isfinite(out) & np.isfinite(m)
+    out[tail] = m[tail] - 2.0 * np.log(axes)
+    out[np.isnan(np.asarray(max_nis, dtype=float))] = np.nan
+    return out
+
+
 @dataclass(frozen=True)
 class Band:
     """A two-sided acceptance interval for the mean of a chi-square statistic."""

@@ -147,19 +147,10 @@ def _axis_color(axis: str, j: int):
 
 
 def stream_nis(stream: InnovationStream) -> np.ndarray:
-    """Per-sample NIS from innovation and variance; falls back to the logged test ratio.
+    """Per-sample NIS exactly as the audit computes it (:func:`auditor.audit.stream_nis`)."""
+    from auditor.audit import stream_nis as audit_stream_nis
 
-    The fallback (``sum_i test_ratio_i * gate**2``) is exact only for per-axis test ratios,
-    so it is used only for those, and only where the variance was not logged at all.
-    """
-    eps = nis(stream.innovation, stream.innovation_variance)
-    if np.isfinite(eps).any():
-        return eps
-    if stream.gate and stream.test_ratio_kind == "per_axis" and stream.test_ratio.size:
-        tr = np.asarray(stream.test_ratio, float)
-        with np.errstate(invalid="ignore"):
-            return (tr * float(stream.gate) ** 2).sum(axis=1)
-    return eps
+    return audit_stream_nis(stream)[0]
 
 
 def rejection_ratio(stream: InnovationStream) -> np.ndarray:
@@ -282,7 +273,7 @@ def _log_nis(w: _Writer, stream: InnovationStream, entry: dict | None, lay: Stre
     if not finite.any():
         return
     inst, sensor = stream.instance, stream.sensor
-    k = int((entry or {}).get("dim") or stream.dim or 1)
+    k = int((entry or {}).get("dof") or (entry or {}).get("dim") or stream.dim or 1)
     window, alpha = lay.window, select.alpha
     sample = P.nis_path(inst, sensor, "sample")
     w.style_lines(sample, names=f"NIS per sample (k={k})", colors=NIS_SAMPLE_COLOR, widths=1.0)
