@@ -85,5 +85,5 @@ def test_dequantised_ratio_removes_truncation_bias():
     rng = np.random.default_rng(8)
     r = (rng.normal(size=200_000) / 5.0) ** 2          # NIS / gate^2 with gate 5
     logged = (np.floor(100 * np.sqrt(r)) / 100) ** 2    # what ArduPilot writes, squared
-    assert (logged * 25).mean() < 0.95                  # truncated: biased low
+    assert (logged * 25).mean() < 0.97                  # truncated: biased low (about 4 %)
     assert (dequantised_ratio(logged, 0.01) * 25).mean() == pytest.approx(1.0, abs=0.01)
