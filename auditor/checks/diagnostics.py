@@ -14,12 +14,10 @@ from __future__ import annotations
 
 import math
 import numpy as np
-from scipy import stats
-
 from ..stats.bias import effective_sample_size, trend_test, zero_mean_test
 from ..stats.consistency import chi2_band, nees, nis_per_axis, window_bands, windowed_means
 from ..stats.delay import estimate_delay, integrate, lever_arm_fit, motion_regression, unwrap_angle
-from ..stats.whiteness import acf_shape, normalised_innovations, whiteness
+from ..stats.whiteness import acf_shape, dist, normalised_innovations, whiteness
 from . import Check, Fix, register
 
 DIAGNOSES = ("overconfident", "underconfident", "biased", "drifting", "non_white", "time_delay", "glitches")
@@ -36,6 +34,7 @@ MIN_DRIFT_SIGMA = 1.0    # fitted change over the flight / typical sqrt(S)
 MIN_DELAY_S = 0.040      # smaller delays are within what the estimator resolves on a short flight
 MAX_GLITCH_FRACTION = 0.25     # outliers beyond this share are the stream, not glitches
 MIN_LEVER_M = 0.2
+MAX_LISTED_FIXES = 1000     # rejected fixes listed one by one in the record (then truncated)
 
 ANGLE_SENSORS = {"heading", "ev_yaw", "gnss_yaw"}
 
@@ -68,7 +67,7 @@ def outliers(ctx) -> np.ndarray:
     """
     r = ctx.result
     n = len(r.nis)
-    return r.nis > stats.chi2.isf(ctx.stream_alpha / FAMILIES / max(n, 1), ctx.stream.dim)
+    return r.nis > dist.chi2_isf(ctx.stream_alpha / FAMILIES / max(n, 1), ctx.stream.dim)
 
 
 def _clean(ctx):
@@ -220,6 +219,12 @@ class InnovationsNotWhite(Check):
                       "the innovations are time-correlated but smaller than S: the sensor's noise is coloured "
                       "(GNSS and baro errors wander) and the measurement noise is inflated to cover it; keep "
                       "it unless the filter visibly lags the vehicle (see the delay and NEES findings)")
+        elif shape in ("decaying", "other", "white") and (delay := _stream_delay_if_any(ctx)) is not None:
+            param = ctx.stream.delay_param
+            cur = _param(ctx, param)
+            fix = Fix(param, cur, round(cur + 1000 * delay, 1) if cur is not None else None,
+                      f"the correlation comes with an uncompensated delay of {1000 * delay:.0f} ms (EKF501): "
+                      "set the delay first, then re-check whiteness before touching the process noise")
         elif shape in ("decaying", "other", "white"):
             param = _process_noise_param(ctx)
             cur = _param(ctx, param)
@@ -435,7 +440,7 @@ def _chance_rejection(gate: float | None, dim: int) -> float:
     """Probability a consistent sample fails a per-axis gate of ``gate`` sigma on any of dim axes."""
     if not gate:
         return 0.01
-    p1 = 2 * stats.norm.sf(gate)
+    p1 = 2 * dist.norm_sf(gate)
     return float(1 - (1 - p1) ** dim)
 
 
@@ -469,6 +474,10 @@ def rejections(ctx) -> dict:
                           "max_rederived_ratio": None if not np.isfinite(rederived).any()
                           else round(float(np.nanmax(rederived)), 3),
                           "would_pass": wp, "phase": str(phases[a])})
+    idx = np.flatnonzero(rej)
+    fixes = [[round(float(t[i]), 3), None if not np.isfinite(ratio_logged[i]) else round(float(ratio_logged[i]), 3),
+              None if not (gate and np.isfinite(worst[i])) else round(float(worst[i] / gate**2), 3)]
+             for i in idx[:MAX_LISTED_FIXES]]
     by_phase = {}
     for ph in ("ground_pre", "hover", "cruise", "air", "ground_post", "ground"):
         m = phases == ph
@@ -476,7 +485,8 @@ def rejections(ctx) -> dict:
             by_phase[ph] = {"samples": int(m.sum()), "rejected": int(rej[m].sum()),
                             "percent": round(100.0 * float(rej[m].mean()), 2)}
     return {"count": int(rej.sum()), "fraction": round(float(rej.mean()), 5) if s.n else 0.0,
-            "intervals": intervals, "gate": gate, "gate_param": s.gate_param,
+            "intervals": intervals, "fixes": fixes, "fixes_truncated": bool(len(idx) > MAX_LISTED_FIXES),
+            "fixes_columns": ["t_s", "test_ratio", "rederived_ratio"], "gate": gate, "gate_param": s.gate_param,
             "rederived_would_pass": would_pass, "by_phase": by_phase,
             "chance_fraction": round(_chance_rejection(gate, s.dim), 5)}
 
@@ -492,7 +502,9 @@ class RejectedFixes(Check):
     percentages per flight phase (ground, hover, cruise). A finding is raised when the in-air
     rejection rate exceeds what the gate rejects by chance from a consistent sensor
     (2 Phi(-gate) per axis; binomial test at the stream's alpha) and is at least 3x that chance
-    rate and 2 %.
+    rate and 2 %; it is only *info* when the rejections are glitch bursts on an otherwise
+    consistent stream (EKF402): then the gate did its job. The record's ``rejected`` block lists
+    every rejected fix (time, logged test ratio, re-derived ratio; the first 1000).
 
     Why it matters
     --------------
@@ -520,6 +532,9 @@ class RejectedFixes(Check):
         rec = ctx.record
         s = ctx.stream
         if s.n == 0:
+            rec["rejected"] = {"count": 0, "fraction": 0.0, "intervals": [], "gate": s.gate,
+                               "gate_param": s.gate_param, "rederived_would_pass": 0, "by_phase": {},
+                               "chance_fraction": round(_chance_rejection(s.gate, s.dim), 5)}
             return []
         info = rejections(ctx)
         rec["rejected"] = info
@@ -529,13 +544,16 @@ class RejectedFixes(Check):
         if n_air == 0 or k_air == 0 or s.gate is None:
             return []
         p0 = info["chance_fraction"]
-        p = float(stats.binom.sf(k_air - 1, n_air, p0))
+        p = float(dist.binom_sf(k_air - 1, n_air, p0))
         info["in_air_p_value"] = p
         # significance AND effect: at least 3x the chance rate (and 2 %): real innovations are a
         # little heavier-tailed than Gaussian, so a 1.8 % rate at a 2.6-sigma gate is not a finding
         if p >= ctx.stream_alpha or k_air / n_air < max(0.02, 3 * p0):
             return []
         longest = max(info["intervals"], key=lambda iv: iv["t_end"] - iv["t_start"])
+        severity = "warn"
+        if glitch_analysis(ctx) is not None:
+            severity = "info"       # the gate doing its job on glitch bursts (EKF402)
         msg = (f"{s.sensor} (EKF {s.instance}): {k_air} of {n_air} in-air fixes rejected "
                f"({100 * k_air / n_air:.1f} %, chance {100 * p0:.2g} % at a {s.gate:g}-sigma gate) in "
                f"{len(info['intervals'])} interval(s), the longest {longest['t_end'] - longest['t_start']:.1f} s "
@@ -545,8 +563,55 @@ class RejectedFixes(Check):
         fix = Fix(s.gate_param, s.gate, None,
                   "find why the fixes fail before widening the gate (see this sensor's NIS, whiteness and "
                   "delay findings); widen it only if the sensor is known good")
-        return [self.finding("warn", msg, sensor=s.sensor, instance=s.instance, t_start=spans[0][0],
+        return [self.finding(severity, msg, sensor=s.sensor, instance=s.instance, t_start=spans[0][0],
                              t_end=spans[-1][1], spans=spans[:50], fix=fix)]
+
+
+def glitch_analysis(ctx) -> dict | None:
+    """Glitch bursts of a stream (EKF402's test), or None when the stream is not 'glitches'.
+
+    Shared by EKF401 (which then reports its rejections as the gate working) and EKF402.
+    """
+    rec = ctx.record
+    if not ctx.result.evaluated:
+        return None
+    r = ctx.result
+    s = ctx.stream
+    t, nu, S, y, seg = _used(ctx)
+    rej = np.asarray(s.rejected, bool)[r.mask]
+    extreme = outliers(ctx)
+    # rejections count as glitch samples only when the stream rejects significantly more than
+    # its gate does by chance (a 2.6-sigma heading gate rejects ~1 % of a healthy stream)
+    n = len(r.nis)
+    p0 = _chance_rejection(s.gate, s.dim)
+    excess = bool(rej.any() and dist.binom_sf(int(rej.sum()) - 1, n, p0) < ctx.stream_alpha / FAMILIES)
+    out = extreme | (rej if excess else False)
+    if not extreme.any() or out.mean() > MAX_GLITCH_FRACTION:
+        return None
+    # one or two marginal outliers are a heavy tail (rebuilt pooled NIS), not a glitch burst
+    if extreme.sum() < 3 and float(np.max(r.nis[extreme])) < 50 * s.dim:
+        return None
+    if "non_white" in rec["diagnoses"] or "overconfident" in rec["diagnoses"]:
+        return None   # the outliers belong to a stream that is inconsistent outside them too
+    runs = _runs(out, t, 1.0)
+    # NIS outside the bursts (with a 1 s guard) must be consistent
+    guard = np.zeros(n, bool)
+    for a, b in runs:
+        guard |= (t >= t[a] - 1.0) & (t <= t[b] + 1.0)
+    clean = ~guard
+    if clean.sum() < 5 * max(r.window, 10):
+        return None
+    w = windowed_means(r.nis[clean], max(r.window, 10), seg[clean])
+    if not len(w.mean):
+        return None
+    ratio = float(np.median(w.mean) / s.dim)
+    if not (1 / 1.5 <= ratio <= 1.5):
+        return None
+    durations = [t[b] - t[a] for a, b in runs]
+    span = t[-1] - t[0]
+    if sum(durations) > MAX_GLITCH_FRACTION * span:
+        return None
+    return {"t": t, "runs": runs, "out": out, "rej": rej, "ratio": ratio}
 
 
 @register
@@ -582,45 +647,11 @@ class Glitches(Check):
     name = "glitches"
 
     def run(self, ctx):
-        rec = ctx.record
-        if not ctx.result.evaluated:
+        g = glitch_analysis(ctx)
+        if g is None:
             return []
-        r = ctx.result
-        s = ctx.stream
-        t, nu, S, y, seg = _used(ctx)
-        rej = np.asarray(s.rejected, bool)[r.mask]
-        extreme = outliers(ctx)
-        # rejections count as glitch samples only when the stream rejects significantly more than
-        # its gate does by chance (a 2.6-sigma heading gate rejects ~1 % of a healthy stream)
-        n = len(r.nis)
-        p0 = _chance_rejection(s.gate, s.dim)
-        excess = bool(rej.any() and stats.binom.sf(int(rej.sum()) - 1, n, p0) < ctx.stream_alpha / FAMILIES)
-        out = extreme | (rej if excess else False)
-        if not extreme.any() or out.mean() > MAX_GLITCH_FRACTION:
-            return []
-        # one or two marginal outliers are a heavy tail (rebuilt pooled NIS), not a glitch burst
-        if extreme.sum() < 3 and float(np.max(r.nis[extreme])) < 50 * s.dim:
-            return []
-        if "non_white" in rec["diagnoses"] or "overconfident" in rec["diagnoses"]:
-            return []   # the outliers belong to a stream that is inconsistent outside them too
-        runs = _runs(out, t, 1.0)
-        # NIS outside the bursts (with a 1 s guard) must be consistent
-        guard = np.zeros(n, bool)
-        for a, b in runs:
-            guard |= (t >= t[a] - 1.0) & (t <= t[b] + 1.0)
-        clean = ~guard
-        if clean.sum() < 5 * max(r.window, 10):
-            return []
-        w = windowed_means(r.nis[clean], max(r.window, 10), seg[clean])
-        if not len(w.mean):
-            return []
-        ratio = float(np.median(w.mean) / s.dim)
-        if not (1 / 1.5 <= ratio <= 1.5):
-            return []
-        durations = [t[b] - t[a] for a, b in runs]
-        span = t[-1] - t[0]
-        if sum(durations) > MAX_GLITCH_FRACTION * span:
-            return []
+        rec, r, s = ctx.record, ctx.result, ctx.stream
+        t, runs, out, rej, ratio = g["t"], g["runs"], g["out"], g["rej"], g["ratio"]
         _diagnose(rec, "glitches")
         fused = int(np.sum(out & ~rej))
         rec["glitches"] = {"bursts": len(runs), "samples": int(out.sum()), "fused": fused,
@@ -726,7 +757,9 @@ def _lever_features(ctx, t):
 def _estimate_stream_delay(ctx):
     """(DelayEstimate, observation source, unbiased reference?) of a GNSS-velocity or heading stream."""
     s = ctx.stream
-    key = (id(ctx.log), ctx.log.sha256, s.sensor, s.instance)
+    cfg = ctx.config
+    key = (id(ctx.log), ctx.log.sha256, s.sensor, s.instance, getattr(cfg, "include_ground", None),
+           getattr(cfg, "gap_factor", None))
     if key in _DELAY_CACHE:
         return _DELAY_CACHE[key]
     res = None
@@ -762,6 +795,26 @@ def _estimate_stream_delay(ctx):
     return res
 
 
+def _stream_delay_if_any(ctx) -> float | None:
+    """The delay EKF501 will diagnose on this stream (GNSS via its velocity stream), else None."""
+    s = ctx.stream
+    if s.sensor == "gnss_pos":
+        vel = ctx.log.stream("gnss_vel", s.instance)
+        if vel is None:
+            return None
+        from ..audit import StreamContext, evaluate_stream
+        rv = evaluate_stream(ctx.log, vel, ctx.config)
+        if rv.record["reason"]:
+            return None
+        ctx = StreamContext(ctx.log, ctx.config, rv, ctx.stream_alpha)
+    got = _estimate_stream_delay(ctx)
+    if got is None:
+        return None
+    est, _, unbiased = got
+    lo, hi = _delay_interval(est, ctx.stream_alpha / FAMILIES)
+    return est.delay_s if _delay_diagnosed(est, lo, hi, _current_delay_s(ctx), unbiased) else None
+
+
 def _delay_interval(est, alpha):
     """delay +- t_{1-alpha/2, B-1} sd, sd = max(bootstrap, jackknife) spread over the B blocks.
 
@@ -770,7 +823,7 @@ def _delay_interval(est, alpha):
     """
     if not np.isfinite(est.sd_s) or est.blocks < 3:
         return float("nan"), float("nan")
-    q = stats.t.ppf(1 - alpha / 2, est.blocks - 1)
+    q = dist.t_ppf(1 - alpha / 2, est.blocks - 1)
     return est.delay_s - q * est.sd_s, est.delay_s + q * est.sd_s
 
 
@@ -997,8 +1050,8 @@ class LeverArm(Check):
         if not (np.all(np.isfinite(b)) and np.all(sd > 0)):
             return []
         alpha = ctx.stream_alpha / FAMILIES
-        zq = stats.norm.ppf(1 - alpha / 4)          # two axes
-        p = float(min(1.0, 2 * np.min(2 * stats.norm.sf(np.abs(b / sd)))))
+        zq = dist.norm_ppf(1 - alpha / 4)          # two axes
+        p = float(min(1.0, 2 * np.min(2 * dist.norm_sf(np.abs(b / sd)))))
         motion = rec.setdefault("motion", {})
         motion["lever_arm_m"] = [_r(v, 3) for v in b]
         motion["lever_arm_interval_m"] = [[_r(v - zq * e, 3), _r(v + zq * e, 3)] for v, e in zip(b, sd)]
@@ -1112,8 +1165,8 @@ def nees_summary(log, config=None) -> dict | None:
         ratio = mean / dim
         # N_eff independent NEES values average to chi2(N_eff dim) / N_eff under consistency
         ne = max(float(n_eff), 1.0)
-        p_high = float(stats.chi2.sf(ne * mean, ne * dim))
-        p_low = float(stats.chi2.cdf(ne * mean, ne * dim))
+        p_high = float(dist.chi2_sf(ne * mean, ne * dim))
+        p_low = float(dist.chi2_cdf(ne * mean, ne * dim))
         ngroups = len(series)
         verdict = "consistent"
         if p_high < family / 2 / ngroups and ratio >= 1.5:

@@ -30,9 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
-
-from .whiteness import autocorrelation
+from .whiteness import autocorrelation, dist
 
 __all__ = ["huber_weights", "dcs_weights", "huber_location", "effective_sample_size", "BiasTest",
            "zero_mean_test", "TrendTest", "trend_test", "mad_scale"]
@@ -219,8 +217,8 @@ def zero_mean_test(nu: np.ndarray, variance: np.ndarray | None = None, segment: 
     n_eff, _ = effective_sample_size(y, seg)
     info = float(np.sum(w / S))
     se = sigma / np.sqrt(info) * np.sqrt(n / n_eff)
-    z = stats.norm.ppf(1 - alpha / 2)
-    p = float(2 * stats.norm.sf(abs(mu) / se)) if se > 0 else float("nan")
+    z = dist.norm_ppf(1 - alpha / 2)
+    p = float(2 * dist.norm_sf(abs(mu) / se)) if se > 0 else float("nan")
     typical = float(np.sqrt(np.median(S)))
     return BiasTest(mean=float(mu), interval=(float(mu - z * se), float(mu + z * se)),
                     mean_sigma=float(mu / typical) if typical > 0 else float("nan"), stderr=float(se),
@@ -324,11 +322,11 @@ def trend_test(time_s: np.ndarray, nu: np.ndarray, variance: np.ndarray | None =
     resid = (nu - X @ beta) / sd
     n_eff, _ = effective_sample_size(resid, seg)
     se = float(np.sqrt(cov[1, 1] * n / n_eff)) if np.isfinite(cov[1, 1]) else nan
-    z = stats.norm.ppf(1 - alpha / 2)
+    z = dist.norm_ppf(1 - alpha / 2)
     b = float(beta[1])
     span = float(np.ptp(t))
     typical = float(np.sqrt(np.median(S)))
-    p = float(2 * stats.norm.sf(abs(b) / se)) if se and se > 0 else nan
+    p = float(2 * dist.norm_sf(abs(b) / se)) if se and se > 0 else nan
     return TrendTest(slope=b, interval=(b - z * se, b + z * se),
                      change_sigma=b * span / typical if typical > 0 else nan, p_value=p, span_s=span,
                      n_eff=float(n_eff))

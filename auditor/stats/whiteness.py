@@ -32,10 +32,54 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
-__all__ = ["Whiteness", "autocorrelation", "ljung_box", "max_lag_for_rate", "acf_shape", "whiteness",
+__all__ = ["dist", "Whiteness", "autocorrelation", "ljung_box", "max_lag_for_rate", "acf_shape", "whiteness",
            "normalised_innovations", "segment_bounds"]
+
+
+class dist:  # noqa: N801 - a namespace, spelled like scipy.stats' distributions
+    """The few distribution functions used here, from ``scipy.special`` (no scipy.stats import:
+    it costs about a second of CLI start-up). Same argument order as ``scipy.stats``.
+
+    >>> round(float(dist.chi2_sf(3.841458820694124, 1)), 6), round(float(dist.norm_ppf(0.975)), 6)
+    (0.05, 1.959964)
+    >>> round(dist.binom_sf(2, 10, 0.1), 6), dist.binom_sf(-1, 10, 0.1)
+    (0.070191, 1.0)
+    """
+
+    @staticmethod
+    def chi2_sf(x, k):
+        return special.chdtrc(k, x)
+
+    @staticmethod
+    def chi2_cdf(x, k):
+        return special.chdtr(k, x)
+
+    @staticmethod
+    def chi2_isf(p, k):
+        return special.chdtri(k, p)
+
+    @staticmethod
+    def norm_sf(x):
+        return special.ndtr(-np.asarray(x, dtype=float))
+
+    @staticmethod
+    def norm_cdf(x):
+        return special.ndtr(x)
+
+    @staticmethod
+    def norm_ppf(q):
+        return special.ndtri(q)
+
+    @staticmethod
+    def t_ppf(q, df):
+        return special.stdtrit(df, q)
+
+    @staticmethod
+    def binom_sf(k, n, p):
+        """P(X > k) for X ~ Binomial(n, p)."""
+        return 1.0 if k < 0 else float(special.bdtrc(k, n, p))
 
 
 def normalised_innovations(innovation: np.ndarray, variance: np.ndarray) -> np.ndarray:
@@ -140,7 +184,7 @@ def ljung_box(rho: np.ndarray, n: int, pairs: np.ndarray | None = None, model_df
     if dof <= 0 or n < 3:
         return float("nan"), float("nan")
     q = float(n * (n + 2) * np.sum(rho[ok] ** 2 / denom[ok]))
-    return q, float(stats.chi2.sf(q, dof))
+    return q, float(dist.chi2_sf(q, dof))
 
 
 def max_lag_for_rate(rate_hz: float | None, n: int, horizon_s: float = 3.0, min_lag: int = 5,
