@@ -461,3 +461,15 @@ def test_real_logs_give_results_or_reasons(name):
     for f in report["findings"]:
         if f["code"].startswith(DIAG_CODES) and f["severity"] != "info":
             assert f["fix"] is not None and f["fix"]["why"]
+
+
+def test_baro_drift_is_reported_on_the_barometer(simdir):
+    # the barometer is the only height sensor: the filter follows it, so the drift shows in the
+    # GNSS vertical-velocity innovation and is attributed to the barometer (0.2 m/s; the default
+    # 0.05 m/s is below what a 150 s flight resolves)
+    report, _, _ = _audited(simdir, "baro_drift", drift=0.2)
+    baro = _sensor(report, "baro_hgt")
+    assert "drifting" in baro["diagnoses"]
+    assert baro["drift"]["via_gnss_vel_d"]["mean_m_s"] < 0          # height drifting up: nu_vD < 0
+    vel = _sensor(report, "gnss_vel")
+    assert "biased" not in vel["diagnoses"] and vel["bias"].get("attributed_to") == "baro_hgt"

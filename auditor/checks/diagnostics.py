@@ -277,6 +277,35 @@ def _bias_fix(ctx, means, axes_idx) -> Fix:
                "position, height datum); fix the sensor calibration - inflating its noise only hides it")
 
 
+HEIGHT_SOURCES = ("baro_hgt", "rng_hgt", "ev_hgt")
+
+
+def _sole_height_source(log, instance, results=None) -> str | None:
+    """The one non-GNSS height source fused by this instance when GNSS height is not fused."""
+    names = {s.sensor for s in log.streams if s.instance == instance}
+    if "gnss_hgt" in names:
+        return None
+    hs = [n for n in HEIGHT_SOURCES if n in names]
+    return hs[0] if len(hs) == 1 else None
+
+
+def _vertical_velocity_bias(ctx, alpha):
+    """Zero-mean test of the GNSS vertical-velocity innovation of the same instance (or None)."""
+    log = ctx.log
+    vel = log.stream("gnss_vel", ctx.stream.instance)
+    if vel is None or vel.dim < 3:
+        return None
+    from ..audit import StreamContext, evaluate_stream
+    rv = evaluate_stream(log, vel, ctx.config)
+    if rv.record["reason"]:
+        return None
+    vctx = StreamContext(log, ctx.config, rv, ctx.stream_alpha)
+    t, nu, S, y, seg = _clean(vctx)
+    if len(t) < 30:
+        return None
+    return zero_mean_test(nu[:, 2], S[:, 2], seg, alpha=alpha)
+
+
 @register
 class InnovationBias(Check):
     """What it detects
@@ -326,10 +355,16 @@ class InnovationBias(Check):
             "p_value": [b.p_value for b in tests], "n_eff": [round(b.n_eff, 1) for b in tests],
             "biased": bool(biased), "alpha": alpha,
         }
+        s = ctx.stream
+        if s.sensor == "gnss_vel" and biased == [2] and _sole_height_source(ctx.log, s.instance):
+            # a vertical-velocity offset while one non-GNSS sensor sets the height is that sensor
+            # drifting (Doppler velocity has no bias): reported on it by EKF302
+            rec["bias"]["biased"] = False
+            rec["bias"]["attributed_to"] = _sole_height_source(ctx.log, s.instance)
+            return []
         if not biased:
             return []
         _diagnose(rec, "biased")
-        s = ctx.stream
         parts = [f"{s.axes[a]} {tests[a].mean:+.3g} {s.units} ({tests[a].mean_sigma:+.2f} sigma, "
                  f"[{tests[a].interval[0]:+.3g}, {tests[a].interval[1]:+.3g}], N_eff {tests[a].n_eff:.0f}, "
                  f"p = {tests[a].p_value:.1e})" for a in biased]
@@ -355,7 +390,10 @@ class InnovationDrift(Check):
     Example
     -------
     Barometer drifting 0.05 m/s against GNSS height: the baro innovation trend is -0.04 m/s,
-    a change of 3 sigma over 5 minutes.
+    a change of 3 sigma over 5 minutes. When the barometer is the only height sensor the filter
+    follows it and its own innovations stay small; the drift then shows as a mean offset of the
+    GNSS vertical-velocity innovation (nu_vD ~ -drift rate), and is reported on the barometer
+    (not as a GNSS velocity bias): 0.2 m/s of drift gives nu_vD = -0.04 m/s on a 3-minute flight.
 
     Fix
     ---
@@ -383,10 +421,12 @@ class InnovationDrift(Check):
             "change_sigma": [round(tt.change_sigma, 3) for tt in tests],
             "p_value": [tt.p_value for tt in tests], "drifting": bool(bad), "alpha": alpha,
         }
+        s = ctx.stream
+        if not bad and s.sensor in HEIGHT_SOURCES and _sole_height_source(ctx.log, s.instance) == s.sensor:
+            return self._via_vertical_velocity(ctx, alpha)
         if not bad:
             return []
         _diagnose(rec, "drifting")
-        s = ctx.stream
         parts = [f"{s.axes[a]} {tests[a].slope * 60:+.3g} {s.units}/min ({tests[a].change_sigma:+.1f} sigma over "
                  f"{tests[a].span_s:.0f} s, p = {tests[a].p_value:.1e})" for a in bad]
         param = "EKF2_HGT_REF" if _is_px4(ctx) else "EK3_SRC1_POSZ"
@@ -398,6 +438,36 @@ class InnovationDrift(Check):
         return [self.finding("warn", f"{rec['sensor']} (EKF {rec['instance']}): drifting innovations: "
                              + "; ".join(parts), sensor=rec["sensor"], instance=rec["instance"],
                              t_start=float(t[0]), t_end=float(t[-1]), fix=fix)]
+
+    def _via_vertical_velocity(self, ctx, alpha):
+        """A sole height source that drifts is followed by the filter: its own innovations stay
+        small, but the filter's vertical velocity then disagrees with GNSS vertical velocity by
+        the drift rate (times the share the filter follows). ``nu_vD = v_hat_D - v_gnss_D``, so
+        a height drifting up at r m/s gives a mean ``nu_vD ~ -r`` (a lower bound on |r|)."""
+        rec = ctx.record
+        b = _vertical_velocity_bias(ctx, alpha)
+        if b is None:
+            return []
+        rec["drift"]["via_gnss_vel_d"] = {"mean_m_s": round(b.mean, 5), "interval": [round(b.interval[0], 5),
+                                                                                     round(b.interval[1], 5)],
+                                          "p_value": b.p_value, "mean_sigma": round(b.mean_sigma, 3)}
+        if not b.biased(alpha, MIN_BIAS_SIGMA):
+            return []
+        rec["drift"]["drifting"] = True
+        _diagnose(rec, "drifting")
+        rate = -b.mean
+        s = ctx.stream
+        msg = (f"{s.sensor} (EKF {s.instance}): the height source drifts by about {rate * 60:+.2f} m/min "
+               f"(a lower bound): it is the only height sensor, the filter follows it, and its vertical "
+               f"velocity disagrees with GNSS vertical velocity by {b.mean:+.3f} m/s "
+               f"([{b.interval[0]:+.3f}, {b.interval[1]:+.3f}], p = {b.p_value:.1e})")
+        param = "EKF2_HGT_REF" if _is_px4(ctx) else "EK3_SRC1_POSZ"
+        fix = Fix(param, _param(ctx, param), None,
+                  "the height sensor drifts (thermal drift of a barometer): stabilise it, or make GNSS height "
+                  "the reference / fuse it too so the filter's height-bias estimator tracks the drift")
+        t = ctx.result.time_s
+        return [self.finding("warn", msg, sensor=s.sensor, instance=s.instance, t_start=float(t[0]),
+                             t_end=float(t[-1]), fix=fix)]
 
 
 # ------------------------------------------------------------------------------------------------

@@ -114,7 +114,7 @@ def run(args) -> int:
             return EXIT_BAD_INPUT
         t_off = (log.in_air[0][0] if log.in_air else log.start_us) * 1e-6
         runs.append({g: (np.asarray(t) - t_off, np.asarray(e), dim) for g, (t, e, dim, note, inst) in series.items()})
-        notes.update(note for (_, _, _, note, _) in series.values())
+        notes.update(note.split("; truth-frame offset")[0] for (_, _, _, note, _) in series.values())
     try:
         summary = monte_carlo_nees(runs, args.step, args.alpha)
     except ValueError as exc:
@@ -124,7 +124,9 @@ def run(args) -> int:
         sys.stdout.write(json.dumps(summary, indent=1) + "\n")
         return EXIT_OK
     print(f"Monte-Carlo NEES over {len(runs)} run(s), {args.step:g} s steps since take-off, "
-          f"band at alpha {args.alpha:g} (covariance: {'; '.join(sorted(notes))})")
+          f"band at alpha {args.alpha:g}")
+    print(f"covariance: {' | '.join(sorted(notes))}; position: each run's constant truth-frame offset removed "
+          "(median in-air error)")
     print(f"{'group':10s} {'dim':>3s} {'runs':>4s} {'steps':>6s} {'mean NEES':>9s} {'band (M runs)':>17s} "
           f"{'inside':>7s} {'above':>6s} {'below':>6s}")
     for g, r in summary.items():
