@@ -366,12 +366,12 @@ def test_gnss_delay_accuracy_full_rate(simdir, delay, seed):
 
 def test_gnss_delay_dataflash(simdir):
     # ArduPilot logs neither the GNSS observation in the EKF messages nor an NED acceleration, so
-    # the reference is the output predictor's (corrected) velocity: a lower bound, said in the
+    # the reference is the output predictor's (corrected) velocity: biased, said in the
     # record. Seed 23 is one where it is detected (2 of 3 seeds at 180 ms on 150 s flights).
     report, _, _ = _audited(simdir, "gnss_delay", fmt="dataflash", seed=23, delay=0.18)
     vel = _sensor(report, "gnss_vel")
     assert vel["motion"]["unbiased_reference"] is False
-    assert any("lower bound" in n for n in vel["motion"]["notes"])
+    assert any("biased" in n for n in vel["motion"]["notes"])
     assert "time_delay" in vel["diagnoses"]
     (f,) = [f for f in report["findings"] if f["code"] == "EKF501"]
     assert f["fix"]["param"] in ("GPS_DELAY_MS", "GPS1_DELAY_MS")
@@ -382,7 +382,7 @@ def test_gnss_delay_at_2hz_is_estimated_with_a_wider_interval(simdir):
     report, _, _ = _audited(simdir, "gnss_delay", rate="2hz", delay=0.18)
     m = _sensor(report, "gnss_vel").get("motion")
     assert m is not None and m["delay_s"] is not None
-    # measured limit at 2 Hz on 150 s flights: within +-60 ms (full rate: +-25 ms)
+    # measured at 2 Hz on 180 s flights (6 seeds x 4 delays): within +-35 ms, rms 19 ms (full rate: +-20 ms)
     assert abs(m["delay_s"] - 0.18) < 0.06
 
 

@@ -934,7 +934,8 @@ class TimeDelay(Check):
     integrated), which contains no measurement corrections, so the estimate is unbiased for a
     running filter - unlike the slope of innovation on acceleration, which under-states the lag
     because the filter absorbs part of it. Where only the filter's corrected velocity is logged
-    (ArduPilot), the estimate is a lower bound and says so. The confidence interval is a block
+    (ArduPilot), the estimate is biased and says so (simulated: -50 ms at 50 ms, +50 ms at 300 ms;
+    only positive delays are then diagnosed). The confidence interval is a block
     bootstrap over 10 s blocks. A delay is reported when its interval at the stream's alpha
     excludes zero **and** |delay| >= 25 ms. GNSS position shares the receiver's delay: its record
     carries the velocity stream's estimate. The naive Huber regression of the innovation on
@@ -956,9 +957,11 @@ class TimeDelay(Check):
     Set the delay parameter to current + estimate: PX4 ``EKF2_GPS_DELAY`` / ``EKF2_MAG_DELAY``
     (ms), ArduPilot ``GPS_DELAY_MS`` / ``GPS1_DELAY_MS`` (ms; 0 means the driver's default lag,
     then start from that default). ArduPilot's magnetometer delay is fixed in the firmware: the
-    finding then recommends fixing the sensor timing. Measured limit: at full-rate logging the
-    estimate lands within +-25 ms for 50-300 ms delays on 3-minute simulated flights; at 2 Hz
-    logging of the innovations the interval widens (see the record's ``delay_interval_s``).
+    finding then recommends fixing the sensor timing. Measured on 3-minute simulated PX4 flights
+    (6 seeds per delay): full-rate logging, 50-300 ms delays, error within +-20 ms (rms 9-13 ms,
+    no bias beyond -6 ms), diagnosed from 100 ms up (50 ms: 1 of 6); 2 Hz logging of the
+    innovations, error within +-35 ms (rms 18-19 ms), diagnosed from 180 ms up (100 ms: 3 of 6).
+    Healthy flights: 0 of 15 with a delay (or any other) diagnosis.
     """
 
     code = "EKF501"
@@ -986,7 +989,8 @@ class TimeDelay(Check):
             "reference": est.reference, "observation": zsrc, "unbiased_reference": unbiased,
             "improvement": _r(est.improvement, 4), "samples": est.n, "blocks": est.blocks,
             "naive_slope_s": corr.get("slope_s"), "notes": list(est.notes) + (
-                [] if unbiased else ["reference includes the filter's own corrections: the delay is a lower bound"]),
+                [] if unbiased else ["reference is the filter's own corrected output (no NED acceleration logged): "
+                                     "the delay estimate is biased (simulated: -50 ms at 50 ms, +50 ms at 300 ms)"]),
         }
         if not delay_ok:
             return []
@@ -1027,7 +1031,8 @@ class TimeDelay(Check):
         s = ctx.stream
         param = s.delay_param
         cur = _param(ctx, param)
-        bound = "" if unbiased else " (a lower bound: the reference carries the filter's corrections)"
+        bound = "" if unbiased else (" (approximate: the reference carries the filter's corrections; re-check after "
+                                     "the change)")
         if param is None:
             return Fix(None, None, None,
                        f"the sensor's data are {delay_s * 1000:.0f} ms later than the filter assumes{bound}, and "
