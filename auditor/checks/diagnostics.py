@@ -156,7 +156,9 @@ class InnovationsNotWhite(Check):
 
     Fix
     ---
-    Decaying tail: raise the process noise driving the observed states (PX4 ``EKF2_ACC_NOISE`` /
+    When the same instance's heading is biased (EKF301), GNSS and heading non-whiteness is traced
+    to it and the fix is the compass. When EKF501 finds a delay, the fix is the delay parameter.
+    Otherwise, decaying tail: raise the process noise driving the observed states (PX4 ``EKF2_ACC_NOISE`` /
     ``EKF2_GYR_NOISE``, ArduPilot ``EK3_ACC_P_NSE`` / ``EK3_GYRO_P_NSE``); the suggestion scales it
     by sqrt(N/N_eff), capped at 3x. Lag 1 only: check the sensor delay (EKF5xx). Oscillating:
     find the periodic source (vibration, lever arm, control loop) - no noise parameter fixes it.
@@ -225,6 +227,18 @@ class InnovationsNotWhite(Check):
             fix = Fix(param, cur, round(cur + 1000 * delay, 1) if cur is not None else None,
                       f"the correlation comes with an uncompensated delay of {1000 * delay:.0f} ms (EKF501): "
                       "set the delay first, then re-check whiteness before touching the process noise")
+        elif shape in ("decaying", "other", "white") and \
+                (ctx.stream.sensor.startswith("gnss") or ctx.stream.sensor in ANGLE_SENSORS) and \
+                (hb := _heading_bias(ctx)) is not None:
+            fix = _bias_fix(hb[0], [hb[1].mean], [0])
+            if ctx.stream.sensor in ANGLE_SENSORS:
+                lead = ("the heading innovations are correlated because they carry a constant offset that the "
+                        "filter keeps absorbing and losing again with every manoeuvre (EKF301). ")
+            else:
+                lead = (f"the GNSS innovations follow the manoeuvres because the heading is biased by "
+                        f"{math.degrees(-hb[1].mean):+.1f} deg (EKF301 on {hb[0].stream.sensor}): a yaw error turns "
+                        "the accelerometer's thrust into the wrong direction. ")
+            fix.why = lead + "Fix the heading first: " + fix.why
         elif shape in ("decaying", "other", "white"):
             param = _process_noise_param(ctx)
             cur = _param(ctx, param)
@@ -883,6 +897,27 @@ def _stream_delay_if_any(ctx) -> float | None:
     est, _, unbiased = got
     lo, hi = _delay_interval(est, ctx.stream_alpha / FAMILIES)
     return est.delay_s if _delay_diagnosed(est, lo, hi, _current_delay_s(ctx), unbiased) else None
+
+
+def _heading_bias(ctx):
+    """(heading StreamContext, BiasTest) when a heading stream of this instance is biased, else None."""
+    from ..audit import StreamContext, evaluate_stream
+    for name in ("heading", "ev_yaw", "gnss_yaw"):
+        hs = ctx.log.stream(name, ctx.stream.instance)
+        if hs is None:
+            continue
+        rh = evaluate_stream(ctx.log, hs, ctx.config)
+        if rh.record["reason"]:
+            continue
+        hctx = StreamContext(ctx.log, ctx.config, rh, ctx.stream_alpha)
+        t, nu, S, y, seg = _clean(hctx)
+        if len(t) < 30:
+            continue
+        alpha = _axis_alpha(hctx)
+        b = zero_mean_test(nu[:, 0], S[:, 0], seg, alpha=alpha)
+        if b.biased(alpha, MIN_BIAS_SIGMA):
+            return hctx, b
+    return None
 
 
 def _delay_interval(est, alpha):
