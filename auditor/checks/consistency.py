@@ -33,6 +33,26 @@ def _span_text(spans) -> str:
     return " during " + ", ".join(parts) + more
 
 
+def _verdict_finding(check: Check, ctx, verdict: str) -> list:
+    """The finding of a stream whose NIS verdict is ``verdict``, with its spans and noise fix."""
+    rec = ctx.record
+    if rec["verdict"] != verdict:
+        return []
+    r = ctx.result
+    high = verdict == "overconfident"
+    spans = r.window_spans(r.win_mean > r.win_high if high else r.win_mean < r.win_low)
+    effect = rec["effect"]
+    size = (f"S too small by {effect:.2f}x" if high else f"S too large by {1 / max(effect, 1e-9):.2f}x")
+    count = rec["windows_high"] if high else rec["windows_low"]
+    msg = (f"{rec['sensor']} (EKF {rec['instance']}): median window NIS / dof = {effect:.3g} with dof "
+           f"{rec['dof']} ({size}; mean NIS {rec['nis_mean']:.3g}); {count} of {rec['windows']} windows of "
+           f"{rec['window']} samples {'above' if high else 'below'} the band {rec['nis_band']} "
+           f"(p = {rec['p_high' if high else 'p_low']:.1e}){_span_text(spans)}")
+    return [check.finding("fail" if high else "warn", msg, sensor=rec["sensor"], instance=rec["instance"],
+                          t_start=spans[0][0] if spans else None, t_end=spans[-1][1] if spans else None,
+                          spans=spans, fix=_noise_fix(ctx, effect, verdict))]
+
+
 @register
 class NisOverconfident(Check):
     """What it detects
@@ -66,18 +86,7 @@ class NisOverconfident(Check):
     name = "nis-overconfident"
 
     def run(self, ctx):
-        rec = ctx.record
-        if rec["verdict"] != "overconfident":
-            return []
-        r = ctx.result
-        spans = r.window_spans(r.win_mean > r.win_high)
-        msg = (f"{rec['sensor']} (EKF {rec['instance']}): NIS mean {rec['nis_mean']:.2f} for dim {rec['dim']} "
-               f"(median window {rec['effect']:.2f}x dim: S too small by that factor); {rec['windows_high']} of {rec['windows']} windows of "
-               f"{rec['window']} samples above the band {rec['nis_band']} (p = {rec['p_high']:.1e})"
-               f"{_span_text(spans)}")
-        return [self.finding("fail", msg, sensor=rec["sensor"], instance=rec["instance"],
-                             t_start=spans[0][0] if spans else None, t_end=spans[-1][1] if spans else None,
-                             spans=spans, fix=_noise_fix(ctx, rec["effect"], "overconfident"))]
+        return _verdict_finding(self, ctx, "overconfident")
 
 
 @register
@@ -109,19 +118,7 @@ class NisUnderconfident(Check):
     name = "nis-underconfident"
 
     def run(self, ctx):
-        rec = ctx.record
-        if rec["verdict"] != "underconfident":
-            return []
-        r = ctx.result
-        spans = r.window_spans(r.win_mean < r.win_low)
-        msg = (f"{rec['sensor']} (EKF {rec['instance']}): NIS mean {rec['nis_mean']:.3f} for dim {rec['dim']} "
-               f"(median window {rec['effect']:.3f}x dim: S too large by {1 / max(rec['effect'], 1e-9):.2f}x); "
-               f"{rec['windows_low']} of "
-               f"{rec['windows']} windows below the band {rec['nis_band']} (p = {rec['p_low']:.1e})"
-               f"{_span_text(spans)}")
-        return [self.finding("warn", msg, sensor=rec["sensor"], instance=rec["instance"],
-                             t_start=spans[0][0] if spans else None, t_end=spans[-1][1] if spans else None,
-                             spans=spans, fix=_noise_fix(ctx, rec["effect"], "underconfident"))]
+        return _verdict_finding(self, ctx, "underconfident")
 
 
 @register
