@@ -16,7 +16,7 @@ import numpy as np
 from parsers.model import FlightLog, InnovationStream
 
 from .stats.consistency import (
-    binomial_excess_pvalue, chi2_band, dequantised_ratio, nis, window_bands, windowed_means, worst_axis_to_chi2_1,
+    binomial_excess_pvalue, chi2_band, chi2_median, dequantised_ratio, nis, window_bands, windowed_means, worst_axis_to_chi2_1,
 )
 
 SCHEMA_VERSION = 1
@@ -158,7 +158,9 @@ def _base_record(log: FlightLog, s: InnovationStream) -> dict:
         "samples": 0, "logged_samples": s.n, "rate_hz": None, "nis_mean": None, "nis_ratio": None,
         "nis_band": None, "window": None, "windows": 0, "windows_high": 0, "windows_low": 0,
         "effect": None, "p_high": None, "p_low": None, "verdict": "not_evaluated", "reason": None,
-        "rejected": int(s.rejected.sum()), "nis_kind": s.nis_kind, "source": s.provenance.topic,
+        "rejected": {"count": int(s.rejected.sum()), "fraction": round(float(s.rejected.mean()), 4) if s.n else 0.0,
+                     "intervals": []},
+        "nis_kind": s.nis_kind, "source": s.provenance.topic,
         "gate": s.gate, "gate_param": s.gate_param, "noise_param": s.noise_param,
         "delay_param": s.delay_param, "units": s.units, "axes": list(s.axes), "notes": list(s.provenance.notes),
         "diagnoses": [],
@@ -218,9 +220,10 @@ def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> St
     rec.update({
         "nis_mean": round(float(np.mean(result.nis)), 4),
         "nis_ratio": round(float(np.mean(result.nis) / dof), 4),
-        # the effect size the verdict uses: median window mean / dof, so one glitch burst cannot make
-        # a stream "overconfident" (nor hide that most of it is underconfident)
-        "effect": round(float(np.median(w.mean) / dof), 4),
+        # the effect size the verdict uses: median NIS over the median of chi2(dof), a robust estimate of
+        # the factor S is off by, so glitch bursts cannot make a stream "overconfident" (nor hide that
+        # most of it is underconfident); the gating checks report the bursts instead
+        "effect": round(float(np.median(result.nis) / chi2_median(dof)), 4),
         "nis_band": [round(band.low, 4), round(band.high, 4)],
         "window": window, "windows": int(len(w.mean)),
         "windows_high": int(np.sum(w.mean > high)), "windows_low": int(np.sum(w.mean < low)),
@@ -236,7 +239,7 @@ def decide_verdict(rec: dict, stream_alpha: float, cfg: AuditConfig) -> None:
     A stream is *overconfident* when significantly more windows than the band's alpha/2 lie above
     the band (p < stream_alpha) **and** its NIS mean is at least ``min_effect`` times dim(z);
     *underconfident* symmetrically below; otherwise *consistent*. The effect size is the median
-    window mean over dim(z), robust to a burst of glitches that the gating check reports instead.
+    NIS over the median of chi2(dof), robust to glitch bursts that the gating check reports instead.
     """
     if rec["verdict"] != "not_evaluated" or rec["reason"]:
         return
@@ -276,6 +279,8 @@ def audit(log: FlightLog, config: AuditConfig | None = None) -> dict:
             if check.scope == "stream":
                 findings += check.run(ctx)
 
+    from .checks.diagnostics import nees_summary
+
     severities = {f.severity for f in findings}
     status = "fail" if "fail" in severities else "warn" if "warn" in severities else "pass"
     return {
@@ -290,6 +295,7 @@ def audit(log: FlightLog, config: AuditConfig | None = None) -> dict:
         "in_air": {"intervals_s": [[a * 1e-6, b * 1e-6] for a, b in log.in_air], "source": log.in_air_source},
         "instances": log.instances,
         "sensors": [r.record for r in results],
+        "nees": nees_summary(log, cfg),   # None when the log carries no ground truth
         "findings": [f.to_dict() for f in findings],
         "warnings": list(log.warnings),
     }

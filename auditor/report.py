@@ -62,7 +62,7 @@ def render_terminal(report: dict, console) -> None:
                       str(s["windows"]), str(s["windows_high"]), str(s["windows_low"]),
                       f"[{VERDICT_STYLE.get(s['verdict'], '')}]{s['verdict']}[/]", extra)
     console.print(table)
-    console.print("[dim]* primary EKF instance · effect: median window NIS / dim (1 = honest) · band: "
+    console.print("[dim]* primary EKF instance · effect: median NIS / median of chi2(dof), the factor S is off by (1 = honest) · band: "
                   "two-sided 95 % chi-square band for the mean NIS of one window[/]")
     findings = report["findings"]
     if not findings:

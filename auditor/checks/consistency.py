@@ -44,8 +44,8 @@ def _verdict_finding(check: Check, ctx, verdict: str) -> list:
     effect = rec["effect"]
     size = (f"S too small by {effect:.2f}x" if high else f"S too large by {1 / max(effect, 1e-9):.2f}x")
     count = rec["windows_high"] if high else rec["windows_low"]
-    msg = (f"{rec['sensor']} (EKF {rec['instance']}): median window NIS / dof = {effect:.3g} with dof "
-           f"{rec['dof']} ({size}; mean NIS {rec['nis_mean']:.3g}); {count} of {rec['windows']} windows of "
+    msg = (f"{rec['sensor']} (EKF {rec['instance']}): median NIS {effect:.3g}x that of chi2({rec['dof']}) "
+           f"({size}; mean NIS {rec['nis_mean']:.3g}); {count} of {rec['windows']} windows of "
            f"{rec['window']} samples {'above' if high else 'below'} the band {rec['nis_band']} "
            f"(p = {rec['p_high' if high else 'p_low']:.1e}){_span_text(spans)}")
     return [check.finding("fail" if high else "warn", msg, sensor=rec["sensor"], instance=rec["instance"],
@@ -61,7 +61,7 @@ class NisOverconfident(Check):
     mean NIS (nu^T S^-1 nu averaged over N samples) lies above the two-sided chi-square band
     [chi2_{a/2}(N k)/N, chi2_{1-a/2}(N k)/N] in significantly more windows than the band's own
     false-alarm rate allows (binomial test, per-flight false alarm 1 %, split over the sensors),
-    and the effect size (median window mean NIS / dim) is at least 1.5.
+    and the effect size (median NIS over the median of chi2(dof)) is at least 1.5.
 
     Why it matters
     --------------
@@ -95,7 +95,7 @@ class NisUnderconfident(Check):
     ----------------
     The innovations are smaller than the predicted variance S: the windowed mean NIS lies below
     the chi-square band in significantly more windows than chance allows, and the effect size
-    (median window mean NIS / dim) is at most 1 / 1.5.
+    (median NIS over the median of chi2(dof)) is at most 1 / 1.5.
 
     Why it matters
     --------------

@@ -67,7 +67,7 @@ def outliers(ctx) -> np.ndarray:
     """
     r = ctx.result
     n = len(r.nis)
-    return r.nis > dist.chi2_isf(ctx.stream_alpha / FAMILIES / max(n, 1), ctx.stream.dim)
+    return r.nis > dist.chi2_isf(ctx.stream_alpha / FAMILIES / max(n, 1), ctx.record["dof"])
 
 
 def _clean(ctx):
@@ -673,7 +673,7 @@ def glitch_analysis(ctx) -> dict | None:
     if not extreme.any() or out.mean() > MAX_GLITCH_FRACTION:
         return None
     # one or two marginal outliers are a heavy tail (rebuilt pooled NIS), not a glitch burst
-    if extreme.sum() < 3 and float(np.max(r.nis[extreme])) < 50 * s.dim:
+    if extreme.sum() < 3 and float(np.max(r.nis[extreme])) < 50 * rec["dof"]:
         return None
     if "non_white" in rec["diagnoses"] or "overconfident" in rec["diagnoses"]:
         return None   # the outliers belong to a stream that is inconsistent outside them too
@@ -688,7 +688,7 @@ def glitch_analysis(ctx) -> dict | None:
     w = windowed_means(r.nis[clean], max(r.window, 10), seg[clean])
     if not len(w.mean):
         return None
-    ratio = float(np.median(w.mean) / s.dim)
+    ratio = float(np.median(w.mean) / rec["dof"])
     if not (1 / 1.5 <= ratio <= 1.5):
         return None
     durations = [t[b] - t[a] for a, b in runs]
@@ -741,7 +741,7 @@ class Glitches(Check):
         rec["glitches"] = {"bursts": len(runs), "samples": int(out.sum()), "fused": fused,
                            "clean_nis_ratio": round(ratio, 3),
                            "intervals": [[round(float(t[a]), 3), round(float(t[b]), 3)] for a, b in runs]}
-        worst = float(np.nanmax(r.nis[out]) / s.dim) if out.any() else float("nan")
+        worst = float(np.nanmax(r.nis[out]) / ctx.record["dof"]) if out.any() else float("nan")
         msg = (f"{s.sensor} (EKF {s.instance}): {len(runs)} glitch burst(s), {int(out.sum())} samples "
                f"({100 * out.mean():.1f} %, {fused} of them fused), NIS up to {worst:.0f} x dim; outside the "
                f"bursts the stream is consistent (median window NIS {ratio:.2f} x dim)")
@@ -1287,11 +1287,11 @@ def nees_summary(log, config=None) -> dict | None:
         nis_ratio = None
         s = log.stream(sensor, inst)
         if s is not None:
-            from ..stats.consistency import nis
+            from ..audit import stream_nis
             air = log.in_air_mask(s.time_us) if log.in_air else np.ones(s.n, bool)
-            v = nis(s.innovation[air], s.innovation_variance[air])
-            v = v[np.isfinite(v)]
-            nis_ratio = round(float(np.mean(v) / s.dim), 4) if len(v) else None
+            v, dof = stream_nis(s)
+            v = v[air][np.isfinite(v[air])]
+            nis_ratio = round(float(np.mean(v) / dof), 4) if len(v) else None
         out["groups"][group] = {"dim": dim, "samples": int(len(e)), "nees_mean": round(float(np.mean(e)), 4),
                                 "nees_ratio": round(ratio, 4), "nees_median_ratio": round(float(np.median(e) / dim), 4),
                                 "n_eff": round(float(n_eff), 1),

@@ -157,6 +157,15 @@ def nees_band(runs: int, dim: int, alpha: float = 0.05) -> Band:
     return chi2_band(runs, dim, alpha)
 
 
+def chi2_median(dof: int) -> float:
+    """Median of chi-square(k): the NIS a consistent filter exceeds half of the time.
+
+    >>> round(chi2_median(1), 4), round(chi2_median(2), 4)
+    (0.4549, 1.3863)
+    """
+    return float(_chi2_ppf(0.5, dof))
+
+
 def chi2_gate(dof: int, probability: float = 0.99) -> float:
     """Chi-square gate: the NIS value a consistent sample stays below with ``probability``.
 
