@@ -52,7 +52,8 @@ ROLES = ("1", "3", "4", "5", "S", "V1")
 WANTED: dict[str, list[str] | None] = {
     **{f"{fam}{i}": None for fam in ("XKF", "NKF") for i in (1, 3, 4, 5, 6, 8, 9)},
     "XKFS": None, "XKV1": None, "NKFS": None,
-    "IMU": ["TimeUS", "I", "GyrX", "GyrY", "GyrZ"], "RATE": ["TimeUS", "R", "P", "Y"],
+    "IMU": ["TimeUS", "I", "GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ"], "RATE": ["TimeUS", "R", "P", "Y"],
+    "ATT": ["TimeUS", "Roll", "Pitch", "Yaw"],
     "SIM": ["TimeUS", "Lat", "Lng", "Alt", "Yaw"], "SIM2": ["TimeUS", "VN", "VE", "VD"],
     "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status"],
     "PARM": None, "MSG": None, "EV": None, "ERR": None, "MODE": None, "VER": None,
@@ -459,8 +460,47 @@ def _motion(df: DataFlash, log: FlightLog) -> Motion | None:
             rate_t = rt["TimeUS"].astype(np.int64)
             rate = np.radians(np.column_stack([rt["R"], rt["P"], rt["Y"]]).astype(np.float64))
             src += "; RATE R/P/Y (deg/s -> rad/s)"
+    acc = _acceleration_ned(df, imu, t[order])
+    if acc is not None:
+        src += "; IMU[0] accel rotated to NED with ATT, plus gravity, averaged between XKF1 rows"
     return Motion(time_us=t[order], velocity_ned=vel, angular_rate=rate,
-                  angular_rate_time_us=rate_t, yaw=yaw, source=src)
+                  angular_rate_time_us=rate_t, acceleration_ned=acc, yaw=yaw, source=src)
+
+
+GRAVITY = 9.80665
+
+
+def _acceleration_ned(df: DataFlash, imu, t_out: np.ndarray) -> np.ndarray | None:
+    """Kinematic NED acceleration from the IMU, on the ``t_out`` time base (or None).
+
+    ``a_ned = R(roll, pitch, yaw) f_body + (0, 0, g)`` with R the body-to-NED rotation of ATT (ZYX
+    Euler). It contains no EKF corrections, which makes it the unbiased reference for delay
+    estimation. The IMU (25-400 Hz) is integrated to velocity and differenced between output
+    times, so the average over each interval is taken instead of aliasing vibration.
+    """
+    att = df.take("ATT")
+    if imu is None or att is None or "AccX" not in imu or "Roll" not in att or len(t_out) < 3:
+        return None
+    ti = imu["TimeUS"].astype(np.int64)
+    if len(ti) < 10:
+        return None
+    ta = att["TimeUS"].astype(np.int64)
+    roll = np.radians(np.interp(ti, ta, att["Roll"].astype(float)))
+    pitch = np.radians(np.interp(ti, ta, att["Pitch"].astype(float)))
+    yaw = np.interp(ti, ta, np.unwrap(np.radians(att["Yaw"].astype(float))))
+    f = np.column_stack([imu["AccX"], imu["AccY"], imu["AccZ"]]).astype(np.float64)
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    a = np.column_stack([
+        cy * cp * f[:, 0] + (cy * sp * sr - sy * cr) * f[:, 1] + (cy * sp * cr + sy * sr) * f[:, 2],
+        sy * cp * f[:, 0] + (sy * sp * sr + cy * cr) * f[:, 1] + (sy * sp * cr - cy * sr) * f[:, 2],
+        -sp * f[:, 0] + cp * sr * f[:, 1] + cp * cr * f[:, 2] + GRAVITY,
+    ])
+    dt = np.diff(ti) * 1e-6
+    vel = np.vstack([np.zeros(3), np.cumsum(0.5 * (a[1:] + a[:-1]) * dt[:, None], axis=0)])
+    v_out = np.column_stack([np.interp(t_out, ti, vel[:, j]) for j in range(3)])
+    acc = np.gradient(v_out, t_out * 1e-6, axis=0)
+    acc[(t_out < ti[0]) | (t_out > ti[-1])] = np.nan
+    return acc
 
 
 def _origin(df: DataFlash) -> tuple[float, float, float] | None:

@@ -553,3 +553,17 @@ def test_gps_fix_crediting_counts_each_fix_at_most_once():
     # fix 0 -> row 1 (rows 1-2 unchanged), fix 205 -> row 3 already changed, then rows 5, 7, 9
     assert np.flatnonzero(out).tolist() == [0, 1, 3, 5, 7, 9]
     assert credit_fixes(t, changed, None) is changed
+
+
+@pytest.mark.parametrize("name", ["masterthesis-target-system__baseline_20260406_010254__00000001.BIN",
+                                  "ardupilot-log-diagnosis__log_0036_mechanical_failure.bin"])
+def test_imu_acceleration_in_ned_matches_the_ekf_velocity(name):
+    """IMU specific force rotated with ATT plus gravity is the vehicle's NED acceleration."""
+    log = load(need(name))
+    m = log.motion
+    assert m.acceleration_ned is not None and m.acceleration_ned.shape == m.velocity_ned.shape
+    dv = np.gradient(m.velocity_ned, m.time_us * 1e-6, axis=0)
+    ok = np.isfinite(m.acceleration_ned).all(axis=1)
+    for axis in range(3):
+        assert np.corrcoef(m.acceleration_ned[ok, axis], dv[ok, axis])[0, 1] > 0.95
+    assert np.all(np.abs(np.nanmean(m.acceleration_ned, axis=0)) < 0.2)  # gravity removed

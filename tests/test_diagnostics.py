@@ -365,13 +365,12 @@ def test_gnss_delay_accuracy_full_rate(simdir, delay, seed):
 
 
 def test_gnss_delay_dataflash(simdir):
-    # ArduPilot logs neither the GNSS observation in the EKF messages nor an NED acceleration, so
-    # the reference is the output predictor's (corrected) velocity: biased, said in the
-    # record. Seed 23 is one where it is detected (2 of 3 seeds at 180 ms on 150 s flights).
+    # ArduPilot logs no GNSS observation in the EKF messages; the parser rebuilds the NED
+    # acceleration from IMU + ATT, an unbiased reference, so the delay lands at full-rate accuracy
     report, _, _ = _audited(simdir, "gnss_delay", fmt="dataflash", seed=23, delay=0.18)
     vel = _sensor(report, "gnss_vel")
-    assert vel["motion"]["unbiased_reference"] is False
-    assert any("biased" in n for n in vel["motion"]["notes"])
+    assert vel["motion"]["unbiased_reference"] is True
+    assert abs(vel["motion"]["delay_s"] - 0.18) < 0.025
     assert "time_delay" in vel["diagnoses"]
     (f,) = [f for f in report["findings"] if f["code"] == "EKF501"]
     assert f["fix"]["param"] in ("GPS_DELAY_MS", "GPS1_DELAY_MS")
