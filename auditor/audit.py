@@ -152,7 +152,7 @@ def _window_length(n: int, cfg: AuditConfig) -> int:
     return max(cfg.min_window, n // 5)
 
 
-def _base_record(log: FlightLog, s: InnovationStream) -> dict:
+def _base_record(s: InnovationStream) -> dict:
     return {
         "sensor": s.sensor, "instance": s.instance, "primary": False, "dim": s.dim, "dof": s.dim,
         "samples": 0, "logged_samples": s.n, "rate_hz": None, "nis_mean": None, "nis_ratio": None,
@@ -169,7 +169,7 @@ def _base_record(log: FlightLog, s: InnovationStream) -> dict:
 
 def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> StreamResult:
     """Select the usable samples of one stream and compute its windowed NIS (no verdict yet)."""
-    rec = _base_record(log, s)
+    rec = _base_record(s)
     if s.n:
         dt = np.diff(s.time_us)
         if len(dt) and np.median(dt) > 0:
@@ -186,9 +186,9 @@ def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> St
     result = StreamResult(stream=s, mask=mask, nis=per_sample[mask], segment=np.zeros(0, int), record=rec)
     n = int(mask.sum())
     rec["samples"] = n
-    prim = log.primary_at(s.time_us[mask]) if n else np.zeros(0)
-    rec["primary"] = bool(n and np.mean(prim == s.instance) > 0.5) if n else \
-        bool(log.primary_at(s.time_us[:1])[0] == s.instance) if s.n else False
+    # primary: the instance the vehicle flew on for most of the evaluated samples
+    t_primary = s.time_us[mask] if n else s.time_us[:1]
+    rec["primary"] = bool(len(t_primary) and np.mean(log.primary_at(t_primary) == s.instance) > 0.5)
 
     reason = None
     if s.sensor in PSEUDO_MEASUREMENTS:
