@@ -88,24 +88,43 @@ def highpass(t_s: np.ndarray, x: np.ndarray, window_s: float, segment: np.ndarra
     >>> float(np.abs(highpass(t, np.full(100, 5.0), 2.0)).max())
     0.0
     """
-    t = np.asarray(t_s, dtype=float)
-    x = np.asarray(x, dtype=float)
-    x2 = x.reshape(len(x), -1)
-    out = np.full_like(x2, np.nan)
-    half = window_s / 2
-    for a, b in segment_bounds(segment, len(t)):
-        ts = t[a:b]
-        xs = x2[a:b]
-        ok = np.isfinite(xs)
-        c = np.vstack([np.zeros((1, xs.shape[1])), np.cumsum(np.where(ok, xs, 0.0), axis=0)])
-        cn = np.vstack([np.zeros((1, xs.shape[1])), np.cumsum(ok, axis=0)])
-        eps = 1e-9 * (1.0 + float(np.max(np.abs(ts)))) if len(ts) else 0.0   # symmetric despite rounding
-        lo = np.searchsorted(ts, ts - half - eps, side="left")
-        hi = np.searchsorted(ts, ts + half + eps, side="right")
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean = (c[hi] - c[lo]) / (cn[hi] - cn[lo])
-        out[a:b] = xs - mean
-    return out.reshape(x.shape)
+    return _Highpass(t_s, window_s, segment)(x)
+
+
+class _Highpass:
+    """:func:`highpass` with the window bounds found once for a time base.
+
+    The delay search high-passes hundreds of shifted copies of the reference on the same
+    observation times; the searchsorted bounds depend only on the times, so they are shared.
+    """
+
+    def __init__(self, t_s: np.ndarray, window_s: float, segment: np.ndarray | None = None):
+        t = np.asarray(t_s, dtype=float)
+        half = window_s / 2
+        self.n = len(t)
+        self.parts = []
+        for a, b in segment_bounds(segment, len(t)):
+            ts = t[a:b]
+            eps = 1e-9 * (1.0 + float(np.max(np.abs(ts)))) if len(ts) else 0.0   # symmetric despite rounding
+            lo = np.searchsorted(ts, ts - half - eps, side="left")
+            hi = np.searchsorted(ts, ts + half + eps, side="right")
+            self.parts.append((a, b, lo, hi))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        x2 = x.reshape(len(x), -1)
+        out = np.full_like(x2, np.nan)
+        for a, b, lo, hi in self.parts:
+            xs = x2[a:b]
+            ok = np.isfinite(xs)
+            c = np.zeros((b - a + 1, xs.shape[1]))
+            np.cumsum(np.where(ok, xs, 0.0), axis=0, out=c[1:])
+            cn = np.zeros((b - a + 1, xs.shape[1]))
+            np.cumsum(ok, axis=0, out=cn[1:])
+            with np.errstate(invalid="ignore", divide="ignore"):
+                mean = (c[hi] - c[lo]) / (cn[hi] - cn[lo])
+            out[a:b] = xs - mean
+        return out.reshape(x.shape)
 
 
 @dataclass(frozen=True)
@@ -212,7 +231,8 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
     if len(t_ref) < 10 or len(t_obs) < 20:
         return fail
     seg = np.zeros(len(t_obs), int) if segment is None else np.asarray(segment)
-    hz = highpass(t_obs, z, highpass_s, seg) if highpass_s else z
+    hp = _Highpass(t_obs, highpass_s, seg) if highpass_s else (lambda x: x)
+    hz = hp(z)
     # blocks for the bootstrap: within segments, block_s long
     blk = np.zeros(len(t_obs), dtype=int)
     nb = 0
@@ -223,15 +243,13 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
     valid = np.ones(len(t_obs), bool)
     shifted_all = []
     for j, tau in enumerate(taus):
-        r = _interp_shifted(t_ref, ref, t_obs - tau)
-        hr = highpass(t_obs, r, highpass_s, seg) if highpass_s else r
+        hr = hp(_interp_shifted(t_ref, ref, t_obs - tau))
         shifted_all.append(hr)
         valid &= np.all(np.isfinite(hr), axis=1)
     F = None
     if nuisance is not None:
         F = np.asarray(nuisance, float).reshape(len(t_obs), k, -1)
-        F = np.stack([highpass(t_obs, F[:, :, q], highpass_s, seg) if highpass_s else F[:, :, q]
-                      for q in range(F.shape[2])], axis=2)
+        F = np.stack([hp(F[:, :, q]) for q in range(F.shape[2])], axis=2)
         valid &= np.all(np.isfinite(F), axis=(1, 2))
     valid &= np.all(np.isfinite(hz), axis=1) & np.all(np.isfinite(w), axis=1)
     if valid.sum() < 20:
