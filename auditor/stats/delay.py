@@ -101,30 +101,27 @@ class _Highpass:
     def __init__(self, t_s: np.ndarray, window_s: float, segment: np.ndarray | None = None):
         t = np.asarray(t_s, dtype=float)
         half = window_s / 2
-        self.n = len(t)
-        self.parts = []
+        lo = np.zeros(len(t), dtype=np.int64)
+        hi = np.zeros(len(t), dtype=np.int64)
         for a, b in segment_bounds(segment, len(t)):
             ts = t[a:b]
             eps = 1e-9 * (1.0 + float(np.max(np.abs(ts)))) if len(ts) else 0.0   # symmetric despite rounding
-            lo = np.searchsorted(ts, ts - half - eps, side="left")
-            hi = np.searchsorted(ts, ts + half + eps, side="right")
-            self.parts.append((a, b, lo, hi))
+            # global indices into one cumulative sum; differences within a segment never cross it
+            lo[a:b] = a + np.searchsorted(ts, ts - half - eps, side="left")
+            hi[a:b] = a + np.searchsorted(ts, ts + half + eps, side="right")
+        self.lo, self.hi = lo, hi
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=float)
         x2 = x.reshape(len(x), -1)
-        out = np.full_like(x2, np.nan)
-        for a, b, lo, hi in self.parts:
-            xs = x2[a:b]
-            ok = np.isfinite(xs)
-            c = np.zeros((b - a + 1, xs.shape[1]))
-            np.cumsum(np.where(ok, xs, 0.0), axis=0, out=c[1:])
-            cn = np.zeros((b - a + 1, xs.shape[1]))
-            np.cumsum(ok, axis=0, out=cn[1:])
-            with np.errstate(invalid="ignore", divide="ignore"):
-                mean = (c[hi] - c[lo]) / (cn[hi] - cn[lo])
-            out[a:b] = xs - mean
-        return out.reshape(x.shape)
+        ok = np.isfinite(x2)
+        c = np.zeros((len(x2) + 1, x2.shape[1]))
+        np.cumsum(np.where(ok, x2, 0.0), axis=0, out=c[1:])
+        cn = np.zeros((len(x2) + 1, x2.shape[1]))
+        np.cumsum(ok, axis=0, out=cn[1:])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = (c[self.hi] - c[self.lo]) / (cn[self.hi] - cn[self.lo])
+        return (x2 - mean).reshape(x.shape)
 
 
 @dataclass(frozen=True)

@@ -150,12 +150,14 @@ def autocorrelation(x: np.ndarray, max_lag: int, segment: np.ndarray | None = No
     if denom <= 0:
         return rho, pairs
     num = np.zeros(L)
-    for a, b in segment_bounds(segment, n):
-        seg = x[a:b]
-        m = len(seg)
-        for k in range(1, min(L, m - 1) + 1):
-            num[k - 1] += float(np.dot(seg[:-k], seg[k:]))
-            pairs[k - 1] += m - k
+    # runs of equal id are the segments (as in segment_bounds), even if an id comes back later
+    seg_id = np.zeros(n, dtype=np.int64) if segment is None else \
+        np.concatenate([[0], np.cumsum(np.asarray(segment)[1:] != np.asarray(segment)[:-1])])
+    for k in range(1, min(L, n - 1) + 1):
+        # lag-k products only between samples of the same segment (one vector op per lag)
+        same = seg_id[:-k] == seg_id[k:]
+        num[k - 1] = float(np.dot(np.where(same, x[:-k], 0.0), x[k:]))
+        pairs[k - 1] = int(same.sum())
     ok = pairs > 0
     rho[ok] = num[ok] / denom
     return rho, pairs
