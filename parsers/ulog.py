@@ -188,9 +188,15 @@ def _load(path: str):
 
 def read_ulog(path: str) -> FlightLog:
     """Read a PX4 ULog into the normalised model (see module docstring for the source ladder)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from . import file_sha256
 
-    ulog, parser_notes = _load(path)
+    # hashlib releases the GIL: hash the file on the second core while the reader parses it
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        sha = pool.submit(file_sha256, path)
+        ulog, parser_notes = _load(path)
+        sha256 = sha.result()
     topics: dict[tuple[str, int], dict[str, np.ndarray]] = {}
     for d in ulog.data_list:
         topics[(d.name, d.multi_id)] = d.data
@@ -227,7 +233,7 @@ def read_ulog(path: str) -> FlightLog:
                                    info.get("ver_hw", "")] if x).strip()
     return FlightLog(
         path=os.path.abspath(path), format="ulog", autopilot="PX4", firmware=firmware,
-        vehicle=vehicle or "unknown", start_us=start_us, end_us=end_us, sha256=file_sha256(path),
+        vehicle=vehicle or "unknown", start_us=start_us, end_us=end_us, sha256=sha256,
         streams=streams, in_air=in_air, in_air_source=in_air_source, parameters=params,
         primary=_primary(topics, start_us), motion=_motion(topics), states=_states(topics),
         truth=_truth(topics), events=_events(topics, ulog), warnings=warnings, estimator="EKF2",

@@ -13,13 +13,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import special
-
 # scipy.special rather than scipy.stats: the same functions (chi2.ppf = 2 gammaincinv(k/2, q),
-# binom.sf = betainc), without the ~0.5 s import of scipy.stats on every CLI start.
+# binom.sf = betainc) without scipy.stats' import. Even scipy.special takes ~0.25 s to import, so it
+# is imported where used: the CLI warms it up in the background while the log is being read.
 
 
 def _chi2_ppf(q, dof):
+    from scipy import special
+
     return 2.0 * special.gammaincinv(np.asarray(dof, dtype=float) / 2.0, q)
 
 
@@ -97,10 +98,13 @@ def worst_axis_to_chi2_1(max_nis: np.ndarray, axes: int) -> np.ndarray:
     again and the usual band applies with one degree of freedom. Computed through survival
     functions so large values stay finite.
 
+    >>> from scipy import special
     >>> median_of_max = 2 * special.gammaincinv(0.5, 0.5 ** (1 / 3))   # median of the max of 3
     >>> round(float(worst_axis_to_chi2_1(np.array([median_of_max]), 3)[0]), 4)  # -> median of chi2(1)
     0.4549
     """
+    from scipy import special
+
     m = np.clip(np.asarray(max_nis, dtype=float), 0, None)
     with np.errstate(divide="ignore", invalid="ignore"):
         sf1 = special.gammaincc(0.5, m / 2.0)                     # P(chi2_1 > m)
@@ -250,6 +254,8 @@ def binomial_excess_pvalue(outside: int, windows: int, rate: float) -> float:
         return 1.0
     if outside > windows:
         return 0.0
+    from scipy import special
+
     # P(X >= x) for X ~ Binomial(W, p) is the regularised incomplete beta I_p(x, W - x + 1)
     return float(special.betainc(outside, windows - outside + 1, rate))
 
