@@ -306,15 +306,17 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
             if b is not None:
                 boot_coef.append(b[ib])
         lo, hi = np.quantile(boots, [alpha / 2, 1 - alpha / 2])
-        # delete-one-block jackknife: the bootstrap under-states the spread with few blocks
+        # delete-a-group jackknife: the bootstrap under-states the spread with few blocks. Long flights
+        # have hundreds of blocks; contiguous groups of blocks (at most 50) keep the cost bounded
+        groups = np.minimum(np.arange(nb) * min(nb, 50) // nb, 49)
+        g = int(groups.max()) + 1
         jack = []
-        for b in range(nb):
-            wts = np.ones(nb)
-            wts[b] = 0.0
+        for b in range(g):
+            wts = (groups != b).astype(float)
             c, _ = curve(wts)
             jack.append(_parabola_min(taus, c, int(np.argmin(c))))
         jack = np.asarray(jack)
-        sd_jack = float(np.sqrt((nb - 1) / nb * np.sum((jack - jack.mean()) ** 2)))
+        sd_jack = float(np.sqrt((g - 1) / g * np.sum((jack - jack.mean()) ** 2)))
         sd = max(float(np.std(boots)), sd_jack)
     else:
         lo = hi = sd = nan
