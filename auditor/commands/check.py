@@ -29,6 +29,8 @@ def _warm_up_imports() -> None:
 
     Worth ~0.3 s per command: the reader spends its time in numpy and hashlib, which release the GIL.
     """
+    import rich.console  # noqa: F401  (~0.1 s, needed only when the table is printed)
+
     from .. import checks
     from ..stats import consistency
 
@@ -36,10 +38,17 @@ def _warm_up_imports() -> None:
     consistency.chi2_median(1)
 
 
+def _console(to_stderr: bool):
+    from rich.console import Console
+
+    console = Console(stderr=to_stderr, highlight=False)
+    if not console.is_terminal:
+        console.width = 200  # a redirected table keeps its columns instead of wrapping at 80
+    return console
+
+
 def run(args) -> int:
     import threading
-
-    from rich.console import Console
 
     threading.Thread(target=_warm_up_imports, daemon=True).start()
 
@@ -49,10 +58,7 @@ def run(args) -> int:
     from ..report import render_terminal, to_json
 
     json_to_stdout = args.json == "-"
-    # with --json - the table goes to stderr so stdout is the JSON alone
-    console = Console(stderr=json_to_stdout, highlight=False)
-    if not console.is_terminal:
-        console.width = 200  # a redirected table keeps its columns instead of wrapping at 80
+    console = None
     if args.rrd and len(args.logs) > 1:
         print("ekf-audit: --rrd takes one log at a time", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -70,6 +76,8 @@ def run(args) -> int:
         reports.append(report)
         worst = max(worst, RANK.get(report["status"], 0))
         if not args.quiet:
+            # with --json - the table goes to stderr so stdout is the JSON alone
+            console = console or _console(to_stderr=json_to_stdout)
             render_terminal(report, console)
         if args.rrd:
             from ..timeline import TimelineError, write_rrd
