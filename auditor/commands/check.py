@@ -24,20 +24,6 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _warm_up_imports() -> None:
-    """Import what the audit needs (scipy.special, the checks) while the main thread reads the log.
-
-    Worth ~0.3 s per command: the reader spends its time in numpy and hashlib, which release the GIL.
-    """
-    import rich.console  # noqa: F401  (~0.1 s, needed only when the table is printed)
-
-    from .. import checks
-    from ..stats import consistency
-
-    checks.all_checks()
-    consistency.chi2_median(1)
-
-
 def _console(to_stderr: bool):
     from rich.console import Console
 
@@ -48,10 +34,6 @@ def _console(to_stderr: bool):
 
 
 def run(args) -> int:
-    import threading
-
-    threading.Thread(target=_warm_up_imports, daemon=True).start()
-
     from parsers import LogError, open_log
 
     from ..audit import AuditConfig, audit, error_report

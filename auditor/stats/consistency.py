@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 # scipy.special rather than scipy.stats: the same functions (chi2.ppf = 2 gammaincinv(k/2, q),
 # binom.sf = betainc) without scipy.stats' import. Even scipy.special takes ~0.25 s to import, so it
-# is imported where used: the CLI warms it up in the background while the log is being read.
+# is imported where used, not when the package is imported.
 
 
 def _chi2_ppf(q, dof):
