@@ -149,15 +149,21 @@ def autocorrelation(x: np.ndarray, max_lag: int, segment: np.ndarray | None = No
     denom = float(np.sum(x * x))
     if denom <= 0:
         return rho, pairs
-    num = np.zeros(L)
     # runs of equal id are the segments (as in segment_bounds), even if an id comes back later
-    seg_id = np.zeros(n, dtype=np.int64) if segment is None else \
+    run = np.zeros(n, dtype=np.int64) if segment is None else \
         np.concatenate([[0], np.cumsum(np.asarray(segment)[1:] != np.asarray(segment)[:-1])])
-    for k in range(1, min(L, n - 1) + 1):
-        # lag-k products only between samples of the same segment (one vector op per lag)
-        same = seg_id[:-k] == seg_id[k:]
-        num[k - 1] = float(np.dot(np.where(same, x[:-k], 0.0), x[k:]))
-        pairs[k - 1] = int(same.sum())
+    # Lag-k products within segments only, for all lags at once: put L zeros between segments so
+    # no product crosses a gap, then one FFT autocorrelation of the data and of the indicator.
+    pos = np.arange(n) + run * L
+    size = int(pos[-1]) + 1 + L
+    nfft = 1 << int(np.ceil(np.log2(max(2 * size, 2))))
+    y = np.zeros(size)
+    y[pos] = x
+    ind = np.zeros(size)
+    ind[pos] = 1.0
+    fy, fi = np.fft.rfft(y, nfft), np.fft.rfft(ind, nfft)
+    num = np.fft.irfft(fy * np.conj(fy), nfft)[1:L + 1]
+    pairs = np.rint(np.fft.irfft(fi * np.conj(fi), nfft)[1:L + 1]).astype(int)
     ok = pairs > 0
     rho[ok] = num[ok] / denom
     return rho, pairs
