@@ -472,3 +472,19 @@ def test_baro_drift_is_reported_on_the_barometer(simdir):
     assert baro["drift"]["via_gnss_vel_d"]["mean_m_s"] < 0          # height drifting up: nu_vD < 0
     vel = _sensor(report, "gnss_vel")
     assert "biased" not in vel["diagnoses"] and vel["bias"].get("attributed_to") == "baro_hgt"
+
+
+def test_autocorrelation_equals_direct_within_segment_sums():
+    """The FFT autocorrelation counts only products inside a segment (a run of equal ids)."""
+    from auditor.stats.whiteness import autocorrelation
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=3000)
+    seg = np.repeat(np.arange(30), 100)
+    seg[2000:] = 3                      # an id that comes back later is still a new segment
+    x = x - x.mean()
+    rho, pairs = autocorrelation(x, 25, seg, demean=False)
+    runs = np.concatenate([[0], np.cumsum(seg[1:] != seg[:-1])])
+    for k in range(1, 26):
+        same = runs[:-k] == runs[k:]
+        assert pairs[k - 1] == same.sum()
+        assert rho[k - 1] == pytest.approx(np.dot(x[:-k][same], x[k:][same]) / np.dot(x, x), abs=1e-12)
