@@ -11,8 +11,7 @@ import argparse
 import importlib
 import sys
 
-# Modules providing subcommands, in help order. A module that is missing is skipped, so a
-# partial install still runs ``check``.
+# Modules providing subcommands, in help order.
 SUBCOMMAND_MODULES = (
     "auditor.commands.check",
     "auditor.sim.command",
@@ -30,13 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name and name.startswith(exc.name):
-                continue
-            raise
-        module.register(sub)
+        importlib.import_module(name).register(sub)
     return parser
 
 
