@@ -85,14 +85,7 @@ def all_checks() -> list[Check]:
 
 def _load_builtin() -> None:
     # importing the modules registers their checks
-    from . import consistency, data_quality  # noqa: F401
-    import importlib
-
-    try:  # whiteness, bias, delay, gating, NEES
-        importlib.import_module(f"{__name__}.diagnostics")
-    except ModuleNotFoundError as exc:
-        if exc.name != f"{__name__}.diagnostics":
-            raise
+    from . import consistency, data_quality, diagnostics  # noqa: F401
 
 
 def rules_markdown() -> str:
