@@ -72,10 +72,13 @@ def render_terminal(report: dict, console) -> None:
         console.print(f"[{SEVERITY_STYLE.get(f['severity'], '')}]{f['severity']:>4}[/] {f['code']}{where} "
                       f"{f['message']}", highlight=False)
         fix = f.get("fix")
-        if fix and fix.get("param"):
+        if fix and fix.get("param") and fix.get("suggested") is not None:
             cur = _fmt(fix.get("current"), 3)
             sug = _fmt(fix.get("suggested"), 3)
             console.print(f"       fix: set {fix['param']} {cur} -> {sug}  ({fix['why']})", highlight=False)
+        elif fix and fix.get("param"):
+            console.print(f"       fix: {fix['param']} (now {_fmt(fix.get('current'), 3)}): {fix['why']}",
+                          highlight=False)
         elif fix:
             console.print(f"       fix: {fix['why']}", highlight=False)
     console.print()
