@@ -297,11 +297,44 @@ def audit(log: FlightLog, config: AuditConfig | None = None) -> dict:
         "sensors": [r.record for r in results],
         "nees": nees_summary(log, cfg),   # None when the log carries no ground truth
         "findings": [f.to_dict() for f in findings],
+        "recommendations": recommendations([f.to_dict() for f in findings]),
         "warnings": list(log.warnings),
     }
+
+
+def recommendations(findings: list[dict]) -> list[dict]:
+    """One recommendation per parameter from the findings' fixes.
+
+    Several sensors can point at one parameter (PX4 gnss_pos and gnss_hgt both scale with
+    ``EKF2_GPS_P_NOISE``; every EKF instance shares the parameters). Agreeing suggestions (within
+    5 %) give that value; disagreeing ones give the cautious choice: the largest noise or gate
+    (under-stating noise is the dangerous side), the median delay.
+    """
+    by_param: dict[str, list[dict]] = {}
+    for f in findings:
+        fix = f.get("fix")
+        if fix and fix.get("param") and fix.get("suggested") is not None:
+            by_param.setdefault(fix["param"], []).append(f)
+    out = []
+    for param, fs in sorted(by_param.items()):
+        values = np.array([f["fix"]["suggested"] for f in fs], dtype=float)
+        agree = bool(np.ptp(values) <= 0.05 * max(np.max(np.abs(values)), 1e-12))
+        delay = "DELAY" in param.upper()
+        value = float(np.median(values)) if (delay or agree) else float(np.max(values))
+        if len(fs) == 1:
+            why = "from one finding"
+        elif agree:
+            why = f"{len(fs)} findings agree"
+        else:
+            why = (f"{len(fs)} findings range {np.min(values):.4g} to {np.max(values):.4g}: "
+                   + ("their median" if delay else "the largest, as under-stated noise is the dangerous side"))
+        out.append({"param": param, "current": fs[0]["fix"].get("current"), "suggested": round(value, 4),
+                    "why": why, "from": [{"code": f["code"], "sensor": f["sensor"], "instance": f["instance"],
+                                          "suggested": f["fix"]["suggested"]} for f in fs]})
+    return out
 
 
 def error_report(path: str, message: str) -> dict:
     """The report of a log that could not be read (``status: error``)."""
     return {"schema_version": SCHEMA_VERSION, "log": {"path": path}, "status": "error", "error": message,
-            "sensors": [], "findings": [], "warnings": []}
+            "sensors": [], "findings": [], "recommendations": [], "warnings": []}
