@@ -145,6 +145,14 @@ def segments(time_us: np.ndarray, in_air: list[tuple[int, int]], gap_factor: flo
     return np.cumsum(new)
 
 
+def air_samples(log: FlightLog, time_us: np.ndarray, include_ground: bool) -> np.ndarray:
+    """Which samples the statistics may use: in air, or all of them with ``include_ground`` or
+    when the in-air state is unknown (said in a LOG003 finding)."""
+    if include_ground or log.in_air_source.startswith("unknown"):
+        return np.ones(len(time_us), bool)
+    return log.in_air_mask(time_us)
+
+
 def _window_length(n: int, cfg: AuditConfig) -> int:
     """Samples per window: the target if there is room for 5 windows, else n/5, floored."""
     if n >= 5 * cfg.target_window:
@@ -177,11 +185,7 @@ def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> St
     per_sample, dof = stream_nis(s)
     rec["dof"] = dof
     finite = np.isfinite(per_sample)
-    air_unknown = log.in_air_source.startswith("unknown")
-    if cfg.include_ground or air_unknown:
-        in_air = np.ones(s.n, bool)  # unknown in-air state: the whole log, said in a LOG finding
-    else:
-        in_air = log.in_air_mask(s.time_us)
+    in_air = air_samples(log, s.time_us, cfg.include_ground)
     mask = finite & in_air
     result = StreamResult(stream=s, mask=mask, nis=per_sample[mask], segment=np.zeros(0, int), record=rec)
     n = int(mask.sum())

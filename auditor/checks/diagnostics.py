@@ -622,7 +622,8 @@ class RejectedFixes(Check):
             return []
         info = rejections(ctx)
         rec["rejected"] = info
-        air = ctx.log.in_air_mask(s.time_us) if ctx.log.in_air else np.ones(s.n, bool)
+        from ..audit import air_samples
+        air = air_samples(ctx.log, s.time_us, ctx.config.include_ground)
         n_air = int(air.sum())
         k_air = int(np.asarray(s.rejected)[air].sum())
         if n_air == 0 or k_air == 0 or s.gate is None:
@@ -1287,8 +1288,8 @@ def nees_summary(log, config=None) -> dict | None:
         nis_ratio = None
         s = log.stream(sensor, inst)
         if s is not None:
-            from ..audit import stream_nis
-            air = log.in_air_mask(s.time_us) if log.in_air else np.ones(s.n, bool)
+            from ..audit import air_samples, stream_nis
+            air = air_samples(log, s.time_us, bool(getattr(config, "include_ground", False)))
             v, dof = stream_nis(s)
             v = v[air][np.isfinite(v[air])]
             nis_ratio = round(float(np.mean(v) / dof), 4) if len(v) else None

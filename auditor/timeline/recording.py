@@ -325,29 +325,20 @@ class WindowSelection:
         cfg = report.get("config") if isinstance(report, dict) else None
         cfg = cfg if isinstance(cfg, dict) else {}
         self.log = log
-        self.include_ground = bool(cfg.get("include_ground")) or \
-            (log.in_air_source or "").startswith("unknown")
+        self.include_ground = bool(cfg.get("include_ground"))
         try:
             self.alpha = float(cfg.get("alpha") or 0.05)
             self.gap_factor = float(cfg.get("gap_factor") or 10.0)
         except (TypeError, ValueError):
             self.alpha, self.gap_factor = 0.05, 10.0
-        try:
-            from auditor.audit import segments as _segments
-        except ImportError:  # pragma: no cover - audit engine absent: phases only
-            _segments = None
-        self._segments = _segments
 
     def __call__(self, stream: InnovationStream, finite: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(mask of rows used, segment id per used row)``."""
+        """``(mask of rows used, segment id per used row)``, by the audit's own rules."""
+        from auditor.audit import air_samples, segments
+
         log = self.log
-        mask = finite if self.include_ground or not log.in_air else finite & log.in_air_mask(stream.time_us)
-        t = stream.time_us[mask]
-        if self._segments is not None:
-            seg = self._segments(t, log.in_air, self.gap_factor)
-        else:
-            seg = np.searchsorted(np.array([a for a, _ in log.in_air], dtype=np.int64), t, side="right")
-        return mask, np.asarray(seg)
+        mask = finite & air_samples(log, stream.time_us, self.include_ground)
+        return mask, np.asarray(segments(stream.time_us[mask], log.in_air, self.gap_factor))
 
 
 def _log_motion(w: _Writer, log: FlightLog, lay: Layout) -> None:
