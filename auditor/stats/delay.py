@@ -95,7 +95,8 @@ class _Highpass:
     """:func:`highpass` with the window bounds found once for a time base.
 
     The delay search high-passes hundreds of shifted copies of the reference on the same
-    observation times; the searchsorted bounds depend only on the times, so they are shared.
+    observation times; the searchsorted bounds depend only on the times, so they are shared, and
+    so are the window counts for inputs without NaN (the common case).
     """
 
     def __init__(self, t_s: np.ndarray, window_s: float, segment: np.ndarray | None = None):
@@ -110,18 +111,46 @@ class _Highpass:
             lo[a:b] = a + np.searchsorted(ts, ts - half - eps, side="left")
             hi[a:b] = a + np.searchsorted(ts, ts + half + eps, side="right")
         self.lo, self.hi = lo, hi
+        self.count = (hi - lo).astype(float)[:, None]
+
+    rows = None  # set by :meth:`at`: the output is for these rows of the input only
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=float)
         x2 = x.reshape(len(x), -1)
         ok = np.isfinite(x2)
+        full = bool(ok.all())
         c = np.zeros((len(x2) + 1, x2.shape[1]))
-        np.cumsum(np.where(ok, x2, 0.0), axis=0, out=c[1:])
-        cn = np.zeros((len(x2) + 1, x2.shape[1]))
-        np.cumsum(ok, axis=0, out=cn[1:])
+        np.cumsum(x2 if full else np.where(ok, x2, 0.0), axis=0, out=c[1:])
+        if full:
+            count = self.count
+        else:
+            cn = np.zeros((len(x2) + 1, x2.shape[1]))
+            np.cumsum(ok, axis=0, out=cn[1:])
+            count = cn[self.hi] - cn[self.lo]
         with np.errstate(invalid="ignore", divide="ignore"):
-            mean = (c[self.hi] - c[self.lo]) / (cn[self.hi] - cn[self.lo])
+            mean = (c[self.hi] - c[self.lo]) / count
+        if self.rows is not None:
+            return (x2[self.rows] - mean).reshape((len(self.rows),) + x.shape[1:])
         return (x2 - mean).reshape(x.shape)
+
+    def at(self, rows: np.ndarray) -> tuple[np.ndarray, "_Highpass"]:
+        """(samples needed, high-pass) for the output at ``rows`` only.
+
+        The moving average of a row reads only its own window, so the input is needed only on the
+        union of the rows' windows: ``hp_rows(x[needed])`` equals ``hp(x)[rows]``.
+        """
+        n = len(self.lo)
+        d = np.bincount(self.lo[rows], minlength=n + 1) - np.bincount(self.hi[rows], minlength=n + 1)
+        need = np.cumsum(d)[:n] > 0
+        need[rows] = True
+        idx = np.flatnonzero(need)
+        pos = np.cumsum(need) - 1
+        sub = _Highpass.__new__(_Highpass)
+        sub.lo, sub.hi = pos[self.lo[rows]], pos[self.hi[rows] - 1] + 1
+        sub.count = self.count[rows]
+        sub.rows = pos[rows]
+        return idx, sub
 
 
 @dataclass(frozen=True)
@@ -183,6 +212,22 @@ def _parabola_min(taus, cost, i):
     return float(taus[i] + 0.5 * h * (y0 - y2) / den)
 
 
+def _parabola_mins(taus, cost):
+    """Row-wise :func:`_parabola_min` at each row's argmin: (minima (r,), argmin indices (r,))."""
+    i = np.argmin(cost, axis=1)
+    r = np.arange(len(i))
+    ii = np.clip(i, 1, len(taus) - 2)
+    y0, y1, y2 = cost[r, ii - 1], cost[r, ii], cost[r, ii + 1]
+    den = y0 - 2 * y1 + y2
+    out = taus[i].astype(float)
+    good = (i > 0) & (i < len(taus) - 1) & np.isfinite(den) & (den > 0)
+    h = taus[ii + 1] - taus[ii]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ref = taus[ii] + 0.5 * h * (y0 - y2) / den
+    out[good] = ref[good]
+    return out, i
+
+
 def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.ndarray, *,
                    max_shift_s: float = 0.5, step_s: float = 0.005, highpass_s: float | None = 4.0,
                    segment: np.ndarray | None = None, weights: np.ndarray | None = None,
@@ -237,12 +282,10 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
         rel = np.floor((t_obs[a:b] - t_obs[a]) / block_s).astype(int)
         blk[a:b] = nb + rel
         nb += int(rel.max()) + 1 if b > a else 0
-    valid = np.ones(len(t_obs), bool)
-    shifted_all = []
-    for j, tau in enumerate(taus):
-        hr = hp(_interp_shifted(t_ref, ref, t_obs - tau))
-        shifted_all.append(hr)
-        valid &= np.all(np.isfinite(hr), axis=1)
+    T = len(taus)
+    # r(t - tau) is defined where t - tau lies in the reference's span: for every tau, or the
+    # sample is dropped (the same samples enter every shift's residual)
+    valid = (t_obs - taus[-1] >= t_ref[0]) & (t_obs - taus[0] <= t_ref[-1])
     F = None
     if nuisance is not None:
         F = np.asarray(nuisance, float).reshape(len(t_obs), k, -1)
@@ -251,76 +294,82 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
     valid &= np.all(np.isfinite(hz), axis=1) & np.all(np.isfinite(w), axis=1)
     if valid.sum() < 20:
         return fail
-    bv = blk[valid]
-    used = np.bincount(bv, minlength=nb) > 0
-    remap = np.cumsum(used) - 1
-    bv = remap[bv]
+    rows = np.flatnonzero(valid)
+    used = np.bincount(blk[rows], minlength=nb) > 0
+    bv = (np.cumsum(used) - 1)[blk[rows]]
     nb = int(used.sum())
-    T = len(taus)
-    e2_b = np.zeros((nb, T))
+    # per-block sums by np.add.reduceat over the rows sorted by block
+    order = np.argsort(bv, kind="stable")
+    rows, bv = rows[order], bv[order]
+    starts = np.flatnonzero(np.r_[True, bv[1:] != bv[:-1]])
     pq = 0 if F is None else F.shape[2]
-    A_b = np.zeros((nb, pq, pq))
+    e2_b = np.zeros((nb, T))
     c_b = np.zeros((nb, T, pq))
-    wv = w[valid]
+    A_b = np.zeros((nb, pq, pq))
+    wv, hzv = w[rows], hz[rows]
     if F is not None:
-        Fv = F[valid]
-        A = np.einsum("nk,nkp,nkq->npq", wv, Fv, Fv)
-        for q in range(pq):
-            for q2 in range(pq):
-                A_b[:, q, q2] = np.bincount(bv, weights=A[:, q, q2], minlength=nb)
-    for j, hr in enumerate(shifted_all):
-        e = (hz - hr)[valid]
-        e2_b[:, j] = np.bincount(bv, weights=np.sum(wv * e * e, axis=1), minlength=nb)
+        Fv = F[rows]
+        wF = wv[:, :, None] * Fv                                          # (n, k, p)
+        A_b = np.add.reduceat(np.einsum("nkp,nkq->npq", wF, Fv), starts, axis=0)
+    # the shifted reference is needed only inside the used rows' high-pass windows
+    if highpass_s:
+        need, hp_rows = hp.at(rows)
+    else:
+        need, hp_rows = rows, (lambda x: x)
+    t_need = t_obs[need]
+    n = len(need)
+    per = max(1, min(T, (1 << 18) // max(1, n * k)))  # shifts per batch: ~2 MB work arrays
+    for j0 in range(0, T, per):
+        tb = taus[j0:j0 + per]
+        q = (t_need[None, :] - tb[:, None]).ravel()     # shift-major: each row's queries are sorted
+        shifted = np.empty((n, len(tb), k))
+        for a in range(k):
+            shifted[:, :, a] = np.interp(q, t_ref, ref[:, a], left=np.nan, right=np.nan).reshape(len(tb), n).T
+        e = hzv[:, None, :] - hp_rows(shifted.reshape(n, -1)).reshape(len(rows), len(tb), k)
+        e2_b[:, j0:j0 + len(tb)] = np.add.reduceat(np.sum(wv[:, None, :] * e * e, axis=2), starts, axis=0)
         if F is not None:
-            c = np.einsum("nk,nkp,nk->np", wv, Fv, e)
-            for q in range(pq):
-                c_b[:, j, q] = np.bincount(bv, weights=c[:, q], minlength=nb)
+            c_b[:, j0:j0 + len(tb)] = np.add.reduceat(np.matmul(e, wF), starts, axis=0)  # (n, b, p)
 
-    def curve(weights_b):
-        e2 = weights_b @ e2_b
+    def curves(wb):
+        """Residual curves (r, T) for block weights wb (r, nb), and the nuisance fit (r, T, p)."""
+        e2 = wb @ e2_b
         if F is None:
             return e2, None
-        A = np.einsum("b,bpq->pq", weights_b, A_b)
-        c = np.einsum("b,btp->tp", weights_b, c_b)
+        A = np.einsum("rb,bpq->rpq", wb, A_b) + 1e-12 * np.eye(pq)
+        c = np.einsum("rb,btp->rtp", wb, c_b)
         try:
-            beta = np.linalg.solve(A + 1e-12 * np.eye(pq), c.T).T       # (T, p)
+            beta = np.linalg.solve(A[:, None], c[..., None])[..., 0]      # (r, T, p)
         except np.linalg.LinAlgError:
             return e2, None
-        return e2 - np.einsum("tp,tp->t", beta, c), beta
+        return e2 - np.einsum("rtp,rtp->rt", beta, c), beta
 
-    total, beta_all = curve(np.ones(nb))
+    total, beta_all = curves(np.ones((1, nb)))
+    total = total[0]
     i0 = int(np.argmin(np.abs(taus)))
     norm = total[i0] if total[i0] > 0 else 1.0
     i = int(np.argmin(total))
     best = _parabola_min(taus, total, i)
     at_edge = i in (0, len(taus) - 1)
-    coef = None if beta_all is None else beta_all[i]
+    coef = None if beta_all is None else beta_all[0, i]
     rng = np.random.default_rng(seed)
-    boots, boot_coef = [], []
+    coef_sd = None
     if nb >= 3:
-        for _ in range(bootstrap):
-            wts = rng.multinomial(nb, np.full(nb, 1.0 / nb)).astype(float)
-            c, b = curve(wts)
-            ib = int(np.argmin(c))
-            boots.append(_parabola_min(taus, c, ib))
-            if b is not None:
-                boot_coef.append(b[ib])
+        wts = rng.multinomial(nb, np.full(nb, 1.0 / nb), size=bootstrap).astype(float)
+        c, b = curves(wts)
+        boots, ib = _parabola_mins(taus, c)
+        if b is not None:
+            coef_sd = np.std(b[np.arange(len(ib)), ib], axis=0)
         lo, hi = np.quantile(boots, [alpha / 2, 1 - alpha / 2])
         # delete-a-group jackknife: the bootstrap under-states the spread with few blocks. Long flights
         # have hundreds of blocks; contiguous groups of blocks (at most 50) keep the cost bounded
         groups = np.minimum(np.arange(nb) * min(nb, 50) // nb, 49)
         g = int(groups.max()) + 1
-        jack = []
-        for b in range(g):
-            wts = (groups != b).astype(float)
-            c, _ = curve(wts)
-            jack.append(_parabola_min(taus, c, int(np.argmin(c))))
-        jack = np.asarray(jack)
+        c, _ = curves((groups[None, :] != np.arange(g)[:, None]).astype(float))
+        jack, _ = _parabola_mins(taus, c)
         sd_jack = float(np.sqrt((g - 1) / g * np.sum((jack - jack.mean()) ** 2)))
         sd = max(float(np.std(boots)), sd_jack)
     else:
         lo = hi = sd = nan
-    coef_sd = np.std(np.asarray(boot_coef), axis=0) if boot_coef else None
     notes = []
     if at_edge:
         notes.append(f"minimum at the edge of the searched +-{max_shift_s:g} s: the delay may be larger")
