@@ -272,6 +272,13 @@ def _pick_family(df: DataFlash, params) -> tuple[str | None, str, list[str]]:
     return fam, "EKF3" if fam == "XKF" else "EKF2", notes
 
 
+def _distinct(a: np.ndarray) -> np.ndarray:
+    """Sorted distinct values of a 1-D array: ``np.unique`` without its first-call import of
+    ``numpy.ma`` (16 ms of the CLI's start-up in numpy 2.x)."""
+    a = np.sort(np.asarray(a))
+    return a[np.r_[True, a[1:] != a[:-1]]] if len(a) else a
+
+
 def _split_cores(df: DataFlash, fam: str) -> dict[int, dict]:
     """{core: {role: Table, "names": {role: message name}}}, split by the core field ``C``.
 
@@ -288,7 +295,7 @@ def _split_cores(df: DataFlash, fam: str) -> dict[int, dict]:
             if t is None or "C" not in t:
                 continue
             c_col = t["C"]
-            for c in np.unique(c_col):
+            for c in _distinct(c_col):
                 d = cores.setdefault(int(c), {"names": names})
                 d[role] = t.select(c_col == c)
         return cores
@@ -310,7 +317,7 @@ def _gps_fixes(df: DataFlash) -> np.ndarray | None:
     sel = gps["Status"] >= 3
     if "I" in gps:
         sel &= gps["I"] == 0
-    return np.unique(gps["TimeUS"][sel].astype(np.int64))
+    return _distinct(gps["TimeUS"][sel].astype(np.int64))
 
 
 def _gnss_fusion_notes(fixes: np.ndarray | None, streams) -> None:
@@ -537,7 +544,7 @@ def _truth(df: DataFlash, log: FlightLog, warnings: list[str]) -> Truth | None:
         return None
     o = df.decode("ORGN")
     o0 = o.select(o["Type"] == 0)
-    if len(np.unique(np.column_stack([o0["Lat"], o0["Lng"], o0["Alt"]]), axis=0)) > 1:
+    if any(len(o0[c]) and np.any(o0[c] != o0[c][0]) for c in ("Lat", "Lng", "Alt")):
         warnings.append("the EKF origin (ORGN type 0) changed during the log; truth uses the first")
     t = sim["TimeUS"].astype(np.int64)
     pos = geodetic_to_ned(sim["Lat"], sim["Lng"], sim["Alt"].astype(np.float64), origin)
@@ -548,7 +555,7 @@ def _truth(df: DataFlash, log: FlightLog, warnings: list[str]) -> Truth | None:
         # SIM2 runs at the scheduler rate (~400 Hz): interpolate from the bracketing samples only
         t2 = s2["TimeUS"].astype(np.int64)
         i = np.searchsorted(t2, t)
-        near = np.unique(np.clip(np.concatenate([i - 1, i]), 0, len(t2) - 1))
+        near = _distinct(np.clip(np.concatenate([i - 1, i]), 0, len(t2) - 1))
         for k, c in enumerate(("VN", "VE", "VD")):
             vel[:, k] = np.interp(t.astype(np.float64), t2[near].astype(np.float64),
                                   s2[c][near].astype(np.float64), left=np.nan, right=np.nan)

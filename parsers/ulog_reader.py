@@ -754,7 +754,7 @@ class _Reader:
         sel = self.wanted_id[vmid]
         if sel.any():
             wpos, wmid = vpos[sel], vmid[sel]
-            for m in np.unique(wmid).tolist():
+            for m in np.flatnonzero(np.bincount(wmid)).tolist():  # np.unique imports numpy.ma (16 ms)
                 sub = self.subs[m]
                 # one fancy index on a stride-1 view typed as the topic's structured dtype: a contiguous
                 # copy of exactly the rows, already decoded

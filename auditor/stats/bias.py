@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from .whiteness import autocorrelation, dist
 
-__all__ = ["huber_weights", "dcs_weights", "huber_location", "effective_sample_size", "BiasTest",
+__all__ = ["huber_weights", "scale_floor", "dcs_weights", "huber_location", "effective_sample_size", "BiasTest",
            "zero_mean_test", "TrendTest", "trend_test", "mad_scale"]
 
 HUBER_C = 1.345
@@ -49,6 +49,28 @@ def mad_scale(x: np.ndarray) -> float:
     if not len(x):
         return float("nan")
     return float(1.4826 * np.median(np.abs(x - np.median(x))))
+
+
+def scale_floor(r: np.ndarray) -> float:
+    """Lower bound of an IRLS scale: 0, unless more than half of the samples are equal.
+
+    Then the MAD is 0 (quantised logging: ArduPilot's centimetre innovations are mostly 0 on a
+    quiet SITL flight) and a scale re-estimated from it shrinks towards 0 with every iteration,
+    and the standard errors with it. The bound is then a tenth of the normal-consistent mean
+    absolute deviation ``1.2533 * mean|r - median(r)|``, which is 0 only when all samples are
+    equal. Data without such ties keep the plain robust scale.
+
+    >>> round(scale_floor(np.r_[np.zeros(60), np.ones(40)]), 4), scale_floor(np.arange(10.0))
+    (0.0501, 0.0)
+    """
+    r = np.asarray(r, dtype=float)
+    r = r[np.isfinite(r)]
+    if not len(r):
+        return 0.0
+    med = np.median(r)
+    if np.mean(r == med) <= 0.5:
+        return 0.0
+    return float(0.1 * np.sqrt(np.pi / 2) * np.mean(np.abs(r - med)))
 
 
 def huber_weights(r: np.ndarray, c: float = HUBER_C) -> np.ndarray:
@@ -77,7 +99,7 @@ def dcs_weights(chi2: np.ndarray, phi: float = 1.0) -> np.ndarray:
 
 
 def huber_location(x: np.ndarray, scale: np.ndarray | float | None = None, c: float = HUBER_C,
-                   max_iter: int = 50, tol: float = 1e-9) -> tuple[float, float, np.ndarray]:
+                   max_iter: int = 50, tol: float = 1e-6) -> tuple[float, float, np.ndarray]:
     """Huber M-estimate of location by IRLS.
 
     Minimises ``sum_t rho_H((x_t - mu) / (sigma * s_t))`` where ``s_t`` are known per-sample scales
@@ -101,19 +123,22 @@ def huber_location(x: np.ndarray, scale: np.ndarray | float | None = None, c: fl
     if not len(x):
         return float("nan"), float("nan"), np.zeros(0)
     mu = float(np.median(x))
-    sigma = mad_scale(x / s) or 1.0
+    floor = scale_floor(x / s)
+    sigma = max(mad_scale(x / s), floor) or 1.0
     if not np.isfinite(sigma) or sigma <= 0:
         sigma = float(np.std(x / s)) or 1.0
     w = np.ones_like(x)
+    s_typ = float(np.median(s))
     for _ in range(max_iter):
         r = (x - mu) / (sigma * s)
         w = huber_weights(r, c)
         ww = w / s**2
         new = float(np.sum(ww * x) / np.sum(ww))
-        sig = mad_scale((x - new) / s)
+        sig = max(mad_scale((x - new) / s), floor)
         if np.isfinite(sig) and sig > 0:
             sigma = sig
-        if abs(new - mu) <= tol * (1 + abs(mu)):
+        # converged when the location moves by less than tol of the data's scale
+        if abs(new - mu) <= tol * sigma * s_typ:
             mu = new
             break
         mu = new
@@ -250,7 +275,7 @@ class TrendTest:
 
 
 def huber_regression(y: np.ndarray, X: np.ndarray, scale: np.ndarray | None = None, c: float = HUBER_C,
-                     max_iter: int = 50) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+                     max_iter: int = 50, tol: float = 1e-6) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """Huber M-estimate of ``y = X beta`` by IRLS with per-sample scales.
 
     Returns ``(beta, cov, sigma, w)``: coefficients, their covariance
@@ -267,7 +292,8 @@ def huber_regression(y: np.ndarray, X: np.ndarray, scale: np.ndarray | None = No
     s = np.ones_like(y) if scale is None else np.asarray(scale, dtype=float)
     p = X.shape[1]
     beta = np.linalg.lstsq(X / s[:, None], y / s, rcond=None)[0]
-    sigma = mad_scale((y - X @ beta) / s) or 1.0
+    floor = scale_floor(y / s)  # ties are in the data (quantised values), not in LS residuals
+    sigma = max(mad_scale((y - X @ beta) / s), floor) or 1.0
     w = np.ones_like(y)
     for _ in range(max_iter):
         r = (y - X @ beta) / (s * sigma)
@@ -278,10 +304,11 @@ def huber_regression(y: np.ndarray, X: np.ndarray, scale: np.ndarray | None = No
             new = np.linalg.solve(A + 1e-12 * np.eye(p), X.T @ (ww * y))
         except np.linalg.LinAlgError:
             break
-        sig = mad_scale((y - X @ new) / s)
+        sig = max(mad_scale((y - X @ new) / s), floor)
         if np.isfinite(sig) and sig > 0:
             sigma = sig
-        done = np.allclose(new, beta, rtol=1e-9, atol=1e-12)
+        # converged when no fitted value moves by more than tol of the residual scale
+        done = float(np.max(np.abs(X @ (new - beta)) / s)) <= tol * sigma
         beta = new
         if done:
             break
