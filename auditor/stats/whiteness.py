@@ -159,11 +159,11 @@ def autocorrelation(x: np.ndarray, max_lag: int, segment: np.ndarray | None = No
     nfft = 1 << int(np.ceil(np.log2(max(2 * size, 2))))
     y = np.zeros(size)
     y[pos] = x
-    ind = np.zeros(size)
-    ind[pos] = 1.0
-    fy, fi = np.fft.rfft(y, nfft), np.fft.rfft(ind, nfft)
+    fy = np.fft.rfft(y, nfft)
     num = np.fft.irfft(fy * np.conj(fy), nfft)[1:L + 1]
-    pairs = np.rint(np.fft.irfft(fi * np.conj(fi), nfft)[1:L + 1]).astype(int)
+    # a segment of m samples holds max(m - k, 0) lag-k pairs
+    seg_len = np.diff(np.flatnonzero(np.r_[True, run[1:] != run[:-1], True]))
+    pairs = np.clip(seg_len[:, None] - np.arange(1, L + 1)[None, :], 0, None).sum(axis=0)
     ok = pairs > 0
     rho[ok] = num[ok] / denom
     return rho, pairs
