@@ -58,6 +58,8 @@ WANTED: dict[str, list[str] | None] = {
     "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status"],
     "PARM": None, "MSG": None, "EV": None, "ERR": None, "MODE": None, "VER": None,
 }
+#: Types decoded only around another type's records: SIM2 is read at SIM's bracketing samples.
+NEAR = {"SIM2": "SIM"}
 
 
 def read_dataflash(path: str) -> FlightLog:
@@ -68,7 +70,7 @@ def read_dataflash(path: str) -> FlightLog:
     """
     from . import file_sha256
 
-    df = DataFlash(path, WANTED)
+    df = DataFlash(path, WANTED, near=NEAR)
     try:
         return _build(df, path, df.sha256 or file_sha256(path))
     finally:

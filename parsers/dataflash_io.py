@@ -143,13 +143,16 @@ class DataFlash:
     """A DataFlash log indexed and decoded in one chunked pass.
 
     ``types``: {message name: list of columns, or None for all}; ``None`` decodes every type
-    (tests).  Afterwards :meth:`decode` returns a :class:`Table` for any decoded type.
+    (tests).  ``near``: {type A: type B}: decode only the records of A that lie within two
+    records (in file order) of a record of B; every record of A is still counted.  Afterwards
+    :meth:`decode` returns a :class:`Table` for any decoded type.
     """
 
     def __init__(self, path: str, types: dict[str, list[str] | None] | None = None,
-                 chunk_bytes: int = 4 << 20):
+                 chunk_bytes: int = 4 << 20, near: dict[str, str] | None = None):
         self.path = path
         self.size = os.path.getsize(path)
+        self.near = dict(near or {})
         self.wanted = None if types is None else dict(types)
         if self.wanted is not None:
             for t in META_TYPES:
@@ -226,6 +229,12 @@ class DataFlash:
                     f = self.by_id.get(tid)
                     if f is None:
                         continue
+                    if f.name in self.near and self._want(f.name):
+                        self._take(f, lst, None, arr, npre, pos, limit)   # counts every record
+                        sub = self._near(lst, offs, self.near[f.name])
+                        self._take(f, sub, np.asarray(sub, dtype=np.int64), arr, npre, pos, limit,
+                                   count=False)
+                        continue
                     o = np.asarray(lst, dtype=np.int64) if self._want(f.name) else None
                     self._take(f, lst, o, arr, npre, pos, limit)
                 del offs, arr
@@ -267,8 +276,25 @@ class DataFlash:
     def _want(self, name: str) -> bool:
         return self.wanted is None or name in self.wanted
 
-    def _take(self, f: Format, lst, o, arr, npre: int, pos: int, limit: int) -> None:
-        """Count one type's records in this chunk and copy out the wanted ones."""
+    def _near(self, lst: list[int], offs, anchor_name: str) -> list[int]:
+        """The offsets in ``lst`` within two records of an ``anchor_name`` record (file order).
+
+        SITL's SIM2 (truth velocity, ~400 Hz) is used only at the bracketing samples of SIM
+        (~10 Hz): decoding just those keeps a 40th of the log's largest message type.
+        """
+        import bisect
+
+        a = self.formats.get(anchor_name)
+        anchors = offs[a.type_id] if a is not None and a.type_id < len(offs) else []
+        keep = set()
+        for x in anchors:
+            i = bisect.bisect_left(lst, x)
+            keep.update(range(max(i - 2, 0), min(i + 2, len(lst))))
+        return [lst[i] for i in sorted(keep)]
+
+    def _take(self, f: Format, lst, o, arr, npre: int, pos: int, limit: int,
+              count: bool = True) -> None:
+        """Count one type's records in this chunk and copy out the wanted ones (``o``)."""
         lo = np.searchsorted(o, npre) if o is not None else _bisect(lst, npre)
         # records starting at/after the limit belong to the next chunk
         hi = np.searchsorted(o, limit) if o is not None else _bisect(lst, limit)
@@ -278,7 +304,8 @@ class DataFlash:
         ends_cut = lastr + f.length > len(arr)
         if ends_cut:
             hi -= 1
-            self.cut[f.name] = self.cut.get(f.name, 0) + 1
+            if count:
+                self.cut[f.name] = self.cut.get(f.name, 0) + 1
         if hi > lo:  # a cut record contributes nothing, not even its time stamp
             self._times(f, arr, first, lst[hi - 1])
         if o is None:
@@ -298,18 +325,25 @@ class DataFlash:
             # (a chunk starts where the previous chunk's last record starts: also a real record)
             ok = np.isin(o[bad], self._chunk_ends(arr)) | (o[bad] == npre)
             framed[bad[ok]] = True
-            self.unframed[f.name] = self.unframed.get(f.name, 0) + int((~ok).sum())
+            if count:
+                self.unframed[f.name] = self.unframed.get(f.name, 0) + int((~ok).sum())
             o = o[framed]
-        self.counts[f.name] = self.counts.get(f.name, 0) + len(o)
+        if count:
+            self.counts[f.name] = self.counts.get(f.name, 0) + len(o)
         if not len(o):
             return
         cols = self.wanted.get(f.name) if self.wanted is not None else None
         dt, idx = f.subset(cols)
         win = np.lib.stride_tricks.sliding_window_view(arr, f.length)
-        if cols is None:
-            rows = win[o]                      # one row gather: (n, length) bytes
-        else:
-            rows = win[o[:, None], idx[None, :]]  # only the wanted fields' bytes
+        rows = win[o]                          # one row gather: (n, length) bytes
+        if cols is not None:
+            # keep only the wanted fields' bytes: one strided copy per field (a 2-D fancy index
+            # over the bytes is ~10x slower on the 400 Hz types)
+            full = rows.view(f.dtype).reshape(-1)
+            sub = np.empty(len(o), dtype=dt)
+            for c in dt.names:
+                sub[c] = full[c]
+            rows = sub.view(np.uint8).reshape(len(o), dt.itemsize)
         file_ofs = o - npre + pos
         if self.size < 2**31:
             file_ofs = file_ofs.astype(np.int32)  # half the memory for the bulk types

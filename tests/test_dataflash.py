@@ -413,6 +413,24 @@ def test_sitl_truth_is_in_the_ekf_frame(name, limit):
     assert np.nanmedian(np.linalg.norm(tr.velocity_ned, axis=1)) < 50
 
 
+@pytest.mark.parametrize("name", ["GCS_USV__00000001.BIN",
+                                  "masterthesis-target-system__baseline_20260406_010254__00000001.BIN"])
+def test_sim2_decoded_only_around_sim_gives_the_same_truth(name):
+    """SIM2 (~400 Hz) is decoded only next to SIM records; every record is still counted and the
+    truth velocity is the one the full decode gives."""
+    from parsers.dataflash import NEAR, WANTED, _build
+
+    path = str(need(name))
+    full = DataFlash(path, WANTED)
+    near = DataFlash(path, WANTED, near=NEAR)
+    assert near.count("SIM2") == full.count("SIM2") and near.coverage() == full.coverage()
+    n_sim, n_sim2, n_near = len(near.decode("SIM")), len(full.decode("SIM2")), len(near.decode("SIM2"))
+    assert min(n_sim, n_sim2) <= n_near <= min(4 * n_sim, n_sim2)
+    a, b = _build(near, path, "x").truth, _build(full, path, "x").truth
+    np.testing.assert_array_equal(a.velocity_ned, b.velocity_ned)
+    np.testing.assert_array_equal(a.position_ned, b.position_ned)
+
+
 def test_non_sitl_logs_have_no_truth():
     assert load(need("ardupilot-log-diagnosis__log_0036_mechanical_failure.bin")).truth is None
 
