@@ -11,9 +11,12 @@ shifted past the previous one, and times in one run, each in a fresh child proce
 4. pymavlink iterating every message (``recv_msg``),
 5. pymavlink ``recv_match(type=<EKF types>, strict=True)``.
 
-Peak RSS is each child's own ``ru_maxrss`` (``os.wait4``).  Usage::
+Peak RSS is each child's own ``ru_maxrss`` (``os.wait4``); each step is run ``--repeat`` times
+and the best wall time is reported (the VM is noisy).  Children run with bytecode caching on
+(``PYTHONDONTWRITEBYTECODE`` removed) after one warm-up run, as an installed tool runs: pip
+compiles the package at install.  Usage::
 
-    python benchmarks/bench_dataflash.py [--log PATH] [--mb 100] [--keep]
+    python benchmarks/bench_dataflash.py [--log PATH] [--mb 100] [--repeat 3] [--keep]
 """
 
 from __future__ import annotations
@@ -103,10 +106,14 @@ CHILD = {
 }
 
 
+CHILD_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
 def run_child(argv: list[str]) -> tuple[float, float, str]:
     """(wall seconds, peak RSS MB, last stderr line) of one child process."""
     t = time.perf_counter()
-    p = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    p = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                         env=CHILD_ENV)
     err = p.stderr.read().decode(errors="replace").strip().splitlines()
     _, status, ru = os.wait4(p.pid, 0)
     p.returncode = os.waitstatus_to_exitcode(status)
@@ -122,6 +129,7 @@ def main() -> int:
     ap.add_argument("--log", type=Path, default=DEFAULT_LOG)
     ap.add_argument("--mb", type=float, default=100.0)
     ap.add_argument("--keep", action="store_true", help="keep the big log in benchmarks/_work")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per step; the best wall time is kept")
     ap.add_argument("--build-only", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if not args.log.exists():
@@ -157,9 +165,10 @@ def main() -> int:
              ("pymavlink iterate all", [py, "-c", CHILD["pymavlink_all"], str(big)]),
              ("pymavlink recv_match EKF strict", [py, "-c", CHILD["pymavlink_ekf"], str(big)])]
     res = {}
-    print(f"{'step':34s} {'s':>8s} {'MB/s':>9s} {'peak RSS MB':>12s}  note")
+    run_child(runs[1][1])  # warm-up: bytecode cache and page cache
+    print(f"{'step':34s} {'s':>8s} {'MB/s':>9s} {'peak RSS MB':>12s}  note (best of {args.repeat})")
     for name, argv in runs:
-        wall, rss, note = run_child(argv)
+        wall, rss, note = min(run_child(argv) for _ in range(max(1, args.repeat)))
         res[name] = (wall, rss)
         print(f"{name:34s} {wall:8.2f} {mb / wall:9.1f} {rss:12.1f}  {note[:60]}")
     audit = res.get("ekf-audit check (end to end)", res["parsers.open_log only"])

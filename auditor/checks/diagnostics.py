@@ -870,7 +870,7 @@ def _estimate_stream_delay(ctx):
             # a scale nuisance: the body z rate is the yaw rate times cos(roll) in banked turns
             F = _interp(tr, np.asarray(xr).reshape(len(tr), -1), t)[:, :, None]
         w = 1.0 / S[:, dims]
-        est = estimate_delay(t, z, tr, xr, max_shift_s=0.6, step_s=0.01,
+        est = estimate_delay(t, z, tr, xr, max_shift_s=0.6, step_s=0.02,
                              highpass_s=HIGHPASS_S[kind], segment=seg, weights=w, bootstrap=200,
                              reference=rname, nuisance=F)
         res = (est, zsrc, unbiased)

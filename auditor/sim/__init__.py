@@ -5,5 +5,15 @@
 ``ekf`` (a real EKF with chi-square gating) -> ``ulog_writer`` / ``dataflash_writer``.
 """
 
-from .run import FORMATS, RATES, SimResult, label, run_scenario, simulate, truth_path, write_log  # noqa: F401
 from .scenarios import SCENARIOS, SIM_SENSORS  # noqa: F401
+
+_RUN_NAMES = ("FORMATS", "RATES", "SimResult", "label", "run_scenario", "simulate", "truth_path", "write_log")
+
+
+def __getattr__(name):
+    # the simulator (EKF, writers) is imported on first use: `ekf-audit check` registers the
+    # `simulate` subcommand but never runs it
+    if name in _RUN_NAMES:
+        from . import run
+        return getattr(run, name)
+    raise AttributeError(f"module 'auditor.sim' has no attribute {name!r}")

@@ -192,14 +192,6 @@ class DelayEstimate:
         return bool(np.isfinite(lo) and np.isfinite(hi) and (lo > 0 or hi < 0))
 
 
-def _interp_shifted(t_ref, ref, t_query):
-    """ref(t_query) by linear interpolation, NaN outside [t_ref[0], t_ref[-1]] (ref (n, k))."""
-    out = np.empty((len(t_query), ref.shape[1]))
-    for j in range(ref.shape[1]):
-        out[:, j] = np.interp(t_query, t_ref, ref[:, j], left=np.nan, right=np.nan)
-    return out
-
-
 def _parabola_min(taus, cost, i):
     """Sub-grid minimum by a parabola through the three points around index i."""
     if i <= 0 or i >= len(taus) - 1:
