@@ -200,11 +200,10 @@ def _rows(df: DataFlash, name: str, *cols: str):
     t = df.decode(name)
     if t is None or any(c not in t for c in cols) or "TimeUS" not in t:
         return []
-    arrays = [t["TimeUS"]] + [t[c] for c in cols]
-    out = []
-    for row in zip(*arrays):
-        out.append(tuple(text(v) if isinstance(v, (bytes, np.bytes_)) else v for v in row))
-    return out
+    # Python lists first: iterating numpy scalars costs more than the decoding itself
+    arrays = [[text(v) for v in a] if a.dtype.kind == "S" else a.tolist()
+              for a in [t["TimeUS"]] + [t[c] for c in cols]]
+    return list(zip(*arrays))
 
 
 def _firmware(df: DataFlash, params) -> tuple[str, str]:
