@@ -113,6 +113,26 @@ def segment_bounds(segment: np.ndarray | None, n: int) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(starts, stops)]
 
 
+def _fast_fft_size(n: int) -> int:
+    """Smallest 2^a 3^b 5^c >= n (sizes pocketfft transforms fastest; numpy has no next_fast_len).
+
+    >>> _fast_fft_size(1000), _fast_fft_size(1025)
+    (1000, 1080)
+    """
+    best = 1 << max(0, int(n - 1).bit_length())
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            p = p35
+            while p < n:
+                p *= 2
+            best = min(best, p)
+            p35 *= 3
+        p5 *= 5
+    return best
+
+
 def autocorrelation(x: np.ndarray, max_lag: int, segment: np.ndarray | None = None,
                     demean: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Sample autocorrelation ``rho_1 .. rho_L`` of one axis, formed within segments only.
@@ -156,7 +176,8 @@ def autocorrelation(x: np.ndarray, max_lag: int, segment: np.ndarray | None = No
     # no product crosses a gap, then one FFT autocorrelation of the data and of the indicator.
     pos = np.arange(n) + run * L
     size = int(pos[-1]) + 1 + L
-    nfft = 1 << int(np.ceil(np.log2(max(2 * size, 2))))
+    # a circular correlation of length nfft is exact for lags < nfft - size + 1: size + L suffices
+    nfft = _fast_fft_size(size + L)
     y = np.zeros(size)
     y[pos] = x
     fy = np.fft.rfft(y, nfft)
