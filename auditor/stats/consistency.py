@@ -13,15 +13,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-# scipy.special rather than scipy.stats: the same functions (chi2.ppf = 2 gammaincinv(k/2, q),
-# binom.sf = betainc) without scipy.stats' import. Even scipy.special takes ~0.25 s to import, so it
-# is imported where used, not when the package is imported.
+# The distribution functions come from .distributions (numpy only), not scipy: importing
+# scipy.special alone costs 0.11-0.17 s and 24 MB, a quarter of the CLI's budget for a 100 MB log
+# (chi2.ppf = 2 gammaincinv(k/2, q), binom.sf = betainc there too; the tests check them against scipy).
+from .distributions import betainc, chi2_ppf, gammaincc, gammainccinv
 
 
 def _chi2_ppf(q, dof):
-    from scipy import special
-
-    return 2.0 * special.gammaincinv(np.asarray(dof, dtype=float) / 2.0, q)
+    return chi2_ppf(q, dof)
 
 
 def nis_per_axis(innovation: np.ndarray, variance: np.ndarray) -> np.ndarray:
@@ -98,18 +97,16 @@ def worst_axis_to_chi2_1(max_nis: np.ndarray, axes: int) -> np.ndarray:
     again and the usual band applies with one degree of freedom. Computed through survival
     functions so large values stay finite.
 
-    >>> from scipy import special
-    >>> median_of_max = 2 * special.gammaincinv(0.5, 0.5 ** (1 / 3))   # median of the max of 3
+    >>> from auditor.stats.distributions import gammaincinv
+    >>> median_of_max = 2 * gammaincinv(0.5, 0.5 ** (1 / 3))        # median of the max of 3
     >>> round(float(worst_axis_to_chi2_1(np.array([median_of_max]), 3)[0]), 4)  # -> median of chi2(1)
     0.4549
     """
-    from scipy import special
-
     m = np.clip(np.asarray(max_nis, dtype=float), 0, None)
     with np.errstate(divide="ignore", invalid="ignore"):
-        sf1 = special.gammaincc(0.5, m / 2.0)                     # P(chi2_1 > m)
+        sf1 = gammaincc(0.5, m / 2.0)                             # P(chi2_1 > m)
         sf_max = -np.expm1(axes * np.log1p(-sf1))                 # 1 - (1 - sf1)^k
-        out = 2.0 * special.gammainccinv(0.5, sf_max)
+        out = 2.0 * gammainccinv(0.5, sf_max)
     # far in the tail P(max > m) ~ k P(chi2_1 > m): the equivalent value is m - 2 ln k
     tail = ~np.isfinite(out) & np.isfinite(m)
     out[tail] = m[tail] - 2.0 * np.log(axes)
@@ -254,9 +251,7 @@ def binomial_excess_pvalue(outside: int, windows: int, rate: float) -> float:
         return 1.0
     if outside > windows:
         return 0.0
-    from scipy import special
-
     # P(X >= x) for X ~ Binomial(W, p) is the regularised incomplete beta I_p(x, W - x + 1)
-    return float(special.betainc(outside, windows - outside + 1, rate))
+    return float(betainc(outside, windows - outside + 1, rate))
 
 

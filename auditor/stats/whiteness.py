@@ -32,15 +32,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import special
+from . import distributions
 
 __all__ = ["dist", "Whiteness", "autocorrelation", "ljung_box", "max_lag_for_rate", "acf_shape", "whiteness",
            "normalised_innovations", "segment_bounds"]
 
 
 class dist:  # noqa: N801 - a namespace, spelled like scipy.stats' distributions
-    """The few distribution functions used here, from ``scipy.special`` (no scipy.stats import:
-    it costs about a second of CLI start-up). Same argument order as ``scipy.stats``.
+    """The few distribution functions used here, from :mod:`.distributions` (numpy only: importing
+    scipy.special costs 0.11-0.17 s of the CLI's start-up, scipy.stats about a second). Same
+    argument order as ``scipy.stats``; the tests check them against scipy.
 
     >>> round(float(dist.chi2_sf(3.841458820694124, 1)), 6), round(float(dist.norm_ppf(0.975)), 6)
     (0.05, 1.959964)
@@ -50,36 +51,36 @@ class dist:  # noqa: N801 - a namespace, spelled like scipy.stats' distributions
 
     @staticmethod
     def chi2_sf(x, k):
-        return special.chdtrc(k, x)
+        return distributions.chi2_sf(x, k)
 
     @staticmethod
     def chi2_cdf(x, k):
-        return special.chdtr(k, x)
+        return distributions.chi2_cdf(x, k)
 
     @staticmethod
     def chi2_isf(p, k):
-        return special.chdtri(k, p)
+        return distributions.chi2_isf(p, k)
 
     @staticmethod
     def norm_sf(x):
-        return special.ndtr(-np.asarray(x, dtype=float))
+        return distributions.norm_sf(x)
 
     @staticmethod
     def norm_cdf(x):
-        return special.ndtr(x)
+        return distributions.norm_cdf(x)
 
     @staticmethod
     def norm_ppf(q):
-        return special.ndtri(q)
+        return distributions.norm_ppf(q)
 
     @staticmethod
     def t_ppf(q, df):
-        return special.stdtrit(df, q)
+        return distributions.t_ppf(q, df)
 
     @staticmethod
     def binom_sf(k, n, p):
-        """P(X > k) for X ~ Binomial(n, p)."""
-        return 1.0 if k < 0 else float(special.bdtrc(k, n, p))
+        """P(X > k) for X ~ Binomial(n, p), a float (1 for k < 0, 0 for k >= n)."""
+        return float(distributions.binom_sf(k, n, p))
 
 
 def normalised_innovations(innovation: np.ndarray, variance: np.ndarray) -> np.ndarray:
