@@ -15,6 +15,7 @@ import numpy as np
 
 from parsers.model import FlightLog, InnovationStream
 
+from .stats.bias import median
 from .stats.consistency import (
     binomial_excess_pvalue, chi2_band, chi2_median, dequantised_ratio, nis, window_bands, windowed_means, worst_axis_to_chi2_1,
 )
@@ -136,7 +137,7 @@ def segments(time_us: np.ndarray, in_air: list[tuple[int, int]], gap_factor: flo
     if len(time_us) < 2:
         return np.zeros(len(time_us), dtype=int)
     dt = np.diff(time_us)
-    med = np.median(dt) if len(dt) else 0
+    med = median(dt) if len(dt) else 0
     new = np.concatenate([[False], dt > gap_factor * max(med, 1)])
     if in_air:
         starts = np.array([a for a, _ in in_air])
@@ -180,8 +181,8 @@ def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> St
     rec = _base_record(s)
     if s.n:
         dt = np.diff(s.time_us)
-        if len(dt) and np.median(dt) > 0:
-            rec["rate_hz"] = round(float(1e6 / np.median(dt)), 3)
+        if len(dt) and median(dt) > 0:
+            rec["rate_hz"] = round(float(1e6 / median(dt)), 3)
     per_sample, dof = stream_nis(s)
     rec["dof"] = dof
     finite = np.isfinite(per_sample)
@@ -227,7 +228,7 @@ def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> St
         # the effect size the verdict uses: median NIS over the median of chi2(dof), a robust estimate of
         # the factor S is off by, so glitch bursts cannot make a stream "overconfident" (nor hide that
         # most of it is underconfident); the gating checks report the bursts instead
-        "effect": round(float(np.median(result.nis) / chi2_median(dof)), 4),
+        "effect": round(float(median(result.nis) / chi2_median(dof)), 4),
         "nis_band": [round(band.low, 4), round(band.high, 4)],
         "window": window, "windows": int(len(w.mean)),
         "windows_high": int(np.sum(w.mean > high)), "windows_low": int(np.sum(w.mean < low)),
@@ -324,7 +325,7 @@ def recommendations(findings: list[dict]) -> list[dict]:
         values = np.array([f["fix"]["suggested"] for f in fs], dtype=float)
         agree = bool(np.ptp(values) <= 0.05 * max(np.max(np.abs(values)), 1e-12))
         delay = "DELAY" in param.upper()
-        value = float(np.median(values)) if (delay or agree) else float(np.max(values))
+        value = float(median(values)) if (delay or agree) else float(np.max(values))
         if len(fs) == 1:
             why = "from one finding"
         elif agree:

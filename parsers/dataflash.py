@@ -363,7 +363,8 @@ def _align_core(x3: Table, x4: Table, xs: Table | None):
 def _rate_note(t: np.ndarray, fam: str) -> str:
     if len(t) < 2:
         return "single logged sample"
-    dt = np.median(np.diff(t.astype(np.int64)))
+    d = np.sort(np.diff(t.astype(np.int64)))
+    dt = 0.5 * (d[(len(d) - 1) // 2] + d[len(d) // 2])  # the median (np.median imports numpy.ma)
     hz = 1e6 / dt if dt > 0 else float("nan")
     return (f"{fam}3/{fam}4 snapshots logged at {hz:.0f} Hz; each row's time is the log time the "
             "new values first appeared (the fusion happened up to one log period earlier)")

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from ..stats.bias import median
 from ..stats.consistency import nis_per_axis
 from . import Check, Fix, register
 
@@ -171,7 +172,7 @@ class TestRatioMismatch(Check):
         ratio = derived[ok] / expected[ok]
         rel = np.abs(ratio - 1)
         bad_fraction = float(np.mean(rel > 0.05))
-        median_ratio = float(np.median(ratio))
+        median_ratio = float(median(ratio))
         if abs(median_ratio - 1) > 0.05:
             implied = s.gate * math.sqrt(median_ratio)
             msg = (f"{s.sensor} (EKF {s.instance}): re-derived NIS is {median_ratio:.2f}x test_ratio x gate^2 "

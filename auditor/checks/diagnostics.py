@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import numpy as np
-from ..stats.bias import effective_sample_size, trend_test, zero_mean_test
+from ..stats.bias import effective_sample_size, median, trend_test, zero_mean_test
 from ..stats.consistency import chi2_band, nees, nis_per_axis, window_bands, windowed_means
 from ..stats.delay import estimate_delay, integrate, lever_arm_fit, motion_regression, unwrap_angle
 from ..stats.whiteness import acf_shape, dist, normalised_innovations, whiteness
@@ -542,7 +542,7 @@ def rejections(ctx) -> dict:
     ratio_logged = np.nanmax(np.where(np.isfinite(s.test_ratio), s.test_ratio, -np.inf), axis=1) \
         if s.test_ratio.size else np.full(s.n, np.nan)
     ratio_logged = np.where(np.isfinite(ratio_logged), ratio_logged, np.nan)
-    dt = float(np.median(np.diff(t))) if s.n > 1 else 0.2
+    dt = float(median(np.diff(t))) if s.n > 1 else 0.2
     runs = _runs(rej, t, max(1.0, 3 * dt))
     phases = _phases(ctx.log, t_us)
     intervals = []
@@ -689,7 +689,7 @@ def glitch_analysis(ctx) -> dict | None:
     w = windowed_means(r.nis[clean], max(r.window, 10), seg[clean])
     if not len(w.mean):
         return None
-    ratio = float(np.median(w.mean) / rec["dof"])
+    ratio = float(median(w.mean) / rec["dof"])
     if not (1 / 1.5 <= ratio <= 1.5):
         return None
     durations = [t[b] - t[a] for a, b in runs]
@@ -1227,7 +1227,8 @@ def nees_series(log, instance: int | None = None, in_air_only: bool = True):
             # the truth frame's origin is not the EKF's (PX4 groundtruth: simulator origin; the EKF
             # height datum is the baro reading at start): remove a constant offset per axis, the
             # median in-air error (this absorbs a constant estimation error too: slightly optimistic)
-            offset, where = np.nanmedian(err, axis=0), "in the air"
+            offset = np.array([median(c[np.isfinite(c)]) for c in np.asarray(err).T])
+            where = "in the air"
             offset = np.nan_to_num(offset)
             err = err - offset
             note = (f"{note}; truth-frame offset {np.round(offset, 2).tolist()} m removed (median error "
@@ -1259,7 +1260,7 @@ def nees_summary(log, config=None) -> dict | None:
     for group, (t, e, dim, note, inst) in series.items():
         out["instance"] = inst
         out.setdefault("covariance", {})[group] = note
-        rate = 1.0 / np.median(np.diff(t)) if len(t) > 1 else 1.0
+        rate = 1.0 / median(np.diff(t)) if len(t) > 1 else 1.0
         # NEES samples at the state rate are correlated over seconds: the significance of the mean
         # uses the effective sample size of the NEES series, and the windows (reported for the
         # timeline) are one correlation time long, at least 1 s
@@ -1294,7 +1295,7 @@ def nees_summary(log, config=None) -> dict | None:
             v = v[air][np.isfinite(v[air])]
             nis_ratio = round(float(np.mean(v) / dof), 4) if len(v) else None
         out["groups"][group] = {"dim": dim, "samples": int(len(e)), "nees_mean": round(float(np.mean(e)), 4),
-                                "nees_ratio": round(ratio, 4), "nees_median_ratio": round(float(np.median(e) / dim), 4),
+                                "nees_ratio": round(ratio, 4), "nees_median_ratio": round(float(median(e) / dim), 4),
                                 "n_eff": round(float(n_eff), 1),
                                 "band": [round(band.low, 4), round(band.high, 4)], "window": window,
                                 "windows": nw, "windows_high": hi, "windows_low": lo, "p_high": p_high,

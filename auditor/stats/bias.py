@@ -32,10 +32,29 @@ from dataclasses import dataclass
 import numpy as np
 from .whiteness import autocorrelation, dist
 
-__all__ = ["huber_weights", "scale_floor", "dcs_weights", "huber_location", "effective_sample_size", "BiasTest",
+__all__ = ["median", "huber_weights", "scale_floor", "dcs_weights", "huber_location", "effective_sample_size", "BiasTest",
            "zero_mean_test", "TrendTest", "trend_test", "mad_scale"]
 
 HUBER_C = 1.345
+
+
+def median(x: np.ndarray) -> float:
+    """``np.median`` of an array (flattened), NaN if it holds a NaN, without numpy's per-call
+    overhead (about 50 us) and its first-call import of ``numpy.ma``: the IRLS loops take
+    thousands of medians.
+
+    >>> median(np.array([3.0, 1.0, 2.0])), median(np.array([4.0, 1.0, 2.0, 3.0])), median(np.zeros(0))
+    (2.0, 2.5, nan)
+    """
+    a = np.asarray(x, dtype=float).ravel()
+    n = len(a)
+    if n == 0 or np.isnan(a).any():
+        return float("nan")
+    k = n // 2
+    if n % 2:
+        return float(np.partition(a, k)[k])
+    p = np.partition(a, (k - 1, k))
+    return float(0.5 * (p[k - 1] + p[k]))
 
 
 def mad_scale(x: np.ndarray) -> float:
@@ -48,7 +67,7 @@ def mad_scale(x: np.ndarray) -> float:
     x = x[np.isfinite(x)]
     if not len(x):
         return float("nan")
-    return float(1.4826 * np.median(np.abs(x - np.median(x))))
+    return float(1.4826 * median(np.abs(x - median(x))))
 
 
 def scale_floor(r: np.ndarray) -> float:
@@ -67,7 +86,7 @@ def scale_floor(r: np.ndarray) -> float:
     r = r[np.isfinite(r)]
     if not len(r):
         return 0.0
-    med = np.median(r)
+    med = median(r)
     if np.mean(r == med) <= 0.5:
         return 0.0
     return float(0.1 * np.sqrt(np.pi / 2) * np.mean(np.abs(r - med)))
@@ -122,13 +141,13 @@ def huber_location(x: np.ndarray, scale: np.ndarray | float | None = None, c: fl
     x, s = x[ok], s[ok]
     if not len(x):
         return float("nan"), float("nan"), np.zeros(0)
-    mu = float(np.median(x))
+    mu = float(median(x))
     floor = scale_floor(x / s)
     sigma = max(mad_scale(x / s), floor) or 1.0
     if not np.isfinite(sigma) or sigma <= 0:
         sigma = float(np.std(x / s)) or 1.0
     w = np.ones_like(x)
-    s_typ = float(np.median(s))
+    s_typ = float(median(s))
     for _ in range(max_iter):
         r = (x - mu) / (sigma * s)
         w = huber_weights(r, c)
@@ -172,7 +191,7 @@ def effective_sample_size(x: np.ndarray, segment: np.ndarray | None = None, max_
     L = max_lag if max_lag is not None else int(min(max(10, 2 * np.sqrt(n)), n // 4, 400))
     # robust: clip huge values so one burst does not set the correlation structure
     sc = mad_scale(x) or np.std(x) or 1.0
-    xc = np.clip(x - np.median(x), -4 * sc, 4 * sc)
+    xc = np.clip(x - median(x), -4 * sc, 4 * sc)
     rho, _ = autocorrelation(xc, L, seg)
     rho = np.nan_to_num(rho)
     nonpos = np.flatnonzero(rho <= 0)
@@ -244,7 +263,7 @@ def zero_mean_test(nu: np.ndarray, variance: np.ndarray | None = None, segment: 
     se = sigma / np.sqrt(info) * np.sqrt(n / n_eff)
     z = dist.norm_ppf(1 - alpha / 2)
     p = float(2 * dist.norm_sf(abs(mu) / se)) if se > 0 else float("nan")
-    typical = float(np.sqrt(np.median(S)))
+    typical = float(np.sqrt(median(S)))
     return BiasTest(mean=float(mu), interval=(float(mu - z * se), float(mu + z * se)),
                     mean_sigma=float(mu / typical) if typical > 0 else float("nan"), stderr=float(se),
                     n=n, n_eff=float(n_eff), p_value=p, downweighted=float(np.mean(w < 0.5)))
@@ -352,7 +371,7 @@ def trend_test(time_s: np.ndarray, nu: np.ndarray, variance: np.ndarray | None =
     z = dist.norm_ppf(1 - alpha / 2)
     b = float(beta[1])
     span = float(np.ptp(t))
-    typical = float(np.sqrt(np.median(S)))
+    typical = float(np.sqrt(median(S)))
     p = float(2 * dist.norm_sf(abs(b) / se)) if se and se > 0 else nan
     return TrendTest(slope=b, interval=(b - z * se, b + z * se),
                      change_sigma=b * span / typical if typical > 0 else nan, p_value=p, span_s=span,

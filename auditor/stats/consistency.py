@@ -11,6 +11,7 @@ Wiley 2001, sections 5.4 (NEES/NIS tests) and 5.4.2 (time-average and Monte-Carl
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 # The distribution functions come from .distributions (numpy only), not scipy: importing
@@ -19,8 +20,25 @@ import numpy as np
 from .distributions import betainc, chi2_ppf, gammaincc, gammainccinv
 
 
+@lru_cache(maxsize=4096)
+def _chi2_ppf_cached(q: float, dof: float) -> float:
+    return float(chi2_ppf(q, dof))
+
+
 def _chi2_ppf(q, dof):
-    return chi2_ppf(q, dof)
+    """chi2_ppf memoised per (q, dof): bands repeat the same few window sizes and dofs across
+    streams and windows, and each inversion costs about a millisecond."""
+    d = np.asarray(dof, dtype=float)
+    if d.ndim == 0:
+        return _chi2_ppf_cached(float(q), float(d))
+    flat = d.ravel()
+    order = np.argsort(flat, kind="stable")
+    srt = flat[order]
+    first = np.r_[True, srt[1:] != srt[:-1]] if len(srt) else np.zeros(0, bool)
+    values = np.array([_chi2_ppf_cached(float(q), float(v)) for v in srt[first]])
+    out = np.empty(len(flat))
+    out[order] = values[np.cumsum(first) - 1] if len(srt) else out[order]
+    return out.reshape(d.shape)
 
 
 def nis_per_axis(innovation: np.ndarray, variance: np.ndarray) -> np.ndarray:
