@@ -351,7 +351,10 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
         boots, ib = _parabola_mins(taus, c)
         if b is not None:
             coef_sd = np.std(b[np.arange(len(ib)), ib], axis=0)
-        lo, hi = np.quantile(boots, [alpha / 2, 1 - alpha / 2])
+        # np.quantile's default (linear between order statistics at q (B - 1)), without its
+        # first-call import of numpy.ma (18 ms)
+        lo, hi = np.interp(np.array([alpha / 2, 1 - alpha / 2]) * (len(boots) - 1),
+                           np.arange(len(boots)), np.sort(boots))
         # delete-a-group jackknife: the bootstrap under-states the spread with few blocks. Long flights
         # have hundreds of blocks; contiguous groups of blocks (at most 50) keep the cost bounded
         groups = np.minimum(np.arange(nb) * min(nb, 50) // nb, 49)
