@@ -234,8 +234,7 @@ class DataFlash:
                     if f.name in self.near and self._want(f.name):
                         self._take(f, lst, None, arr, npre, pos, limit)   # counts every record
                         sub = self._near(lst, offs, self.near[f.name])
-                        self._take(f, sub, np.asarray(sub, dtype=np.int64), arr, npre, pos, limit,
-                                   count=False)
+                        self._take(f, sub, sub, arr, npre, pos, limit, count=False)
                         continue
                     o = np.asarray(lst, dtype=np.int64) if self._want(f.name) else None
                     self._take(f, lst, o, arr, npre, pos, limit)
@@ -278,21 +277,21 @@ class DataFlash:
     def _want(self, name: str) -> bool:
         return self.wanted is None or name in self.wanted
 
-    def _near(self, lst: list[int], offs, anchor_name: str) -> list[int]:
+    def _near(self, lst: list[int], offs, anchor_name: str) -> np.ndarray:
         """The offsets in ``lst`` within two records of an ``anchor_name`` record (file order).
 
         SITL's SIM2 (truth velocity, ~400 Hz) is used only at the bracketing samples of SIM
         (~10 Hz): decoding just those keeps a 40th of the log's largest message type.
         """
-        import bisect
-
         a = self.formats.get(anchor_name)
         anchors = offs[a.type_id] if a is not None and a.type_id < len(offs) else []
-        keep = set()
-        for x in anchors:
-            i = bisect.bisect_left(lst, x)
-            keep.update(range(max(i - 2, 0), min(i + 2, len(lst))))
-        return [lst[i] for i in sorted(keep)]
+        o = np.asarray(lst, dtype=np.int64)
+        if not len(anchors) or not len(o):
+            return o[:0]
+        i = np.searchsorted(o, np.asarray(anchors, dtype=np.int64))
+        near = np.clip((i[:, None] + np.arange(-2, 2)[None, :]).ravel(), 0, len(o) - 1)
+        near.sort()
+        return o[near[np.r_[True, near[1:] != near[:-1]]]]
 
     def _take(self, f: Format, lst, o, arr, npre: int, pos: int, limit: int,
               count: bool = True) -> None:
