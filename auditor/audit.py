@@ -62,6 +62,7 @@ class StreamResult:
     win_mean: np.ndarray = field(default_factory=lambda: np.zeros(0))
     win_low: np.ndarray = field(default_factory=lambda: np.zeros(0))    # each window's own band
     win_high: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    cache: dict = field(default_factory=dict, repr=False)   # derived arrays shared by the checks
 
     @property
     def evaluated(self) -> bool:
@@ -98,10 +99,18 @@ class StreamContext:
     config: AuditConfig
     result: StreamResult
     stream_alpha: float               # family alpha split over the evaluated streams (Bonferroni)
+    peers: dict = field(default_factory=dict)   # id(stream) -> StreamResult of this audit
 
     @property
     def stream(self) -> InnovationStream:
         return self.result.stream
+
+    def context_for(self, stream: InnovationStream) -> "StreamContext":
+        """The context of another stream of the same log (its evaluation reused, not redone)."""
+        r = self.peers.get(id(stream))
+        if r is None or r.stream is not stream:
+            r = evaluate_stream(self.log, stream, self.config)
+        return StreamContext(self.log, self.config, r, self.stream_alpha, self.peers)
 
     @property
     def record(self) -> dict:
@@ -278,8 +287,9 @@ def audit(log: FlightLog, config: AuditConfig | None = None) -> dict:
     for check in checks:
         if check.scope == "log":
             findings += check.run(log_ctx)
+    peers = {id(r.stream): r for r in results}
     for r in results:
-        ctx = StreamContext(log, cfg, r, stream_alpha)
+        ctx = StreamContext(log, cfg, r, stream_alpha, peers)
         for check in checks:
             if check.scope == "stream":
                 findings += check.run(ctx)

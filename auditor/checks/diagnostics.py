@@ -52,11 +52,13 @@ def _axis_alpha(ctx) -> float:
 def _used(ctx):
     """Arrays of the used rows: time (s), innovation, variance, normalised innovations, segment."""
     r = ctx.result
-    s = ctx.stream
-    m = r.mask
-    nu = s.innovation[m]
-    S = s.innovation_variance[m]
-    return s.time_us[m] * 1e-6, nu, S, normalised_innovations(nu, S), r.segment
+    if "used" not in r.cache:   # several checks read the same rows
+        s = ctx.stream
+        m = r.mask
+        nu = s.innovation[m]
+        S = s.innovation_variance[m]
+        r.cache["used"] = (s.time_us[m] * 1e-6, nu, S, normalised_innovations(nu, S), r.segment)
+    return r.cache["used"]
 
 
 def outliers(ctx) -> np.ndarray:
@@ -309,11 +311,9 @@ def _vertical_velocity_bias(ctx, alpha):
     vel = log.stream("gnss_vel", ctx.stream.instance)
     if vel is None or vel.dim < 3:
         return None
-    from ..audit import StreamContext, evaluate_stream
-    rv = evaluate_stream(log, vel, ctx.config)
-    if rv.record["reason"]:
+    vctx = ctx.context_for(vel)
+    if vctx.record["reason"]:
         return None
-    vctx = StreamContext(log, ctx.config, rv, ctx.stream_alpha)
     t, nu, S, y, seg = _clean(vctx)
     if len(t) < 30:
         return None
@@ -887,11 +887,9 @@ def _stream_delay_if_any(ctx) -> float | None:
         vel = ctx.log.stream("gnss_vel", s.instance)
         if vel is None:
             return None
-        from ..audit import StreamContext, evaluate_stream
-        rv = evaluate_stream(ctx.log, vel, ctx.config)
-        if rv.record["reason"]:
+        ctx = ctx.context_for(vel)
+        if ctx.record["reason"]:
             return None
-        ctx = StreamContext(ctx.log, ctx.config, rv, ctx.stream_alpha)
     got = _estimate_stream_delay(ctx)
     if got is None:
         return None
@@ -902,15 +900,13 @@ def _stream_delay_if_any(ctx) -> float | None:
 
 def _heading_bias(ctx):
     """(heading StreamContext, BiasTest) when a heading stream of this instance is biased, else None."""
-    from ..audit import StreamContext, evaluate_stream
     for name in ("heading", "ev_yaw", "gnss_yaw"):
         hs = ctx.log.stream(name, ctx.stream.instance)
         if hs is None:
             continue
-        rh = evaluate_stream(ctx.log, hs, ctx.config)
-        if rh.record["reason"]:
+        hctx = ctx.context_for(hs)
+        if hctx.record["reason"]:
             continue
-        hctx = StreamContext(ctx.log, ctx.config, rh, ctx.stream_alpha)
         t, nu, S, y, seg = _clean(hctx)
         if len(t) < 30:
             continue
@@ -1090,11 +1086,9 @@ class TimeDelay(Check):
         vel = log.stream("gnss_vel", s.instance)
         if vel is None:
             return []
-        from ..audit import StreamContext, evaluate_stream
-        rv = evaluate_stream(log, vel, ctx.config)
-        if rv.record["reason"]:
+        vctx = ctx.context_for(vel)
+        if vctx.record["reason"]:
             return []
-        vctx = StreamContext(log, ctx.config, rv, ctx.stream_alpha)
         got = _estimate_stream_delay(vctx)
         if got is None:
             return []
