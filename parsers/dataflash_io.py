@@ -186,15 +186,14 @@ class DataFlash:
     # -- the pass ----------------------------------------------------------------------------
     def _index(self, build_offsets, chunk_bytes: int) -> None:
         import hashlib
-        from concurrent.futures import ThreadPoolExecutor
+        import threading
 
         prefix = b""           # every FMT record seen so far, so each chunk is self-describing
         pos = 0
         sha = hashlib.sha256()
         # the file is read once: its SHA-256 is computed here, in a thread (hashlib releases the
         # GIL), over each chunk's new bytes while the indexer works on the chunk
-        with open(self.path, "rb") as fh, ThreadPoolExecutor(max_workers=1) as hasher, \
-                capture_output(self.indexer_messages):
+        with open(self.path, "rb") as fh, capture_output(self.indexer_messages):
             # the Cython indexer prints bad-header notes with C stdio: fds 1 and 2 are captured
             # one reused buffer: [FMT prefix | chunk]; fresh buffers per chunk cost page faults
             room = 256 * FMT_LEN
@@ -202,14 +201,14 @@ class DataFlash:
             # two buffers, alternated: the hasher reads one while the next chunk fills the other
             stores = [bytearray(room + chunk_bytes) for _ in range(2 if self.size > chunk_bytes
                                                                    else 1)]
-            busy: list = [None] * len(stores)
+            busy: list = [None] * len(stores)   # the hashing thread of each buffer's last chunk
             k = 0
             while pos < self.size:
                 npre = len(prefix)
                 k = (k + 1) % len(stores)
                 store, view = stores[k], memoryview(stores[k])
                 if busy[k] is not None:
-                    busy[k].result()  # the hasher may still read this buffer's previous chunk
+                    busy[k].join()  # the hasher may still read this buffer's previous chunk
                 fh.seek(pos)
                 n = fh.readinto(view[npre:npre + chunk_bytes])
                 if not n:
@@ -243,13 +242,16 @@ class DataFlash:
                     raise LogError(self.path, "more than 256 FMT definitions (not a DataFlash log)")
                 prefix += new_fmts
                 advance = n if at_eof or limit <= npre else limit - npre
-                busy[k] = hasher.submit(sha.update, chunk[:advance])
+                # one chunk at a time: each thread starts after the previous one has finished
+                prev = busy[1 - k] if len(busy) == 2 else busy[k]
+                busy[k] = threading.Thread(target=_hash_after, args=(prev, sha, chunk[:advance]))
+                busy[k].start()
                 pos += advance
                 if at_eof:
                     break
-            for fut in busy:
-                if fut is not None:
-                    fut.result()
+            for th in busy:
+                if th is not None:
+                    th.join()
             del chunk, buf, view
         self.sha256 = sha.hexdigest() if pos >= self.size else None
 
@@ -362,10 +364,11 @@ class DataFlash:
         """Track the log's first/last TimeUS from each type's first/last record per chunk."""
         if not f.letters.startswith("Q") or not f.columns or f.columns[0] != "TimeUS":
             return
+        raw = arr.data   # int.from_bytes on a memoryview slice: a few times faster than a view
         for o in (first, last):
             if o is None or o + 11 > len(arr):
                 continue
-            t = int(arr[o + 3:o + 11].view("<u8")[0])
+            t = int.from_bytes(raw[o + 3:o + 11], "little")
             if t == 0 or t > 10**15:  # zeros and garbage are not times
                 continue
             self.start_us = t if self.start_us is None else min(self.start_us, t)
@@ -459,6 +462,13 @@ class DataFlash:
     def close(self) -> None:
         self._parts.clear()
         self._cache.clear()
+
+
+def _hash_after(previous, sha, data) -> None:
+    """Feed ``data`` to ``sha`` once the thread hashing the previous chunk is done (in order)."""
+    if previous is not None:
+        previous.join()
+    sha.update(data)   # hashlib releases the GIL: this runs beside the indexer
 
 
 def _bisect(lst, x) -> int:
