@@ -39,13 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    from threadpoolctl import threadpool_limits
-
     try:
-        # the audit's linear algebra is on matrices of a few rows: BLAS worker threads only spin
-        # (0.4 s of CPU on a 100 MB log, competing with the audit itself)
-        with threadpool_limits(limits=1, user_api="blas"):
-            return int(args.func(args) or 0)
+        return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("ekf-audit: interrupted", file=sys.stderr)
         return 130
