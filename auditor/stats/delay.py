@@ -345,7 +345,7 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
     coef = None if beta_all is None else beta_all[0, i]
     rng = np.random.default_rng(seed)
     coef_sd = None
-    if nb >= 3:
+    if nb >= 3 and bootstrap >= 1:
         wts = rng.multinomial(nb, np.full(nb, 1.0 / nb), size=bootstrap).astype(float)
         c, b = curves(wts)
         boots, ib = _parabola_mins(taus, c)
