@@ -502,21 +502,26 @@ def _runs(flag: np.ndarray, t_s: np.ndarray, merge_s: float) -> list[tuple[int, 
     return [(a, b) for a, b in runs]
 
 
+PHASES = ("ground_pre", "hover", "cruise", "air", "ground_post", "ground")
+
+
 def _phases(log, t_us: np.ndarray) -> np.ndarray:
-    """Flight phase per sample: ground_pre, hover, cruise, air (no motion), ground_post."""
-    out = np.full(len(t_us), "ground", dtype=object)
+    """Flight phase per sample as an index into PHASES: ground_pre, hover, cruise, air (no
+    motion), ground_post, ground (small integers: comparing object strings costs milliseconds)."""
+    code = {name: i for i, name in enumerate(PHASES)}
+    out = np.full(len(t_us), code["ground"], dtype=np.int8)
     if log.in_air:
         first, last = log.in_air[0][0], log.in_air[-1][1]
-        out[t_us < first] = "ground_pre"
-        out[t_us > last] = "ground_post"
+        out[t_us < first] = code["ground_pre"]
+        out[t_us > last] = code["ground_post"]
         air = log.in_air_mask(t_us)
-        out[air] = "air"
+        out[air] = code["air"]
         if log.motion is not None and len(log.motion.time_us) > 1:
             v = log.motion.velocity_ned
             spd = np.hypot(v[:, 0], v[:, 1])
             sp = np.interp(t_us, log.motion.time_us, spd)
-            out[air & (sp < 1.0)] = "hover"
-            out[air & (sp >= 1.0)] = "cruise"
+            out[air & (sp < 1.0)] = code["hover"]
+            out[air & (sp >= 1.0)] = code["cruise"]
     return out
 
 
@@ -557,14 +562,14 @@ def rejections(ctx) -> dict:
                           "max_test_ratio": None if not np.isfinite(tr).any() else round(float(np.nanmax(tr)), 3),
                           "max_rederived_ratio": None if not np.isfinite(rederived).any()
                           else round(float(np.nanmax(rederived)), 3),
-                          "would_pass": wp, "phase": str(phases[a])})
+                          "would_pass": wp, "phase": PHASES[phases[a]]})
     idx = np.flatnonzero(rej)
     fixes = [[round(float(t[i]), 3), None if not np.isfinite(ratio_logged[i]) else round(float(ratio_logged[i]), 3),
               None if not (gate and np.isfinite(worst[i])) else round(float(worst[i] / gate**2), 3)]
              for i in idx[:MAX_LISTED_FIXES]]
     by_phase = {}
-    for ph in ("ground_pre", "hover", "cruise", "air", "ground_post", "ground"):
-        m = phases == ph
+    for i, ph in enumerate(PHASES):
+        m = phases == i
         if m.any():
             by_phase[ph] = {"samples": int(m.sum()), "rejected": int(rej[m].sum()),
                             "percent": round(100.0 * float(rej[m].mean()), 2)}
