@@ -92,6 +92,78 @@ def test_gamma_broadcasting_and_scalar_path():
     assert D.gammaincinv([[2.0], [3.0]], [0.1, 0.2, 0.3]).shape == (2, 3)
 
 
+# --- scalar fast path ------------------------------------------------------------------------
+
+SCALAR_INVERSES = [  # (ours, scipy's, name of the shape parameter): called as f(a, q) or f(q, k)
+    (D.gammaincinv, special.gammaincinv, "a"), (D.gammainccinv, special.gammainccinv, "a"),
+    (D.chi2_ppf, stats.chi2.ppf, "k"), (D.chi2_isf, stats.chi2.isf, "k")]
+SCALAR_FORWARD = [(D.gammainc, special.gammainc, "a"), (D.gammaincc, special.gammaincc, "a"),
+                  (D.chi2_cdf, stats.chi2.cdf, "k"), (D.chi2_sf, stats.chi2.sf, "k")]
+# CLI window bands: q of 0.025 / 0.975 / 0.5 and Bonferroni levels; plus the whole range
+Q_SCALAR = np.concatenate([Q_GRID, [1e-7, 1e-9, 0.1, 0.3, 0.7, 0.9], np.geomspace(1e-300, 0.5, 40),
+                           1 - np.geomspace(1e-16, 0.5, 20)])
+
+
+def call(f, shape_name, shape, arg):
+    return f(shape, arg) if shape_name == "a" else f(arg, 2 * shape)
+
+
+@pytest.mark.parametrize("ours, theirs, shape_name", SCALAR_INVERSES, ids=[f[0].__name__ for f in SCALAR_INVERSES])
+@pytest.mark.parametrize("a", A_GRID + [0.7, 9.99, 20.5, 50.5, 2e5])
+def test_scalar_inverses_equal_vector_path(ours, theirs, shape_name, a):
+    """One (q, a) at a time runs on Python floats (the CLI's bands): the same numbers as the array."""
+    vec = call(ours, shape_name, a, Q_SCALAR)
+    one = np.array([call(ours, shape_name, a, float(q)) for q in Q_SCALAR])
+    assert_close(one, vec, rtol=1e-12, what=f"{ours.__name__} scalar vs vector, {shape_name}/2 = {a}")
+    assert_close(one, call(theirs, shape_name, a, Q_SCALAR), what=f"{ours.__name__} scalar vs scipy")
+
+
+@pytest.mark.parametrize("ours, theirs, shape_name", SCALAR_FORWARD, ids=[f[0].__name__ for f in SCALAR_FORWARD])
+@pytest.mark.parametrize("a", A_GRID + [0.7, 20.5, 2e5])
+def test_scalar_forward_equals_vector_path(ours, theirs, shape_name, a):
+    x = gamma_x_grid(a)[::3] * (1 if shape_name == "a" else 2)
+    vec = call(ours, shape_name, a, x)
+    one = np.array([call(ours, shape_name, a, float(v)) for v in x])
+    # 1e-12, not 1e-15: numpy's and math's log1p may differ by an ulp, times a log-tail of ~700
+    assert_close(one, vec, rtol=1e-12, what=f"{ours.__name__} scalar vs vector, {shape_name}/2 = {a}")
+    assert_close(one, call(theirs, shape_name, a, x), what=f"{ours.__name__} scalar vs scipy")
+
+
+def test_scalar_path_is_taken_for_band_arguments():
+    """The Python-float kernels must answer interior arguments themselves: handing over to the
+    vectorised functions (which they do on a math exception) would be right but slow."""
+    for f, _, shape_name in SCALAR_INVERSES:
+        for a in A_GRID + [0.7, 2e5]:
+            for q in Q_SCALAR[(Q_SCALAR > 0) & (Q_SCALAR < 1)].tolist():
+                assert math.isfinite(call(f.scalar, shape_name, a, q)), (f.__name__, a, q)
+    for f, _, shape_name in SCALAR_FORWARD:
+        for a in A_GRID:
+            for x in gamma_x_grid(a)[::7].tolist():
+                assert math.isfinite(call(f.scalar, shape_name, a, x * (1 if shape_name == "a" else 2))), (f.__name__, a, x)
+
+
+@pytest.mark.parametrize("ours, theirs, shape_name", SCALAR_INVERSES + SCALAR_FORWARD,
+                         ids=[f[0].__name__ for f in SCALAR_INVERSES + SCALAR_FORWARD])
+def test_scalar_edge_values_and_types(ours, theirs, shape_name):
+    """Edge values (0, 1, NaN, inf, negative or zero shape) and every kind of scalar argument."""
+    cases = [(s, v) for s in [0.0, -1.0, NAN, INF, 0.5, 1.0, 3.0, 1e5] for v in [0.0, 1.0, -0.5, 1.5, NAN, INF, 1e-300, 0.5]]
+    shapes, args = (np.array(c) for c in zip(*cases))
+    vec = ours(shapes, args) if shape_name == "a" else ours(args, shapes)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for (s, v), want in zip(cases, vec):
+            got = ours(s, v) if shape_name == "a" else ours(v, s)
+            assert isinstance(got, np.float64) and rel_error(got, want) <= 1e-12, (ours.__name__, s, v, got, want)
+            if s in (0.0, INF):     # NaN here (as the array path), where scipy gives some limits
+                continue
+            ref = theirs(s, v) if shape_name == "a" else theirs(v, s)
+            assert rel_error(got, ref) <= RTOL, (ours.__name__, s, v, got, ref)
+    want = call(ours, shape_name, np.array([3.0]), np.array([0.25]))[0]
+    for s, v in [(3, 0.25), (np.float32(3), np.float64(0.25)), (np.int64(3), np.array(0.25)), (np.array(3.0), 0.25)]:
+        got = call(ours, shape_name, s, v)
+        assert isinstance(got, np.float64) and rel_error(got, want) <= 1e-12, (ours.__name__, type(s), type(v), got)
+
+
 def test_temme_coefficients_against_exact_recurrence():
     """The double-precision table against the same recurrence in exact rationals."""
 

@@ -30,6 +30,7 @@ References
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -114,14 +115,18 @@ def _log1pmx(t):
         out = np.log1p(t) - t
     small = np.abs(t) < 0.25
     if small.any():
-        ts = t[small]
-        s = ts / (2.0 + ts)
-        s2 = s * s
-        series = np.zeros_like(s)
-        for k in range(12, 0, -1):          # 1/3 + s2/5 + ... + s2^11/25, by Horner
-            series = series * s2 + 1.0 / (2 * k + 1)
-        out[small] = s * (2.0 * s2 * series - ts)
+        out[small] = _log1pmx_small(t[small])
     return out
+
+
+def _log1pmx_small(t):
+    """The series of :func:`_log1pmx`, for ``|t| < 0.25`` (floats or arrays)."""
+    s = t / (2.0 + t)
+    s2 = s * s
+    series = 0.0
+    for k in range(12, 0, -1):              # 1/3 + s2/5 + ... + s2^11/25, by Horner
+        series = series * s2 + 1.0 / (2 * k + 1)
+    return s * (2.0 * s2 * series - t)
 
 
 def _log_ratio_m1(x, x0, t=None):
@@ -248,15 +253,19 @@ def _gamma_temme(a, x):
     ``a > 20``, ``|x - a| < 0.3 a`` (as scipy's cephes ``igam`` does), where 25 terms of both the
     Taylor series of ``c_k`` and the sum over ``k`` are far below double precision.
     """
-    if not _TEMME:
-        _TEMME.append(_temme_coefficients())
     sigma = (x - a) / a
     eta = np.sign(sigma) * np.sqrt(np.maximum(-2.0 * _log1pmx(sigma), 0.0))
-    ck = (eta[:, None] ** _POW25) @ _TEMME[0].T                   # c_k(eta), shape (m, 25)
-    series = (ck * (1.0 / a)[:, None] ** _POW25).sum(axis=1)
-    r = np.exp(-0.5 * a * eta * eta) / np.sqrt(2 * math.pi * a) * series
+    r = np.exp(-0.5 * a * eta * eta) / np.sqrt(2 * math.pi * a) * _temme_series(eta, a)
     z = eta * np.sqrt(0.5 * a)
     return 0.5 * _erfc(-z) - r, 0.5 * _erfc(z) + r
+
+
+def _temme_series(eta, a):
+    """``sum_{k<25} c_k(eta) a^-k`` of :func:`_gamma_temme` (1-D arrays, or 0-d)."""
+    if not _TEMME:
+        _TEMME.append(_temme_coefficients())
+    ck = (np.asarray(eta)[..., None] ** _POW25) @ _TEMME[0].T         # c_k(eta), shape (m, 25)
+    return (ck * (1.0 / np.asarray(a))[..., None] ** _POW25).sum(axis=-1)
 
 
 def _gamma_interior(a, x, logs=False):
@@ -327,6 +336,153 @@ def _gamma_pq(a, x):
     return p, q
 
 
+# ---------------------------------------------------------------------------------------------
+# scalar fast path
+# ---------------------------------------------------------------------------------------------
+# Why: the CLI's chi-square bands call chi2_ppf / chi2_isf with scalar (q, dof) a few dozen times
+# per log, and on a single element the vectorised kernels above are all numpy per-call overhead
+# (some 100 array operations per Newton step: 0.4-0.7 ms a call). The functions below run the same
+# algorithms, step for step, on Python floats with math (0.002-0.08 ms); each is the twin of the
+# vectorised kernel it names, which documents the method. They cover the interior of the domain:
+# edge values, and the rare cases where math raises (log 0, exp overflow) where numpy's inf / NaN
+# carry on, are left to the vectorised functions.
+
+
+def _is_real_scalar(v):
+    """A Python or numpy real number, or a 0-d real array."""
+    return isinstance(v, (float, int, np.floating, np.integer)) or (
+        isinstance(v, np.ndarray) and v.ndim == 0 and v.dtype.kind in "biuf")
+
+
+def _scalar_path(fast):
+    """Decorator: when every argument is a scalar (Python or numpy, or a 0-d array), return
+    ``np.float64(fast(*floats))``; if ``fast`` raises ValueError (math's domain errors, and its own
+    for edge values) or ArithmeticError (overflow, 1/0), the vectorised function answers."""
+    def wrap(func):
+        @functools.wraps(func)
+        def call(*args, **kwargs):
+            if not kwargs and all(_is_real_scalar(v) for v in args):
+                try:
+                    return np.float64(fast(*(float(v) for v in args)))
+                except (ValueError, ArithmeticError):
+                    pass
+            return func(*args, **kwargs)
+        call.scalar = fast
+        return call
+    return wrap
+
+
+def _log_ratio_m1_scalar(x, x0, t):
+    """:func:`_log_ratio_m1` (with :func:`_log1pmx`) of Python floats."""
+    if abs(t) < 0.25:
+        return _log1pmx_small(t)
+    return math.log1p(t) - t if abs(t) < 0.5 else math.log(x / x0) - t
+
+
+def _gamma_logfac_scalar(a, x):
+    """:func:`_gamma_logfac` of Python floats."""
+    if a < 10.0:
+        return a * math.log(x) - x - math.lgamma(a)
+    return a * _log_ratio_m1_scalar(x, a, (x - a) / a) + 0.5 * math.log(a / (2 * math.pi)) - _lgstar(a)
+
+
+def _gamma_interior_scalar(a, x, logs=False):
+    """:func:`_gamma_interior` of Python floats ``0 < a, x < inf``: ``(P, Q)``, or their logs."""
+    if not logs and a == 0.5:
+        r = math.sqrt(x)
+        if r < 0.4769362762044699:
+            p = math.erf(r)
+            return p, 1.0 - p
+        q = math.erfc(r)
+        return 1.0 - q, q
+    if not logs and a == 1.0:
+        return -math.expm1(-x), math.exp(-x)
+    if a > 20.0 and abs(x - a) < 0.3 * a:          # Temme, as _gamma_temme
+        sigma = (x - a) / a
+        eta = math.copysign(math.sqrt(max(-2.0 * _log_ratio_m1_scalar(x, a, sigma), 0.0)), sigma)
+        r = math.exp(-0.5 * a * eta * eta) / math.sqrt(2 * math.pi * a) * float(_temme_series(eta, a))
+        z = eta * math.sqrt(0.5 * a)
+        p, q = 0.5 * math.erfc(-z) - r, 0.5 * math.erfc(z) + r
+        return ((math.log(p) if p else -math.inf), (math.log(q) if q else -math.inf)) if logs else (p, q)
+    logfac = _gamma_logfac_scalar(a, x)
+    lower = x < a + 1.0
+    logtail = -math.inf
+    if logs or logfac > -805.0:
+        logtail = logfac + math.log((_gamma_series if lower else _gamma_cf)(a, x, vec=False))
+    if logs:
+        other = math.log1p(-math.exp(logtail))
+        return (logtail, other) if lower else (other, logtail)
+    tail = math.exp(logtail)
+    return (tail, 1.0 - tail) if lower else (1.0 - tail, tail)
+
+
+def _gamma_scalar(a, x, upper):
+    """``P(a, x)`` (``Q`` if ``upper``) of Python floats inside the domain."""
+    if not (0.0 < a < math.inf and 0.0 < x < math.inf):
+        raise ValueError("edge value")
+    return _gamma_interior_scalar(a, x)[upper]
+
+
+def _chernoff_lambda_scalar(c, upper):
+    """:func:`_chernoff_lambda` of Python floats."""
+    lam = 1.0 + c + math.sqrt(c * (c + 2.0)) if upper else max(1.0 - math.sqrt(2.0 * c), math.exp(-1.0 - c))
+    if lam == 0.0:              # exp(-1 - c) underflowed: the vectorised steps are NaN and keep it
+        return lam
+    for _ in range(8):
+        nxt = lam - (lam - 1.0 - math.log(lam) - c) / (1.0 - 1.0 / lam)
+        lam = max(min(nxt, lam), 1.0) if upper else min(max(nxt, lam) if nxt > 0 else lam, 1.0)
+    return lam
+
+
+def _gamma_newton_scalar(a, t, upper):
+    """:func:`_gamma_newton` of Python floats."""
+    s = -1.0 if upper else 1.0
+    logt = math.log(t)
+    w = 1.0 - 1.0 / (9.0 * a) + s * _ndtri_scalar(t) / (3.0 * math.sqrt(a))
+    x = a * max(w, 0.0) ** 3
+    bound = a * _chernoff_lambda_scalar(-logt / a, upper)
+    if not upper:
+        bound = max(bound, math.exp((logt + math.lgamma(a + 1.0)) / a))
+    elif a < 10.0:
+        lg = math.lgamma(a)
+        xf = max(-logt - lg, a + 1.0)
+        for _ in range(4):
+            xf = max(-logt - lg + (a - 1.0) * math.log(xf) - math.log1p(-(a - 1.0) / xf), a + 1.0)
+        if xf > 2.0 * a + 5.0:
+            x = xf
+    x = min(x if x > 0 else bound, bound) if upper else max(x, bound)
+    if not 0.0 < x < math.inf:
+        return x
+    for it in range(100):
+        logtail = _gamma_interior_scalar(a, x, logs=True)[upper]
+        step = -s * (logtail - logt) * math.exp(logtail - _gamma_logfac_scalar(a, x))
+        if not math.isfinite(step):
+            step = -0.5 * math.log(x / a)
+        xn = x * math.exp(step)
+        xn = min(xn, bound) if upper else max(xn, bound)
+        if it and s * step < 0 and abs(step) < 1e-9:
+            break
+        x, xold = xn, x
+        if abs(step) <= 1e-15 or xn == xold or not 0.0 < xn < math.inf:
+            break
+    return x
+
+
+def _gamma_inv_scalar(a, y, upper):
+    """:func:`_gamma_inv` of Python floats inside the domain."""
+    if not (0.0 < a < math.inf and 0.0 < y < 1.0):
+        raise ValueError("edge value")
+    t = 1.0 - y if y > 0.5 else y
+    up = (y > 0.5) != upper
+    if a == 0.5:
+        z = _ndtri_scalar(0.5 * t) if up else _ndtri_central(0.5 * t)
+        return 0.5 * z * z
+    if a == 1.0:
+        return -math.log(t) if up else -math.log1p(-t)
+    return _gamma_newton_scalar(a, t, up)
+
+
+@_scalar_path(lambda a, x: _gamma_scalar(a, x, False))
 def gammainc(a, x):
     r"""Regularised lower incomplete gamma function ``P(a, x)``, as ``scipy.special.gammainc``.
 
@@ -350,6 +506,7 @@ def gammainc(a, x):
     return _result(_gamma_pq(a, x)[0], shape)
 
 
+@_scalar_path(lambda a, x: _gamma_scalar(a, x, True))
 def gammaincc(a, x):
     r"""Regularised upper incomplete gamma function ``Q(a, x) = 1 - P(a, x)``, as ``scipy.special.gammaincc``.
 
@@ -472,6 +629,7 @@ def _gamma_inv(a, y, upper):
     return x
 
 
+@_scalar_path(lambda a, y: _gamma_inv_scalar(a, y, False))
 def gammaincinv(a, y):
     r"""Inverse of :func:`gammainc` in ``x``: the ``x >= 0`` with ``P(a, x) = y``, as ``scipy.special.gammaincinv``.
 
@@ -493,6 +651,7 @@ def gammaincinv(a, y):
     return _result(_gamma_inv(a, y, upper=False), shape)
 
 
+@_scalar_path(lambda a, y: _gamma_inv_scalar(a, y, True))
 def gammainccinv(a, y):
     r"""Inverse of :func:`gammaincc` in ``x``: the ``x >= 0`` with ``Q(a, x) = y``, as ``scipy.special.gammainccinv``.
 
@@ -518,6 +677,7 @@ def _chi2_tails(x, k):
     return shape, p, q
 
 
+@_scalar_path(lambda x, k: _gamma_scalar(0.5 * k, 0.5 * x, False))
 def chi2_cdf(x, k):
     r"""Chi-square CDF with ``k`` degrees of freedom, ``P(k/2, x/2)``, as ``scipy.stats.chi2.cdf``.
 
@@ -532,6 +692,7 @@ def chi2_cdf(x, k):
     return _result(p, shape)
 
 
+@_scalar_path(lambda x, k: _gamma_scalar(0.5 * k, 0.5 * x, True))
 def chi2_sf(x, k):
     r"""Chi-square survival function ``1 - F_k(x) = Q(k/2, x/2)``, as ``scipy.stats.chi2.sf``.
 
@@ -544,6 +705,7 @@ def chi2_sf(x, k):
     return _result(q, shape)
 
 
+@_scalar_path(lambda q, k: 2.0 * _gamma_inv_scalar(0.5 * k, q, False))
 def chi2_ppf(q, k):
     r"""Chi-square quantile ``F_k^-1(q) = 2 P^-1(k/2, q)``, as ``scipy.stats.chi2.ppf``.
 
@@ -557,6 +719,7 @@ def chi2_ppf(q, k):
     return _result(2.0 * _gamma_inv(0.5 * k, q, upper=False), shape)
 
 
+@_scalar_path(lambda p, k: 2.0 * _gamma_inv_scalar(0.5 * k, p, True))
 def chi2_isf(p, k):
     r"""Chi-square inverse survival function: the ``x`` with ``Q(k/2, x/2) = p``, as ``scipy.stats.chi2.isf``.
 
@@ -618,7 +781,32 @@ _AS241_F = [2.0442631033899397856e-15, 1.4215117583164458887e-7, 1.8463183175100
 def _ndtri_central(q):
     """``Phi^-1(1/2 + q)`` for ``|q| <= 0.425``, from ``q`` itself (AS 241's central approximation)."""
     r = 0.180625 - q * q
-    return q * np.polyval(_AS241_A, r) / np.polyval(_AS241_B, r)
+    return q * _polyval(_AS241_A, r) / _polyval(_AS241_B, r)
+
+
+def _polyval(coefs, x):
+    """Horner's rule, highest power first, as ``np.polyval`` (floats or arrays)."""
+    y = 0.0
+    for c in coefs:
+        y = y * x + c
+    return y
+
+
+def _ndtri_tail(r, far):
+    """AS 241's tail approximations in ``r = sqrt(-log(min(p, 1 - p)))``, for ``r <= 5`` and (``far``) beyond."""
+    if far:
+        return _polyval(_AS241_E, r - 5.0) / _polyval(_AS241_F, r - 5.0)
+    return _polyval(_AS241_C, r - 1.6) / _polyval(_AS241_D, r - 1.6)
+
+
+def _ndtri_scalar(p):
+    """:func:`_ndtri` of one Python float ``0 < p < 1``."""
+    q = p - 0.5
+    if abs(q) <= 0.425:
+        return _ndtri_central(q)
+    r = math.sqrt(-math.log(p if q < 0 else 1.0 - p))
+    v = _ndtri_tail(r, r > 5.0)
+    return -v if q < 0 else v
 
 
 def _ndtri(p):
@@ -636,8 +824,7 @@ def _ndtri(p):
     if tail.any():
         qt = q[tail]
         r = np.sqrt(-np.log(np.where(qt < 0, p[tail], 1.0 - p[tail])))
-        v = np.where(r <= 5.0, np.polyval(_AS241_C, r - 1.6) / np.polyval(_AS241_D, r - 1.6),
-                     np.polyval(_AS241_E, r - 5.0) / np.polyval(_AS241_F, r - 5.0))
+        v = np.where(r <= 5.0, _ndtri_tail(r, False), _ndtri_tail(r, True))
         out[tail] = np.where(qt < 0, -v, v)
     return out
 
