@@ -11,30 +11,31 @@ import argparse
 import importlib
 import sys
 
-# Modules providing subcommands, in help order.
-SUBCOMMAND_MODULES = (
-    "auditor.commands.check",
-    "auditor.sim.command",
-    "auditor.commands.nees",
-    "auditor.timeline.command",
-    "auditor.commands.explain",
-)
+#: subcommand -> the module that registers it, in help order
+SUBCOMMANDS = {"check": "auditor.commands.check", "simulate": "auditor.sim.command",
+               "nees": "auditor.commands.nees", "view": "auditor.timeline.command",
+               "explain": "auditor.commands.explain"}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser; ``only``: register just that subcommand (start-up: building all five,
+    and importing the simulator's scenarios for `simulate`'s options, costs ~15 ms)."""
     parser = argparse.ArgumentParser(
         prog="ekf-audit",
         description="Audit whether a PX4 or ArduPilot EKF was honest: NIS consistency, whiteness, "
                     "bias, delays, gating and NEES, with the parameter to change.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in SUBCOMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+    for command, module in SUBCOMMANDS.items():
+        if only is None or only == command:
+            importlib.import_module(module).register(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    args_in = sys.argv[1:] if argv is None else argv
+    first = args_in[0] if args_in else None
+    parser = build_parser(first if first in SUBCOMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
