@@ -16,7 +16,7 @@ and the best wall time is reported (the VM is noisy).  Children run with bytecod
 (``PYTHONDONTWRITEBYTECODE`` removed) after one warm-up run, as an installed tool runs: pip
 compiles the package at install.  Usage::
 
-    python benchmarks/bench_dataflash.py [--log PATH] [--mb 100] [--repeat 3] [--keep]
+    python benchmarks/bench_dataflash.py [--log PATH] [--mb 100] [--repeat 5] [--keep]
 """
 
 from __future__ import annotations
@@ -129,7 +129,7 @@ def main() -> int:
     ap.add_argument("--log", type=Path, default=DEFAULT_LOG)
     ap.add_argument("--mb", type=float, default=100.0)
     ap.add_argument("--keep", action="store_true", help="keep the big log in benchmarks/_work")
-    ap.add_argument("--repeat", type=int, default=3, help="runs per step; the best wall time is kept")
+    ap.add_argument("--repeat", type=int, default=5, help="runs per step; the best wall time is kept")
     ap.add_argument("--build-only", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if not args.log.exists():
