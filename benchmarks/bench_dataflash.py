@@ -11,8 +11,8 @@ shifted past the previous one, and times in one run, each in a fresh child proce
 4. pymavlink iterating every message (``recv_msg``),
 5. pymavlink ``recv_match(type=<EKF types>, strict=True)``.
 
-Peak RSS is each child's own ``ru_maxrss`` (``os.wait4``); each step is run ``--repeat`` times
-and the best wall time is reported (the VM is noisy).  Children run with bytecode caching on
+Peak RSS is each child's own ``ru_maxrss`` (``os.wait4``); every step is run ``--repeat`` times,
+in interleaved rounds, and its best wall time is reported (the VM is noisy).  Children run with bytecode caching on
 (``PYTHONDONTWRITEBYTECODE`` removed) after one warm-up run, as an installed tool runs: pip
 compiles the package at install.  Usage::
 
@@ -166,9 +166,16 @@ def main() -> int:
              ("pymavlink recv_match EKF strict", [py, "-c", CHILD["pymavlink_ekf"], str(big)])]
     res = {}
     run_child(runs[1][1])  # warm-up: bytecode cache and page cache
+    # rounds of every step, interleaved: the VM's speed drifts over a minute, and each step is
+    # sampled over the same period (a step's repeats back to back could all land in a slow spell)
+    best: dict[str, tuple[float, float, str]] = {}
+    for _ in range(max(1, args.repeat)):
+        for name, argv in runs:
+            got = run_child(argv)
+            best[name] = min(best.get(name, got), got)
     print(f"{'step':34s} {'s':>8s} {'MB/s':>9s} {'peak RSS MB':>12s}  note (best of {args.repeat})")
-    for name, argv in runs:
-        wall, rss, note = min(run_child(argv) for _ in range(max(1, args.repeat)))
+    for name, _ in runs:
+        wall, rss, note = best[name]
         res[name] = (wall, rss)
         print(f"{name:34s} {wall:8.2f} {mb / wall:9.1f} {rss:12.1f}  {note[:60]}")
     audit = res.get("ekf-audit check (end to end)", res["parsers.open_log only"])
