@@ -21,7 +21,10 @@ Choices documented here because checks depend on them:
   ``primary_change`` events, ERR subsystem 24 and "primary changed" MSG texts ``lane_switch``.
 * ``parameters``: every PARM as float, last value wins; a gate/noise/delay parameter that
   changed during the log is named in ``warnings``.
-* ``states``: XKF1 position/velocity/yaw for every core; XKV1 variances (P diagonal at the
+* ``states``: XKF1 position/velocity/yaw for every core, XKQ attitude, XKY0 yaw of the
+  Gaussian-sum yaw estimator (the compass-free heading; XKY1, its per-model velocity
+  innovations without variances, and XKV2, the bias/magnetic-field/wind variances, are counted
+  but not decoded: nothing reads them); XKV1 variances (P diagonal at the
   delayed fusion horizon, ~2 Hz) exist only for the primary core and are held onto XKF1 times.
 * ``truth``: SIM (lat, lng, AMSL alt, yaw) converted to NED about the EKF origin (ORGN type 0),
   with SIM2 velocity interpolated onto SIM times.
@@ -45,13 +48,14 @@ EV_NAMES = {10: "ARMED", 11: "DISARMED", 15: "AUTO_ARMED", 17: "LAND_COMPLETE_MA
             62: "EKF_YAW_RESET", 67: "GPS_PRIMARY_CHANGED", 163: "SURFACED", 164: "NOT_SURFACED"}
 ERR_EKF_PRIMARY = 24
 
-#: Per-core message names: the role ("1", "3", "4", "5", "S", "V1") -> message name.
-ROLES = ("1", "3", "4", "5", "S", "V1")
+#: Per-core message names: the role ("1", "3", "4", "5", "S", "V1", "Q", "Y0") -> message name.
+ROLES = ("1", "3", "4", "5", "S", "V1", "Q", "Y0")
 
 #: What the parser decodes ({type: columns or None for all}); everything else is only indexed.
 WANTED: dict[str, list[str] | None] = {
     **{f"{fam}{i}": None for fam in ("XKF", "NKF") for i in (1, 3, 4, 5, 6, 8, 9)},
-    "XKFS": None, "XKV1": None, "NKFS": None,
+    "XKFS": None, "XKV1": None, "NKFS": None, "XKQ": None, "NKQ": None,
+    "XKY0": ["TimeUS", "C", "YC", "YCS"], "NKY0": ["TimeUS", "C", "YC", "YCS"],
     "IMU": ["TimeUS", "I", "GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ"], "RATE": ["TimeUS", "R", "P", "Y"],
     "ATT": ["TimeUS", "Roll", "Pitch", "Yaw"],
     "SIM": ["TimeUS", "Lat", "Lng", "Alt", "Yaw"], "SIM2": ["TimeUS", "VN", "VE", "VD"],
@@ -287,7 +291,7 @@ def _split_cores(df: DataFlash, fam: str) -> dict[int, dict]:
     fam6..9 core 1 (fam6 = fam1, fam8 = fam3, fam9 = fam4; core 1 has no fam5).
     """
     names = {"1": fam + "1", "3": fam + "3", "4": fam + "4", "5": fam + "5", "S": fam + "S",
-             "V1": fam[0] + "KV1"}
+             "V1": fam[0] + "KV1", "Q": fam[0] + "KQ", "Y0": fam[0] + "KY0"}
     cores: dict[int, dict] = {}
     probe = df.decode(names["4"]) or df.decode(names["3"])
     if probe is not None and "C" in probe:
@@ -431,10 +435,29 @@ def _states(cores, fam: str) -> dict[int, StateHistory]:
             note = "EKF2 logs no covariance; variances are NaN"
         else:
             note = "this core has no XKV1 rows (logged for the primary core only); variances NaN"
+        attitude = gsf_yaw = gsf_var = None
+        q = t.get("Q")
+        if q is not None and len(q) and "Q1" in q:
+            i = _hold_index(q["TimeUS"].astype(np.int64), tt)
+            attitude = np.full((len(tt), 4), np.nan)
+            quat = np.column_stack([q[f"Q{k}"] for k in (1, 2, 3, 4)]).astype(np.float64)
+            attitude[i >= 0] = quat[i[i >= 0]]
+        y0 = t.get("Y0")
+        if y0 is not None and len(y0) and "YC" in y0:
+            # YC/YCS: the GSF's composite yaw and its 1-sigma (deg); 0/0 before it has converged
+            ty = y0["TimeUS"].astype(np.int64)
+            i = _hold_index(ty, tt)
+            ok = (i >= 0) & (tt - ty[np.clip(i, 0, None)] <= 1_000_000)
+            yc, ycs = (np.radians(y0[c].astype(np.float64)) for c in ("YC", "YCS"))
+            running = ycs > 0
+            gsf_yaw, gsf_var = np.full(len(tt), np.nan), np.full(len(tt), np.nan)
+            sel = ok & running[np.clip(i, 0, None)]
+            gsf_yaw[sel], gsf_var[sel] = yc[i[sel]], ycs[i[sel]] ** 2
         out[core] = StateHistory(instance=core, time_us=tt, position_ned=pos, velocity_ned=vel,
                                  position_var=pvar, velocity_var=vvar, yaw=yaw,
                                  source=f"{t['names']['1']} (output predictor), {fam[0]}KV1",
-                                 covariance_note=note)
+                                 covariance_note=note, attitude=attitude, gsf_yaw=gsf_yaw,
+                                 gsf_yaw_var=gsf_var)
     return out
 
 

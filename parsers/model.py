@@ -145,6 +145,11 @@ class StateHistory:
     yaw_var: np.ndarray | None = None
     source: str = ""
     covariance_note: str = "diagonal only"
+    attitude: np.ndarray | None = None   # (n, 4) quaternion (w, x, y, z), body relative to NED
+    # The EKF's Gaussian-sum yaw estimator (GNSS velocity + IMU, no magnetometer): a heading
+    # reference independent of the compass, held onto time_us (NaN where it had not run)
+    gsf_yaw: np.ndarray | None = None      # (n,) rad
+    gsf_yaw_var: np.ndarray | None = None  # (n,) rad^2
 
 
 @dataclass

@@ -137,6 +137,7 @@ CONTEXT_TOPICS = [
     "estimator_status", "estimator_status_flags", "estimator_selector_status", "estimator_states",
     "estimator_event_flags", "vehicle_land_detected", "vehicle_local_position",
     "vehicle_angular_velocity", "vehicle_local_position_groundtruth", "vehicle_status",
+    "yaw_estimator_status",
 ]
 INNOVATION_TOPICS = (["estimator_aid_src_" + s for s in AID_SRC_SENSOR]
                      + ["estimator_innovations", "estimator_innovation_variances",
@@ -636,17 +637,44 @@ def _states(topics) -> dict[int, StateHistory]:
         vi, pi = (3, 6) if error_state else (4, 7)
         cov = lambda i: np.asarray(d[f"covariances[{i}]"], dtype=float)  # noqa: E731
         st = lambda i: np.asarray(d[f"states[{i}]"], dtype=float)  # noqa: E731
+        t_us = np.asarray(d.get("timestamp_sample", d["timestamp"]), dtype=np.int64)
+        gsf_yaw, gsf_var = _gsf_yaw(topics.get(("yaw_estimator_status", inst)), t_us)
+        quat = np.column_stack([st(0), st(1), st(2), st(3)])
+        norm = np.linalg.norm(quat, axis=1)
+        if not (len(norm) and abs(float(np.median(norm[np.isfinite(norm)])) - 1.0) < 0.01):
+            quat = None   # states[0:4] are not a unit quaternion: an older state layout
         out[inst] = StateHistory(
-            instance=inst, time_us=np.asarray(d.get("timestamp_sample", d["timestamp"]), dtype=np.int64),
+            instance=inst, time_us=t_us,
             position_ned=np.column_stack([st(7), st(8), st(9)]),
             velocity_ned=np.column_stack([st(4), st(5), st(6)]),
             position_var=np.column_stack([cov(pi), cov(pi + 1), cov(pi + 2)]),
             velocity_var=np.column_stack([cov(vi), cov(vi + 1), cov(vi + 2)]),
-            yaw=_quat_yaw(st(0), st(1), st(2), st(3)), source=name,
+            yaw=None if quat is None else _quat_yaw(*quat.T), source=name,
             covariance_note="diagonal of P only (" + ("error-state layout" if error_state else
                                                     "state layout") + f", {n_cov} entries)",
+            attitude=quat, gsf_yaw=gsf_yaw,
+            gsf_yaw_var=gsf_var,
         )
     return out
+
+
+def _gsf_yaw(d, t_us: np.ndarray):
+    """(yaw, variance) of the Gaussian-sum yaw estimator held onto ``t_us`` (NaN where it was
+    not valid or older than 2 s; yaw_estimator_status is logged at ~1 Hz), or (None, None)."""
+    if d is None or "yaw_composite" not in d:
+        return None, None
+    t = np.asarray(d.get("timestamp_sample", d["timestamp"]), dtype=np.int64)
+    yaw = np.asarray(d["yaw_composite"], dtype=float)
+    var = np.asarray(d["yaw_variance"], dtype=float)
+    valid = np.isfinite(yaw) & (var > 0)
+    if "yaw_composite_valid" in d:
+        valid &= np.asarray(d["yaw_composite_valid"]) > 0
+    i = np.searchsorted(t, t_us, side="right") - 1
+    ok = (i >= 0) & (t_us - t[np.clip(i, 0, None)] <= 2_000_000)
+    ok[ok] &= valid[i[ok]]
+    out_yaw, out_var = np.full(len(t_us), np.nan), np.full(len(t_us), np.nan)
+    out_yaw[ok], out_var[ok] = yaw[i[ok]], var[i[ok]]
+    return out_yaw, out_var
 
 
 def _truth(topics) -> Truth | None:

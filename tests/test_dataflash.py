@@ -22,8 +22,9 @@ EKF3_LOGS = {"GCS_USV__00000001.BIN": 2,
 EKF2_LOGS = {"ardupilot-log-diagnosis__log_0036_mechanical_failure.bin": 2,
              "autonomous-soaring__2023-11-23_22-29-21.bin": 2,
              "pymavlink__test.BIN": 2}
-COMPARED_TYPES = ("XKF1", "XKF2", "XKF3", "XKF4", "XKF5", "XKFS", "XKV1", "XKV2", "NKF1", "NKF2",
-                  "NKF3", "NKF4", "NKF5", "NKF6", "NKF8", "NKF9", "SIM", "SIM2", "ORGN")
+COMPARED_TYPES = ("XKF1", "XKF2", "XKF3", "XKF4", "XKF5", "XKFS", "XKV1", "XKV2", "XKQ", "XKY0",
+                  "NKF1", "NKF2", "NKF3", "NKF4", "NKF5", "NKF6", "NKF8", "NKF9", "NKQ", "NKY0",
+                  "SIM", "SIM2", "ORGN")
 
 
 def dataflash_logs() -> list[Path]:
@@ -452,6 +453,37 @@ def test_motion_and_states():
     st = log.states[0]
     assert np.isfinite(st.position_var).any(axis=0).all()   # XKV1 (primary core)
     assert np.all(st.position_var[np.isfinite(st.position_var)] >= 0)
+
+
+@pytest.mark.parametrize("name", ["GCS_USV__00000001.BIN", "autonomous-soaring__2023-11-23_22-29-21.bin",
+                                  "masterthesis-target-system__baseline_20260406_010254__00000001.BIN"])
+def test_attitude_quaternion_per_core(name):
+    """XKQ/NKQ give each core's attitude: a unit quaternion whose yaw is XKF1's (0.01 deg logged)."""
+    log = load(need(name))
+    assert len(log.states) == 2
+    for st in log.states.values():
+        q = st.attitude
+        assert q.shape == (len(st.time_us), 4) and np.isfinite(q).all()
+        np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-3)
+        yaw_q = np.arctan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
+        assert np.degrees(np.abs(np.angle(np.exp(1j * (yaw_q - st.yaw))))).max() < 0.05
+
+
+def test_gsf_yaw_is_a_compass_free_heading_in_radians():
+    """XKY0 YC/YCS (deg) -> gsf_yaw / gsf_yaw_var (rad, rad^2) per core; in the SITL flight it
+    tracks the true heading to about its own sigma, rows before it converged are NaN."""
+    log = load(need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN"))
+    tr = log.truth
+    for st in log.states.values():
+        ok = np.isfinite(st.gsf_yaw)
+        assert 0.9 < ok.mean() < 1.0                      # NaN until the estimator has run
+        assert np.all(np.abs(st.gsf_yaw[ok]) <= 2 * np.pi + 1e-9) and np.all(st.gsf_yaw_var[ok] > 0)
+        air = ok & log.in_air_mask(st.time_us)
+        true_yaw = np.interp(st.time_us[air], tr.time_us, np.unwrap(tr.yaw))
+        err = np.degrees(np.abs(np.angle(np.exp(1j * (st.gsf_yaw[air] - true_yaw)))))
+        sigma = np.degrees(np.sqrt(np.median(st.gsf_yaw_var[air])))
+        assert 1.0 < sigma < 10.0 and np.median(err) < 4 * sigma
+    assert load(need("GCS_USV__00000001.BIN")).states[0].gsf_yaw is None   # not logged
 
 
 # -- bad input ----------------------------------------------------------------------------

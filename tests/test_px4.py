@@ -112,6 +112,21 @@ def test_multi_ekf_sitl_log_has_three_instances(logs):
     assert log.primary[0][1] == 0
 
 
+def test_attitude_and_gsf_yaw(logs):
+    """estimator_states' quaternion is the attitude (unit norm; yaw from it); yaw_estimator_status
+    is the compass-free GSF heading (rad), held onto the states' times where it was valid."""
+    st = logs("flight-review-rs__ekf_failure.ulg").states[0]
+    np.testing.assert_allclose(np.linalg.norm(st.attitude, axis=1), 1.0, atol=1e-3)
+    ok = np.isfinite(st.gsf_yaw)
+    assert 0.5 < ok.mean() < 1.0 and np.all(st.gsf_yaw_var[ok] > 0)
+    assert np.all(np.abs(st.gsf_yaw[ok]) <= np.pi + 1e-6)
+    assert np.median(np.degrees(np.abs(np.angle(np.exp(1j * (st.gsf_yaw[ok] - st.yaw[ok])))))) < 20
+    assert logs("flight-review-rs__battery_brownout.ulg").states[0].gsf_yaw is None   # not logged
+    # the oldest estimator_status holds no quaternion in states[0:4]: neither attitude nor yaw
+    old = logs("pyulog__sample.ulg").states[0]
+    assert old.attitude is None and old.yaw is None
+
+
 def test_aid_src_dedup_resets_and_flags(logs):
     log = logs("flight-review-rs__ekf_failure.ulg")
     gnss_pos = log.stream("gnss_pos", 0)
