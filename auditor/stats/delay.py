@@ -204,27 +204,6 @@ def _parabola_min(taus, cost, i):
     return float(taus[i] + 0.5 * h * (y0 - y2) / den)
 
 
-def _bootstrap_counts(blocks: int, replicates: int, seed: int) -> np.ndarray:
-    """Block counts of ``replicates`` bootstrap resamples: each draws ``blocks`` blocks uniformly
-    with replacement (Multinomial(blocks, 1/blocks) per row), as float weights (replicates, blocks).
-
-    The uniform draws come from SplitMix64 (Steele, Lea, Flood, "Fast splittable pseudorandom
-    number generators", OOPSLA 2014) on the counter seed * 2^32 + i, reduced modulo ``blocks``
-    (bias < blocks / 2^64). Written here rather than taken from numpy.random because importing
-    numpy.random costs 10 ms of the CLI's start-up and this is its only use in an audit.
-
-    >>> c = _bootstrap_counts(7, 3, 0); c.shape, c.sum(axis=1).tolist()
-    ((3, 7), [7.0, 7.0, 7.0])
-    """
-    z = np.arange(blocks * replicates, dtype=np.uint64) + np.uint64((seed & 0xFFFFFFFF) << 32)
-    with np.errstate(over="ignore"):
-        z = (z + np.uint64(0x9E3779B97F4A7C15)) * np.uint64(0xBF58476D1CE4E5B9)
-        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        z = z ^ (z >> np.uint64(31))
-    pick = (z % np.uint64(blocks)).astype(np.int64) + np.repeat(np.arange(replicates) * blocks, blocks)
-    return np.bincount(pick, minlength=blocks * replicates).reshape(replicates, blocks).astype(float)
-
-
 def _parabola_mins(taus, cost):
     """Row-wise :func:`_parabola_min` at each row's argmin: (minima (r,), argmin indices (r,))."""
     i = np.argmin(cost, axis=1)
@@ -364,9 +343,10 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
     best = _parabola_min(taus, total, i)
     at_edge = i in (0, len(taus) - 1)
     coef = None if beta_all is None else beta_all[0, i]
+    rng = np.random.default_rng(seed)
     coef_sd = None
     if nb >= 3 and bootstrap >= 1:
-        wts = _bootstrap_counts(nb, bootstrap, seed)
+        wts = rng.multinomial(nb, np.full(nb, 1.0 / nb), size=bootstrap).astype(float)
         c, b = curves(wts)
         boots, ib = _parabola_mins(taus, c)
         if b is not None:
