@@ -38,7 +38,7 @@ import numpy as np
 
 from .dataflash_ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
 from .dataflash_io import DataFlash, Table, text
-from .model import Event, FlightLog, LogError, Motion, StateHistory, Truth
+from .model import Event, FlightLog, LogError, Motion, StateHistory, Truth, hold_onto
 
 LOCATION_SCALING_FACTOR = 0.011131884502145034  # m per 1e-7 deg of latitude (AP_Common)
 
@@ -426,11 +426,8 @@ def _states(cores, fam: str) -> dict[int, StateHistory]:
                 "delayed fusion horizon) and held onto the XKF1 times for up to 1 s")
         if v1 is not None and len(v1) and "V09" in v1:
             tv = v1["TimeUS"].astype(np.int64)
-            i = _hold_index(tv, tt)
-            ok = (i >= 0) & (tt - tv[np.clip(i, 0, None)] <= 1_000_000)
-            vv = np.column_stack([v1[f"V0{k}"] for k in (4, 5, 6)]).astype(np.float64)
-            pv = np.column_stack([v1[f"V0{k}"] for k in (7, 8, 9)]).astype(np.float64)
-            vvar[ok], pvar[ok] = vv[i[ok]], pv[i[ok]]
+            vvar = hold_onto(tv, np.column_stack([v1[f"V0{k}"] for k in (4, 5, 6)]), tt, 1_000_000)
+            pvar = hold_onto(tv, np.column_stack([v1[f"V0{k}"] for k in (7, 8, 9)]), tt, 1_000_000)
         elif fam == "NKF":
             note = "EKF2 logs no covariance; variances are NaN"
         else:
@@ -438,21 +435,15 @@ def _states(cores, fam: str) -> dict[int, StateHistory]:
         attitude = gsf_yaw = gsf_var = None
         q = t.get("Q")
         if q is not None and len(q) and "Q1" in q:
-            i = _hold_index(q["TimeUS"].astype(np.int64), tt)
-            attitude = np.full((len(tt), 4), np.nan)
-            quat = np.column_stack([q[f"Q{k}"] for k in (1, 2, 3, 4)]).astype(np.float64)
-            attitude[i >= 0] = quat[i[i >= 0]]
+            attitude = hold_onto(q["TimeUS"].astype(np.int64),
+                                 np.column_stack([q[f"Q{k}"] for k in (1, 2, 3, 4)]), tt)
         y0 = t.get("Y0")
         if y0 is not None and len(y0) and "YC" in y0:
             # YC/YCS: the GSF's composite yaw and its 1-sigma (deg); 0/0 before it has converged
             ty = y0["TimeUS"].astype(np.int64)
-            i = _hold_index(ty, tt)
-            ok = (i >= 0) & (tt - ty[np.clip(i, 0, None)] <= 1_000_000)
             yc, ycs = (np.radians(y0[c].astype(np.float64)) for c in ("YC", "YCS"))
-            running = ycs > 0
-            gsf_yaw, gsf_var = np.full(len(tt), np.nan), np.full(len(tt), np.nan)
-            sel = ok & running[np.clip(i, 0, None)]
-            gsf_yaw[sel], gsf_var[sel] = yc[i[sel]], ycs[i[sel]] ** 2
+            gsf_yaw = hold_onto(ty, yc, tt, 1_000_000, valid=ycs > 0)
+            gsf_var = hold_onto(ty, ycs ** 2, tt, 1_000_000, valid=ycs > 0)
         out[core] = StateHistory(instance=core, time_us=tt, position_ned=pos, velocity_ned=vel,
                                  position_var=pvar, velocity_var=vvar, yaw=yaw,
                                  source=f"{t['names']['1']} (output predictor), {fam[0]}KV1",

@@ -77,15 +77,12 @@ class Format:
             raise ValueError(f"{self.name}: FMT columns do not match its format '{self.letters}'")
         return np.dtype({"names": names, "formats": fmts})
 
-    def subset(self, columns: list[str] | None) -> tuple[np.dtype, np.ndarray]:
-        """(packed dtype of ``columns``, byte index of those fields inside a record)."""
+    def subset(self, columns: list[str] | None) -> np.dtype:
+        """Packed dtype of ``columns`` (the whole record for None)."""
         full = self.dtype
         if columns is None:
-            return full, np.arange(self.length)
-        keep = [c for c in columns if c in full.names]
-        idx = np.concatenate([np.arange(full.fields[c][1], full.fields[c][1] +
-                                        full.fields[c][0].itemsize) for c in keep])
-        return np.dtype([(c, full.fields[c][0]) for c in keep]), idx
+            return full
+        return np.dtype([(c, full.fields[c][0]) for c in columns if c in full.names])
 
 
 @dataclass
@@ -336,7 +333,7 @@ class DataFlash:
         if not len(o):
             return
         cols = self.wanted.get(f.name) if self.wanted is not None else None
-        dt, idx = f.subset(cols)
+        dt = f.subset(cols)
         win = np.lib.stride_tricks.sliding_window_view(arr, f.length)
         rows = win[o]                          # one row gather: (n, length) bytes
         if cols is not None:
@@ -422,7 +419,7 @@ class DataFlash:
         table = None
         if f is not None and parts:
             cols = self.wanted.get(name) if self.wanted is not None else None
-            dt, _ = f.subset(cols)
+            dt = f.subset(cols)
             total = sum(len(p[1]) for p in parts)
             raw = np.empty(total, dtype=dt)
             ofs = np.empty(total, dtype=np.int64)

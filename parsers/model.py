@@ -227,6 +227,27 @@ class FlightLog:
         return mask
 
 
+def hold_onto(t_from: np.ndarray, values: np.ndarray, t_to: np.ndarray, max_age_us: int | None = None,
+              valid: np.ndarray | None = None) -> np.ndarray:
+    """``values`` (rows at ``t_from``, increasing) held onto ``t_to``: each output row is the last
+    row at or before it, NaN where there is none, it is older than ``max_age_us`` or not ``valid``.
+
+    >>> hold_onto(np.array([10, 20]), np.array([1.0, 2.0]), np.array([5, 10, 15, 35]), max_age_us=10)
+    array([nan,  1.,  1., nan])
+    """
+    values = np.asarray(values, dtype=float)
+    i = np.searchsorted(t_from, t_to, side="right") - 1
+    ok = i >= 0
+    j = np.clip(i, 0, None)
+    if max_age_us is not None:
+        ok &= t_to - t_from[j] <= max_age_us
+    if valid is not None:
+        ok &= np.asarray(valid, bool)[j]
+    out = np.full((len(t_to),) + values.shape[1:], np.nan)
+    out[ok] = values[i[ok]]
+    return out
+
+
 class LogError(Exception):
     """A log that cannot be read; the message is one line naming the file and the problem."""
 

@@ -23,7 +23,7 @@ import os
 import numpy as np
 
 from .model import (
-    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, StateHistory, Truth,
+    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, StateHistory, Truth, hold_onto,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -640,9 +640,8 @@ def _states(topics) -> dict[int, StateHistory]:
         t_us = np.asarray(d.get("timestamp_sample", d["timestamp"]), dtype=np.int64)
         gsf_yaw, gsf_var = _gsf_yaw(topics.get(("yaw_estimator_status", inst)), t_us)
         quat = np.column_stack([st(0), st(1), st(2), st(3)])
-        norm = np.linalg.norm(quat, axis=1)
-        if not (len(norm) and abs(float(np.median(norm[np.isfinite(norm)])) - 1.0) < 0.01):
-            quat = None   # states[0:4] are not a unit quaternion: an older state layout
+        if not np.mean(np.abs(np.linalg.norm(quat, axis=1) - 1.0) < 0.01) > 0.5:
+            quat = None   # states[0:4] are mostly not a unit quaternion: an older state layout
         out[inst] = StateHistory(
             instance=inst, time_us=t_us,
             position_ned=np.column_stack([st(7), st(8), st(9)]),
@@ -669,12 +668,7 @@ def _gsf_yaw(d, t_us: np.ndarray):
     valid = np.isfinite(yaw) & (var > 0)
     if "yaw_composite_valid" in d:
         valid &= np.asarray(d["yaw_composite_valid"]) > 0
-    i = np.searchsorted(t, t_us, side="right") - 1
-    ok = (i >= 0) & (t_us - t[np.clip(i, 0, None)] <= 2_000_000)
-    ok[ok] &= valid[i[ok]]
-    out_yaw, out_var = np.full(len(t_us), np.nan), np.full(len(t_us), np.nan)
-    out_yaw[ok], out_var[ok] = yaw[i[ok]], var[i[ok]]
-    return out_yaw, out_var
+    return (hold_onto(t, yaw, t_us, 2_000_000, valid), hold_onto(t, var, t_us, 2_000_000, valid))
 
 
 def _truth(topics) -> Truth | None:

@@ -192,20 +192,10 @@ class DelayEstimate:
         return bool(np.isfinite(lo) and np.isfinite(hi) and (lo > 0 or hi < 0))
 
 
-def _parabola_min(taus, cost, i):
-    """Sub-grid minimum by a parabola through the three points around index i."""
-    if i <= 0 or i >= len(taus) - 1:
-        return float(taus[i])
-    y0, y1, y2 = cost[i - 1], cost[i], cost[i + 1]
-    den = y0 - 2 * y1 + y2
-    if not np.isfinite(den) or den <= 0:
-        return float(taus[i])
-    h = taus[i + 1] - taus[i]
-    return float(taus[i] + 0.5 * h * (y0 - y2) / den)
-
-
 def _parabola_mins(taus, cost):
-    """Row-wise :func:`_parabola_min` at each row's argmin: (minima (r,), argmin indices (r,))."""
+    """Sub-grid minimum of each row of ``cost`` (r, T): a parabola through the three points
+    around the row's argmin (the grid point itself at the edges or where the curve is not
+    convex). Returns (minima (r,), argmin indices (r,))."""
     i = np.argmin(cost, axis=1)
     r = np.arange(len(i))
     ii = np.clip(i, 1, len(taus) - 2)
@@ -336,11 +326,10 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
         return e2 - np.einsum("rtp,rtp->rt", beta, c), beta
 
     total, beta_all = curves(np.ones((1, nb)))
-    total = total[0]
+    best_all, i_all = _parabola_mins(taus, total)
+    total, best, i = total[0], float(best_all[0]), int(i_all[0])
     i0 = int(np.argmin(np.abs(taus)))
     norm = total[i0] if total[i0] > 0 else 1.0
-    i = int(np.argmin(total))
-    best = _parabola_min(taus, total, i)
     at_edge = i in (0, len(taus) - 1)
     coef = None if beta_all is None else beta_all[0, i]
     rng = np.random.default_rng(seed)
