@@ -15,12 +15,13 @@ import numpy as np
 
 from parsers.model import FlightLog, InnovationStream
 
+from .report.result import SCHEMA_VERSION, AuditResult
+
 from .stats.bias import median
 from .stats.consistency import (
     binomial_excess_pvalue, chi2_band, chi2_median, dequantised_ratio, nis, window_bands, windowed_means, worst_axis_to_chi2_1,
 )
 
-SCHEMA_VERSION = 1
 
 # Pseudo-measurements are assumptions, not sensors: their "innovation" is vehicle motion or a
 # constraint, so a chi-square test of them says nothing about the filter's honesty.
@@ -268,8 +269,12 @@ def decide_verdict(rec: dict, stream_alpha: float, cfg: AuditConfig) -> None:
         rec["verdict"] = "consistent"
 
 
-def audit(log: FlightLog, config: AuditConfig | None = None) -> dict:
-    """Audit one flight log. Returns the report as plain data (see module docstring)."""
+def audit(log: FlightLog, config: AuditConfig | None = None) -> AuditResult:
+    """Audit one flight log (see module docstring)."""
+    return AuditResult.from_dict(_report_dict(log, config))
+
+
+def _report_dict(log: FlightLog, config: AuditConfig | None = None) -> dict:
     from .checks import all_checks
 
     cfg = config or AuditConfig()
@@ -347,9 +352,3 @@ def recommendations(findings: list[dict]) -> list[dict]:
                     "why": why, "from": [{"code": f["code"], "sensor": f["sensor"], "instance": f["instance"],
                                           "suggested": f["fix"]["suggested"]} for f in fs]})
     return out
-
-
-def error_report(path: str, message: str) -> dict:
-    """The report of a log that could not be read (``status: error``)."""
-    return {"schema_version": SCHEMA_VERSION, "log": {"path": path}, "status": "error", "error": message,
-            "sensors": [], "findings": [], "recommendations": [], "warnings": []}

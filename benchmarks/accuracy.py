@@ -9,7 +9,7 @@ For every scenario x format x logging rate, over N seeds (default 20):
 * for delay scenarios, the mean absolute error of the delay the auditor estimates
   (``motion.delay_s``), when it estimates one.
 
-It uses only the library API: ``audit(open_log(path))``, and it degrades gracefully: when a sensor
+It uses only the library API: ``audit(open_log(path)).to_dict()``, and it degrades gracefully: when a sensor
 has no ``diagnoses`` list, only its ``verdict`` (overconfident / underconfident) counts.
 
     python benchmarks/accuracy.py                 # 20 seeds, 90 s flights, 2 workers
@@ -83,7 +83,7 @@ def run_one(task: tuple) -> list[dict]:
             label = write_log(sims[ap], path, fmt, rate, truth_json=False)
             row = {"scenario": scenario, "seed": seed, "format": fmt, "rate": rate, "error": None, "sensors": {}}
             try:
-                report = audit(open_log(path))
+                report = audit(open_log(path)).to_dict()
             except Exception as exc:                       # a broken auditor still gives a table
                 row["error"] = f"{type(exc).__name__}: {exc}"
                 rows.append(row)

@@ -34,7 +34,7 @@ def _log(streams, in_air=None):
 
 def _verdict(scale, seed=0, n=2000, dim=2):
     rng = np.random.default_rng(seed)
-    report = audit(_log([_stream(rng, n, dim, scale)]))
+    report = audit(_log([_stream(rng, n, dim, scale)])).to_dict()
     return report, report["sensors"][0]
 
 
@@ -71,14 +71,14 @@ def test_healthy_streams_do_not_false_alarm_over_many_seeds():
         rng = np.random.default_rng(100 + seed)
         streams = [_stream(rng, 1500, 2, 1.0, "gnss_pos"), _stream(rng, 1500, 3, 1.0, "gnss_vel"),
                    _stream(rng, 1500, 1, 1.0, "baro_hgt")]
-        report = audit(_log(streams))
+        report = audit(_log(streams)).to_dict()
         alarms += any(s["verdict"] != "consistent" for s in report["sensors"])
     assert alarms <= 2
 
 
 def test_window_adapts_to_low_rate_logging():
     rng = np.random.default_rng(3)
-    report = audit(_log([_stream(rng, 120, 2, 1.0, rate_hz=2.0)]))
+    report = audit(_log([_stream(rng, 120, 2, 1.0, rate_hz=2.0)])).to_dict()
     rec = report["sensors"][0]
     assert rec["window"] == 24 and rec["windows"] == 5          # 120 samples -> 5 windows of 24
     assert rec["nis_band"][0] == pytest.approx(stats.chi2.ppf(0.025, 48) / 24, abs=1e-4)  # band for N=24, k=2
@@ -88,15 +88,15 @@ def test_window_adapts_to_low_rate_logging():
 def test_few_samples_and_ground_time_are_not_evaluated():
     rng = np.random.default_rng(4)
     short = _stream(rng, 12, 1, 1.0, "baro_hgt")
-    report = audit(_log([short]))
+    report = audit(_log([short])).to_dict()
     assert report["sensors"][0]["verdict"] == "not_evaluated"
     assert "only 12 in-air samples" in report["sensors"][0]["reason"]
-    ground = audit(_log([_stream(rng, 500, 1, 9.0, "baro_hgt")], in_air=[]))
+    ground = audit(_log([_stream(rng, 500, 1, 9.0, "baro_hgt")], in_air=[])).to_dict()
     assert ground["sensors"][0]["verdict"] == "not_evaluated"
     assert "never left the ground" in ground["sensors"][0]["reason"]
     assert any(f["code"] == "LOG001" for f in ground["findings"])
     assert audit(_log([_stream(rng, 500, 1, 9.0, "baro_hgt")], in_air=[]),
-                 AuditConfig(include_ground=True))["sensors"][0]["verdict"] == "overconfident"
+                 AuditConfig(include_ground=True)).to_dict()["sensors"][0]["verdict"] == "overconfident"
 
 
 def test_ground_samples_are_excluded_from_the_statistics():
@@ -104,7 +104,7 @@ def test_ground_samples_are_excluded_from_the_statistics():
     s = _stream(rng, 1000, 1, 1.0, "baro_hgt")
     s.innovation[:500] *= 10  # ground transient: huge innovations before take-off
     takeoff = int(s.time_us[500])
-    report = audit(_log([s], in_air=[(takeoff, int(s.time_us[-1]))]))
+    report = audit(_log([s], in_air=[(takeoff, int(s.time_us[-1]))])).to_dict()
     assert report["sensors"][0]["samples"] == 500 and report["sensors"][0]["verdict"] == "consistent"
 
 
@@ -112,7 +112,7 @@ def test_test_ratio_mismatch_names_the_implied_gate():
     rng = np.random.default_rng(6)
     s = _stream(rng, 800, 2, 1.0)
     s.test_ratio = s.innovation**2 / (3.0**2 * s.innovation_variance)  # firmware used gate 3, parameter says 5
-    report = audit(_log([s]))
+    report = audit(_log([s])).to_dict()
     f = [f for f in report["findings"] if f["code"] == "EKF103"]
     assert f and f[0]["fix"]["suggested"] == pytest.approx(3.0, rel=0.01)
 
@@ -129,7 +129,7 @@ def test_one_recommendation_per_parameter_takes_the_cautious_value():
     rng = np.random.default_rng(9)
     pos = _stream(rng, 1500, 2, 9.0, "gnss_pos")            # S 9x too small -> noise x3
     hgt = _stream(rng, 1500, 1, 4.0, "gnss_hgt")            # S 4x too small -> noise x2, same parameter
-    report = audit(_log([pos, hgt]))
+    report = audit(_log([pos, hgt])).to_dict()
     fixes = sorted(f["fix"]["suggested"] for f in report["findings"] if f["code"] == "EKF101")
     assert len(fixes) == 2 and fixes[0] == pytest.approx(1.0, rel=0.1) and fixes[1] == pytest.approx(1.5, rel=0.1)
     (rec,) = [r for r in report["recommendations"] if r["param"] == "EKF2_GPS_P_NOISE"]

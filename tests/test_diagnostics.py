@@ -315,7 +315,7 @@ def _audited(simdir, scenario, fmt="ulog", rate="full", seed=21, **knobs):
                          + f".{ext}")
         label = sim.simulate(scenario, str(path), fmt=fmt, rate=rate, duration=DURATION, seed=seed, **knobs)
         log = open_log(path)
-        _CACHE[key] = (audit(log), label, log)
+        _CACHE[key] = (audit(log).to_dict(), label, log)
     return _CACHE[key]
 
 
@@ -446,7 +446,7 @@ def test_real_logs_give_results_or_reasons(name):
         pytest.skip(f"real logs not found in {REAL_LOGS}")
     from auditor import audit_path
 
-    report = audit_path(REAL_LOGS / name)
+    report = audit_path(REAL_LOGS / name).to_dict()
     if report["status"] == "error":
         assert report["error"]
         return

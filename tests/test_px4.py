@@ -94,7 +94,7 @@ def test_nis_equals_test_ratio_times_gate_squared(name, logs):
 @pytest.mark.skipif(not PX4_LOGS, reason="shared/real_logs not found")
 @pytest.mark.parametrize("name", PX4_LOGS)
 def test_every_stream_gets_a_verdict_or_a_reason(name, logs):
-    report = audit(logs(name))
+    report = audit(logs(name)).to_dict()
     assert report["status"] in ("pass", "warn", "fail")
     for rec in report["sensors"]:
         assert rec["verdict"] in ("consistent", "overconfident", "underconfident", "not_evaluated")
@@ -144,7 +144,7 @@ def test_inactive_sources_are_not_audited(logs):
     """The magnetometer of an indoor vision flight is not fused: it must not be flagged."""
     log = logs("flight-review-rs__battery_brownout.ulg")
     assert log.stream("mag", 0) is None
-    report = audit(log)
+    report = audit(log).to_dict()
     assert not [f for f in report["findings"] if f["sensor"] == "mag"]
 
 

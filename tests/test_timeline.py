@@ -498,7 +498,7 @@ def test_real_log_roundtrip(name, tmp_path):
     if not log.streams:
         pytest.skip(f"{name}: parser found no innovation streams")
     from auditor import audit
-    report = audit(log)
+    report = audit(log).to_dict()
     rrd = Rrd(write_rrd(log, report, tmp_path / "real.rrd"))
     assert rrd.reader.blueprints()
     ents = rrd.entities()
@@ -524,7 +524,7 @@ def test_window_means_are_the_reports_windows(name, tmp_path):
     """The plotted NIS window means reproduce the report's window counts above/below its band."""
     from auditor import audit
     log = _open_real(name)
-    report = audit(log)
+    report = audit(log).to_dict()
     rrd = Rrd(write_rrd(log, report, tmp_path / "w.rrd"))
     checked = 0
     for e in report["sensors"]:

@@ -14,40 +14,9 @@ and geometry (delays, lever arms), ``EKF6xx`` NEES against ground truth.
 from __future__ import annotations
 
 import inspect
-from dataclasses import asdict, dataclass, field
-from typing import Any, ClassVar
+from typing import ClassVar
 
-SEVERITIES = ("info", "warn", "fail")
-
-
-@dataclass
-class Fix:
-    """Repair advice: the real parameter, its value in the log, and a suggested value."""
-
-    param: str | None
-    current: float | None
-    suggested: float | None
-    why: str
-
-
-@dataclass
-class Finding:
-    code: str
-    severity: str                 # info | warn | fail
-    sensor: str | None
-    instance: int | None
-    t_start: float | None         # seconds on the log clock (time_us / 1e6)
-    t_end: float | None
-    message: str
-    name: str = ""
-    spans: list[list[float]] = field(default_factory=list)  # [[t_start, t_end], ...]
-    fix: Fix | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        if self.fix is None:
-            d["fix"] = None
-        return d
+from ..report.result import SEVERITIES, Finding, Fix  # noqa: F401  (the checks' vocabulary)
 
 
 class Check:

@@ -36,7 +36,8 @@ def _console(to_stderr: bool):
 def run(args) -> int:
     from parsers import LogError, open_log
 
-    from ..audit import AuditConfig, audit, error_report
+    from ..audit import AuditConfig, audit
+    from ..report.result import AuditResult
     from ..report import render_terminal, to_json
 
     json_to_stdout = args.json == "-"
@@ -51,10 +52,10 @@ def run(args) -> int:
             log = open_log(path)
         except LogError as exc:
             print(f"error: {exc}", file=sys.stderr)  # one line, whatever the terminal width
-            reports.append(error_report(path, str(exc)))
+            reports.append(AuditResult.failed(path, str(exc)).to_dict())
             bad = True
             continue
-        report = audit(log, cfg)
+        report = audit(log, cfg).to_dict()
         reports.append(report)
         worst = max(worst, RANK.get(report["status"], 0))
         if not args.quiet:
@@ -74,7 +75,8 @@ def run(args) -> int:
         if json_to_stdout:
             sys.stdout.write(text + "\n")
         else:
-            with open(args.json, "w") as fh:
+            from ..atomic import atomic_write
+            with atomic_write(args.json) as fh:
                 fh.write(text + "\n")
     if bad:
         return EXIT_BAD_INPUT

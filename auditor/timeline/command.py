@@ -46,7 +46,7 @@ def _report(log, args):
         return None
     from auditor import audit
 
-    return audit(log)
+    return audit(log).to_dict()
 
 
 def run(args) -> int:

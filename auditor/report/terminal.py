@@ -1,29 +1,12 @@
-"""Rendering of an audit report: the rich terminal table and JSON. Reads only the report dict."""
+"""The rich terminal rendering of an audit report (its dict form)."""
 
 from __future__ import annotations
 
-import json
-import math
 
 VERDICT_STYLE = {"consistent": "green", "overconfident": "bold red", "underconfident": "yellow",
                  "not_evaluated": "dim"}
 SEVERITY_STYLE = {"fail": "bold red", "warn": "yellow", "info": "cyan"}
 STATUS_STYLE = {"pass": "bold green", "warn": "bold yellow", "fail": "bold red", "error": "bold red"}
-
-
-def _clean(obj):
-    """Make the report strict JSON: NaN/inf become null."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    return obj
-
-
-def to_json(reports, *, indent: int | None = 2) -> str:
-    return json.dumps(_clean(reports), indent=indent, allow_nan=False)
 
 
 def _fmt(x, nd=2):
