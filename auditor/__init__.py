@@ -3,27 +3,46 @@
 Library API (the CLI and every report are thin layers over it)::
 
     from parsers import open_log
-    from auditor import audit
+    from auditor import audit, evaluate
     result = audit(open_log("flight.ulg"))      # an AuditResult; result.to_dict() is the JSON
+    ev = evaluate(open_log("flight.ulg"))       # the same result (ev.result) and the per-stream
+                                                # arrays behind it (ev.streams: StreamEvaluation)
 
-:func:`audit_path` does both and turns a bad file into an ``status: error`` report instead of an
-exception, which is what batch screening and the web page need.
+:func:`audit_path` opens and audits, turning a bad file into a ``status: error`` result instead
+of an exception, which is what batch screening and the web page need.
+
+This module is where the two halves meet: :mod:`auditor.engine` (which knows no check) runs the
+rules and evidence registered in :mod:`auditor.checks`.
 """
 
 from __future__ import annotations
 
-from .audit import AuditConfig, audit
+from parsers import LogError, open_log
+from parsers.model import FlightLog
+
+from .checks import all_checks, all_evidence
+from .engine import AuditConfig, Evaluation, StreamEvaluation, run
 from .report.result import AuditResult
 
 __version__ = "0.1.0"
-__all__ = ["audit", "audit_path", "AuditConfig", "AuditResult", "__version__"]
+__all__ = ["audit", "audit_path", "evaluate", "AuditConfig", "AuditResult", "Evaluation", "StreamEvaluation",
+           "__version__"]
+
+
+def evaluate(log: FlightLog, config: AuditConfig | None = None) -> Evaluation:
+    """Audit one flight log with every registered check: the typed result and its per-stream arrays."""
+    return run(log, config, all_checks(), all_evidence())
+
+
+def audit(log: FlightLog, config: AuditConfig | None = None) -> AuditResult:
+    """Audit one flight log: the typed result (``.to_dict()`` is the ``check --json`` object)."""
+    return evaluate(log, config).result
 
 
 def audit_path(path, config: AuditConfig | None = None) -> AuditResult:
-    """Open and audit one log; a log that cannot be read gives an error report, never a raise."""
-    from parsers import LogError, open_log
-
+    """Open and audit one log; a log that cannot be read gives an error result, never a raise."""
     try:
-        return audit(open_log(path), config)
+        log = open_log(path)
     except LogError as exc:
         return AuditResult.failed(str(path), str(exc))
+    return audit(log, config)

@@ -418,7 +418,7 @@ def test_q_too_small_is_non_white_and_nees_sees_it(simdir):
 
 
 def test_nees_summary_healthy_and_cli(simdir):
-    from auditor.checks.diagnostics import nees_summary
+    from auditor.engine import nees_summary
 
     _, _, log = _audited(simdir, "healthy", seed=21)
     s = nees_summary(log)

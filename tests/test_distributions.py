@@ -325,7 +325,7 @@ def test_invalid_inputs_give_nan_without_warnings():
 # --- no scipy at run time --------------------------------------------------------------------
 
 def test_runtime_modules_do_not_import_scipy():
-    code = ("import auditor.audit, auditor.stats.whiteness, auditor.stats.consistency, auditor.stats.bias, "
+    code = ("import auditor.engine, auditor.stats.whiteness, auditor.stats.consistency, auditor.stats.bias, "
             "auditor.stats.delay; import sys; print('scipy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

@@ -1,65 +1,45 @@
 """Checks: small rules with stable codes, each documented like a linter rule.
 
-A check is a class with a ``code`` (``EKF101``), a ``name`` (``nis-overconfident``), a docstring
-in sections (*What it detects*, *Why it matters*, *Example*, *Fix*) and a ``run`` method.
-Stream checks get a :class:`StreamContext` (one sensor of one EKF instance); log checks get a
-:class:`LogContext`. Both return a list of :class:`Finding`. ``docs/rules.md`` is generated from
-the docstrings (``python -m auditor.checks`` prints it), and a test keeps it in sync.
+A check is a class with a ``code`` (``EKF101``), a ``name`` (``nis-overconfident``), a ``scope``
+(``stream`` or ``log``), the evidence it reads (``needs``), a docstring in sections (*What it
+detects*, *Why it matters*, *Example*, *Fix*) and a ``run`` method. Stream checks get an
+:class:`~auditor.engine.StreamContext` (one sensor of one EKF instance), log checks a
+:class:`~auditor.engine.LogContext`; both return a list of :class:`Finding` and write their
+evidence into the sensor record (``rec.evidence[key]``, ``rec.diagnoses``).
 
-Code families: ``LOG0xx`` data quality and what the log cannot tell, ``EKF1xx`` NIS consistency,
-``EKF2xx`` whiteness, ``EKF3xx`` bias, ``EKF4xx`` gating and rejected fixes, ``EKF5xx`` timing
-and geometry (delays, lever arms), ``EKF6xx`` NEES against ground truth.
+Evidence shared by several checks (delay, glitches, heading bias, the used rows ...) is declared
+with :func:`.base.evidence` next to the code computing it; the engine computes it once per stream, when
+first asked. Thresholds are in :mod:`.thresholds`; docstrings quote them as ``${NAME}``.
+``docs/rules.md`` is generated from the docstrings (``python -m auditor.checks``), and a test
+keeps it in sync.
+
+Code families, one module each: ``LOG0xx`` :mod:`.data_quality` (what the log cannot tell),
+``EKF1xx`` :mod:`.consistency` (NIS), ``EKF2xx`` :mod:`.whiteness`, ``EKF3xx`` :mod:`.bias`
+(bias and drift), ``EKF4xx`` :mod:`.gating` (rejected fixes, glitches), ``EKF5xx``
+:mod:`.timing` (delays, lever arms), ``EKF6xx`` :mod:`.nees` (NEES against ground truth).
+Shared helpers: :mod:`.rows` (the rows the statistics use), :mod:`.common`.
 """
 
 from __future__ import annotations
 
-import inspect
-from typing import ClassVar
-
-from ..report.result import SEVERITIES, Finding, Fix  # noqa: F401  (the checks' vocabulary)
-
-
-class Check:
-    """Base class; subclasses set ``code``, ``name``, ``scope`` and implement ``run``."""
-
-    code: ClassVar[str] = ""
-    name: ClassVar[str] = ""
-    scope: ClassVar[str] = "stream"   # "stream" or "log"
-
-    def run(self, ctx) -> list[Finding]:  # pragma: no cover - interface
-        raise NotImplementedError
-
-    def finding(self, severity: str, message: str, *, sensor=None, instance=None, t_start=None,
-                t_end=None, spans=None, fix: Fix | None = None) -> Finding:
-        return Finding(code=self.code, name=self.name, severity=severity, sensor=sensor,
-                       instance=instance, t_start=t_start, t_end=t_end, message=message,
-                       spans=spans or [], fix=fix)
-
-
-REGISTRY: dict[str, type[Check]] = {}
-
-
-def register(cls: type[Check]) -> type[Check]:
-    """Class decorator adding a check to the registry; codes are unique and never reused."""
-    if not cls.code or cls.code in REGISTRY:
-        raise ValueError(f"check code {cls.code!r} missing or already registered")
-    REGISTRY[cls.code] = cls
-    return cls
+# importing the family modules registers their checks and evidence
+from . import bias, consistency, data_quality, gating, nees, rows, timing, whiteness  # noqa: F401
+from ..engine import Evidence
+from .base import EVIDENCE, REGISTRY, Check, Finding, Fix, evidence, register  # noqa: F401
 
 
 def all_checks() -> list[Check]:
-    _load_builtin()
+    """One instance of every registered check, by code."""
     return [REGISTRY[c]() for c in sorted(REGISTRY)]
 
 
-def _load_builtin() -> None:
-    # importing the modules registers their checks
-    from . import consistency, data_quality, diagnostics  # noqa: F401
+def all_evidence() -> list[Evidence]:
+    """Every declared evidence, by name."""
+    return [EVIDENCE[n] for n in sorted(EVIDENCE)]
 
 
 def rules_markdown() -> str:
     """The rule documentation, generated from the checks' docstrings."""
-    _load_builtin()
     lines = ["# Rules", "", "Generated from the checks' docstrings by `python -m auditor.checks`; "
              "do not edit by hand.", "", "| code | name | scope |", "|---|---|---|"]
     for code in sorted(REGISTRY):
@@ -67,12 +47,12 @@ def rules_markdown() -> str:
         lines.append(f"| [{code}](#{code.lower()}-{cls.name}) | `{cls.name}` | {cls.scope} |")
     for code in sorted(REGISTRY):
         cls = REGISTRY[code]
-        lines += ["", f"## {code} {cls.name}", "", inspect.cleandoc(cls.__doc__ or "").strip()]
+        lines += ["", f"## {code} {cls.name}", "", (cls.__doc__ or "").strip()]
     return "\n".join(lines) + "\n"
 
 
 def explain(code: str) -> str | None:
-    _load_builtin()
+    """A rule's documentation by code (``EKF101``) or name (``nis-overconfident``), else None."""
     cls = REGISTRY.get(code.upper())
     if cls is None:
         for c in REGISTRY.values():
@@ -80,4 +60,4 @@ def explain(code: str) -> str | None:
                 cls = c
     if cls is None:
         return None
-    return f"{cls.code} {cls.name}\n\n" + inspect.cleandoc(cls.__doc__ or "")
+    return f"{cls.code} {cls.name}\n\n" + (cls.__doc__ or "")

@@ -8,19 +8,20 @@ import numpy as np
 
 from ..stats.bias import median
 from ..stats.consistency import nis_per_axis
-from . import Check, Fix, register
+from .base import Check, Fix, register
 
 
-def _noise_fix(ctx, factor: float, what: str) -> Fix:
-    """Scale the sensor's noise parameter by sqrt(NIS mean / dim), the factor S is off by."""
+def _noise_fix(ctx, effect: float, what: str) -> Fix:
+    """Scale the sensor's noise parameter by sqrt(effect): the effect (median NIS over the median of
+    chi2(dof)) estimates the factor S is off by, so R scaled by it (the noise sd by its root) makes S match."""
     s = ctx.stream
     param = s.noise_param
     current = ctx.log.parameters.get(param) if param else None
     suggested = None
     if current is not None:
-        suggested = round(current * math.sqrt(factor), 4)
-    why = (f"the innovations are {math.sqrt(factor):.2f}x the size the filter predicted ({what}); "
-           f"scaling the measurement noise by sqrt(effect) = {math.sqrt(factor):.2f} makes S match. "
+        suggested = round(current * math.sqrt(effect), 4)
+    why = (f"the innovations are {math.sqrt(effect):.2f}x the size the filter predicted ({what}); "
+           f"scaling the measurement noise by sqrt(effect) = {math.sqrt(effect):.2f} makes S match. "
            "If the sensor itself is healthy and the excess comes from the prediction, raise process "
            "noise instead (see the whiteness and bias findings).")
     return Fix(param=param, current=current, suggested=suggested, why=why)
@@ -37,19 +38,19 @@ def _span_text(spans) -> str:
 def _verdict_finding(check: Check, ctx, verdict: str) -> list:
     """The finding of a stream whose NIS verdict is ``verdict``, with its spans and noise fix."""
     rec = ctx.record
-    if rec["verdict"] != verdict:
+    if rec.verdict != verdict:
         return []
-    r = ctx.result
+    ev = ctx.evaluation
     high = verdict == "overconfident"
-    spans = r.window_spans(r.win_mean > r.win_high if high else r.win_mean < r.win_low)
-    effect = rec["effect"]
+    spans = ev.window_spans(ev.win_mean > ev.win_high if high else ev.win_mean < ev.win_low)
+    effect = rec.effect
     size = (f"S too small by {effect:.2f}x" if high else f"S too large by {1 / max(effect, 1e-9):.2f}x")
-    count = rec["windows_high"] if high else rec["windows_low"]
-    msg = (f"{rec['sensor']} (EKF {rec['instance']}): median NIS {effect:.3g}x that of chi2({rec['dof']}) "
-           f"({size}; mean NIS {rec['nis_mean']:.3g}); {count} of {rec['windows']} windows of "
-           f"{rec['window']} samples {'above' if high else 'below'} the band {rec['nis_band']} "
-           f"(p = {rec['p_high' if high else 'p_low']:.1e}){_span_text(spans)}")
-    return [check.finding("fail" if high else "warn", msg, sensor=rec["sensor"], instance=rec["instance"],
+    count = rec.windows_high if high else rec.windows_low
+    msg = (f"{rec.sensor} (EKF {rec.instance}): median NIS {effect:.3g}x that of chi2({rec.dof}) "
+           f"({size}; mean NIS {rec.nis_mean:.3g}); {count} of {rec.windows} windows of "
+           f"{rec.window} samples {'above' if high else 'below'} the band {rec.nis_band} "
+           f"(p = {rec.p_high if high else rec.p_low:.1e}){_span_text(spans)}")
+    return [check.finding("fail" if high else "warn", msg, sensor=rec.sensor, instance=rec.instance,
                           t_start=spans[0][0] if spans else None, t_end=spans[-1][1] if spans else None,
                           spans=spans, fix=_noise_fix(ctx, effect, verdict))]
 
@@ -61,8 +62,8 @@ class NisOverconfident(Check):
     The filter's innovations are larger than the innovation variance S it predicted: the windowed
     mean NIS (nu^T S^-1 nu averaged over N samples) lies above the two-sided chi-square band
     [chi2_{a/2}(N k)/N, chi2_{1-a/2}(N k)/N] in significantly more windows than the band's own
-    false-alarm rate allows (binomial test, per-flight false alarm 1 %, split over the sensors),
-    and the effect size (median NIS over the median of chi2(dof)) is at least 1.5.
+    false-alarm rate allows (binomial test, per-flight false alarm ${FAMILY_ALPHA_PCT} %, split over the
+    sensors), and the effect size (median NIS over the median of chi2(dof)) is at least ${MIN_EFFECT}.
 
     Why it matters
     --------------
@@ -77,7 +78,7 @@ class NisOverconfident(Check):
 
     Fix
     ---
-    Raise the measurement noise by sqrt(NIS mean / dim) (PX4 ``EKF2_*_NOISE``, ArduPilot
+    Raise the measurement noise by sqrt(effect) (PX4 ``EKF2_*_NOISE``, ArduPilot
     ``EK3_*_M_NSE``/``EK2_*_NOISE``), or, when the whiteness check shows correlated innovations,
     raise the process noise or fix the model instead. Fix safety: a faulty sensor (glitches,
     multipath) also inflates NIS; check the gating findings before inflating R.
@@ -96,7 +97,7 @@ class NisUnderconfident(Check):
     ----------------
     The innovations are smaller than the predicted variance S: the windowed mean NIS lies below
     the chi-square band in significantly more windows than chance allows, and the effect size
-    (median NIS over the median of chi2(dof)) is at most 1 / 1.5.
+    (median NIS over the median of chi2(dof)) is at most 1 / ${MIN_EFFECT}.
 
     Why it matters
     --------------
@@ -110,7 +111,7 @@ class NisUnderconfident(Check):
 
     Fix
     ---
-    Lower the measurement noise by sqrt(NIS mean / dim) (``EKF2_*_NOISE``, ``EK3_*_M_NSE``).
+    Lower the measurement noise by sqrt(effect) (``EKF2_*_NOISE``, ``EK3_*_M_NSE``).
     Fix safety: a sensor whose reported accuracy is pessimistic (GNSS ``hacc``/``sacc``) drives R
     above the parameter; lowering the parameter then has no effect.
     """

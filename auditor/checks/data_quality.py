@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from . import Check, register
+from .base import Check, register
+from .thresholds import MAX_DECIMATED_HZ
 
 
 @register
@@ -31,13 +32,14 @@ class NothingEvaluated(Check):
     scope = "log"
 
     def run(self, ctx):
-        if any(r.evaluated for r in ctx.results):
+        if any(ev.evaluated for ev in ctx.evaluations):
             return []
-        if not ctx.results:
+        if not ctx.evaluations:
             why = "; ".join(w for w in ctx.log.warnings if "innovation" in w) or "no innovation streams"
         else:
-            # reasons of real sensors first: "gravity is a pseudo-measurement" explains nothing
-            reasons = sorted({r.record["reason"] for r in ctx.results if r.record["reason"]},
+            # reasons of real sensors first: "gravity is a pseudo-measurement" explains nothing; then
+            # in stream order (dict, not set: the message must not depend on string hashing)
+            reasons = sorted(dict.fromkeys(ev.record.reason for ev in ctx.evaluations if ev.record.reason),
                              key=lambda x: x.startswith("pseudo-measurement"))
             why = "; ".join(reasons[:3])
         return [self.finding("warn", f"no sensor could be evaluated: {why}")]
@@ -108,7 +110,7 @@ class InAirUnknown(Check):
 class DecimatedLogging(Check):
     """What it detects
     ----------------
-    A stream was logged at a low rate (under 4 Hz), e.g. PX4's default 2 Hz for every
+    A stream was logged at a low rate (under ${MAX_DECIMATED_HZ} Hz), e.g. PX4's default 2 Hz for every
     ``estimator*`` topic on hardware, so only every few fusions are visible.
 
     Why it matters
@@ -133,11 +135,11 @@ class DecimatedLogging(Check):
     scope = "log"
 
     def run(self, ctx):
-        slow = [r.record for r in ctx.results
-                if r.record["rate_hz"] is not None and r.record["rate_hz"] < 4.0 and r.record["samples"]]
+        slow = [ev.record for ev in ctx.evaluations
+                if ev.record.rate_hz is not None and ev.record.rate_hz < MAX_DECIMATED_HZ and ev.record.samples]
         if not slow:
             return []
-        names = ", ".join(f"{r['sensor']}@{r['rate_hz']:.1f} Hz" for r in slow[:6])
+        names = ", ".join(f"{r.sensor}@{r.rate_hz:.1f} Hz" for r in slow[:6])
         return [self.finding("info", f"estimator streams logged at low rate ({names}): windows are long, "
                                      "brief rejections and effects faster than the logging interval are not "
                                      "visible")]

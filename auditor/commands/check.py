@@ -36,7 +36,7 @@ def _console(to_stderr: bool):
 def run(args) -> int:
     from parsers import LogError, open_log
 
-    from ..audit import AuditConfig, audit
+    from .. import AuditConfig, audit
     from ..report.result import AuditResult
     from ..report import render_terminal, to_json
 

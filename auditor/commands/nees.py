@@ -92,7 +92,7 @@ def run(args) -> int:
 
     from parsers import LogError, open_log
 
-    from ..checks.diagnostics import nees_series
+    from ..engine import nees_series
 
     if args.step <= 0 or not (0 < args.alpha < 1):
         print("ekf-audit nees: --step must be > 0 and --alpha in (0, 1)", file=sys.stderr)

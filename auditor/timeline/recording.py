@@ -148,7 +148,7 @@ def _axis_color(axis: str, j: int):
 
 def stream_nis(stream: InnovationStream) -> np.ndarray:
     """Per-sample NIS exactly as the audit computes it (:func:`auditor.audit.stream_nis`)."""
-    from auditor.audit import stream_nis as audit_stream_nis
+    from auditor.engine import stream_nis as audit_stream_nis
 
     return audit_stream_nis(stream)[0]
 
@@ -334,7 +334,7 @@ class WindowSelection:
 
     def __call__(self, stream: InnovationStream, finite: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(mask of rows used, segment id per used row)``, by the audit's own rules."""
-        from auditor.audit import air_samples, segments
+        from auditor.engine import air_samples, segments
 
         log = self.log
         mask = finite & air_samples(log, stream.time_us, self.include_ground)

@@ -1,0 +1,62 @@
+"""Every threshold of the rules, in one table; the rule docs quote it.
+
+A diagnosis needs significance (at the stream's alpha) AND an effect at least this large, so a
+large, well-logged healthy flight is not flagged for a significant but harmless deviation.
+Docstrings of checks write ``${NAME}`` for a value of :data:`QUOTED`; :func:`auditor.checks.register`
+fills them in, so ``docs/rules.md`` and ``ekf-audit explain`` can never disagree with the code.
+"""
+
+from __future__ import annotations
+
+from ..engine import AuditConfig
+
+#: test families sharing a stream's alpha (Bonferroni): whiteness, bias, drift, delay, lever arm
+FAMILIES = 5
+
+# LOG0xx data quality
+MAX_DECIMATED_HZ = 4.0   # streams logged slower than this are reported as decimated (LOG004)
+
+# EKF2xx whiteness
+MIN_RHO = 0.3            # largest |autocorrelation| for non_white ...
+MIN_TAU_INT = 4.0        # ... or integrated autocorrelation time N/N_eff (slow tail of small rho)
+MIN_RHO_FLAGGED = 0.5    # when the NIS verdict already flags the stream, a wrong gain colours mildly
+MAX_NOISE_FACTOR = 3.0   # cap on a suggested process-noise scale factor (EKF201, EKF601)
+
+# EKF3xx bias and drift
+MIN_BIAS_SIGMA = 0.3     # |mean| / typical sqrt(S)
+MIN_DRIFT_SIGMA = 1.0    # fitted change over the flight / typical sqrt(S)
+MIN_BIAS_ROWS = 30       # fewer rows outside glitch bursts: no bias or drift test
+
+# EKF4xx gating and glitches
+MAX_GLITCH_FRACTION = 0.25   # outliers beyond this share (of samples, and of the flight) are the stream, not glitches
+BURST_MERGE_S = 1.0          # outliers closer than this are one burst; also the guard around a burst
+REJECTION_MERGE_S = 1.0      # rejections closer than this (or 3 samples) are one interval
+MIN_REJECTION_FRACTION = 0.02    # in-air rejection rate below this is never a finding ...
+MIN_REJECTION_EXCESS = 3.0       # ... nor below this multiple of the gate's chance rate
+MAX_LISTED_REJECTIONS = 1000     # rejected samples listed one by one in the record (then truncated)
+
+# EKF5xx timing and geometry
+MIN_DELAY_S = 0.040      # smaller delays are within what the estimator resolves on a short flight
+MAX_DELAY_SHIFT_S = 0.6  # delays searched in [-this, +this]
+DELAY_STEP_S = 0.02      # search grid of the delay
+HIGHPASS_S = {"velocity": 6.0, "yaw": 12.0}   # moving average removed before the delay alignment
+DELAY_BOOTSTRAP = 200    # bootstrap replicates of the delay interval
+MIN_LEVER_M = 0.2        # smallest antenna offset reported
+
+# EKF6xx NEES
+NEES_UNSEEN_FACTOR = 3.0  # NEES ratio above this multiple of the NIS ratio: "a direction no sensor sees"
+
+#: the values the rule docs quote, as text (``${MIN_DELAY_MS}`` in a check's docstring)
+QUOTED = {
+    "MIN_EFFECT": f"{AuditConfig.min_effect:g}", "MAX_DECIMATED_HZ": f"{MAX_DECIMATED_HZ:g}",
+    "FAMILY_ALPHA_PCT": f"{100 * AuditConfig.family_alpha:g}",
+    "MIN_RHO": f"{MIN_RHO:g}", "MIN_TAU_INT": f"{MIN_TAU_INT:g}", "MIN_RHO_FLAGGED": f"{MIN_RHO_FLAGGED:g}",
+    "MAX_NOISE_FACTOR": f"{MAX_NOISE_FACTOR:g}",
+    "MIN_BIAS_SIGMA": f"{MIN_BIAS_SIGMA:g}", "MIN_DRIFT_SIGMA": f"{MIN_DRIFT_SIGMA:g}",
+    "MAX_GLITCH_PCT": f"{100 * MAX_GLITCH_FRACTION:g}", "BURST_MERGE_S": f"{BURST_MERGE_S:g}",
+    "REJECTION_MERGE_S": f"{REJECTION_MERGE_S:g}", "MIN_REJECTION_PCT": f"{100 * MIN_REJECTION_FRACTION:g}",
+    "MIN_REJECTION_EXCESS": f"{MIN_REJECTION_EXCESS:g}", "MAX_LISTED_REJECTIONS": f"{MAX_LISTED_REJECTIONS}",
+    "MIN_DELAY_MS": f"{1000 * MIN_DELAY_S:g}", "MAX_DELAY_SHIFT_S": f"{MAX_DELAY_SHIFT_S:g}",
+    "HIGHPASS_VELOCITY_S": f"{HIGHPASS_S['velocity']:g}", "HIGHPASS_YAW_S": f"{HIGHPASS_S['yaw']:g}",
+    "MIN_LEVER_M": f"{MIN_LEVER_M:g}", "NEES_UNSEEN_FACTOR": f"{NEES_UNSEEN_FACTOR:g}",
+}

@@ -1,0 +1,405 @@
+"""Timing and geometry (EKF5xx): uncompensated sensor delays and unknown antenna lever arms."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from ..engine import interp_columns
+from ..stats.delay import DelayEstimate, estimate_delay, integrate, motion_regression, unwrap_angle
+from ..stats.whiteness import dist
+from .base import Check, Fix, evidence, register
+from .common import ANGLE_SENSORS, diagnose, family_alpha, is_px4, param, rounded
+from .thresholds import (
+    DELAY_BOOTSTRAP, DELAY_STEP_S, HIGHPASS_S, MAX_DELAY_SHIFT_S, MIN_DELAY_S, MIN_LEVER_M,
+)
+
+#: delay-parameter units per second: every known delay parameter (PX4 ``EKF2_*_DELAY``, ArduPilot
+#: ``GPS*_DELAY_MS``) is in milliseconds
+DELAY_PARAM_PER_S = 1000.0
+
+
+class StreamDelay(NamedTuple):
+    """The delay estimate of a stream, what its observation is, and whether the reference is
+    the IMU-propagated motion (unbiased) or the filter's own corrected output."""
+
+    estimate: DelayEstimate
+    observation: str
+    unbiased: bool
+
+
+def _observation(ctx, dims):
+    """Observation z of the used rows: logged, else the filter's state minus the innovation."""
+    s = ctx.stream
+    m = ctx.evaluation.mask
+    if s.observation is not None and np.isfinite(s.observation[m][:, dims]).all(axis=1).mean() > 0.9:
+        return s.observation[m][:, dims], "logged observation"
+    st = ctx.log.states.get(s.instance)
+    if st is None:
+        return None, "no observation and no state history"
+    t = s.time_us[m] * 1e-6
+    ts = st.time_us * 1e-6
+    if s.sensor == "gnss_vel":
+        pred = interp_columns(ts, st.velocity_ned, t)[:, dims]
+    elif s.sensor in ANGLE_SENSORS and st.yaw is not None:
+        pred = interp_columns(ts, unwrap_angle(st.yaw), t)
+    else:
+        return None, "no observation logged"
+    return pred - s.innovation[m][:, dims], "filter state minus innovation (observation not logged)"
+
+
+def _reference(ctx, kind):
+    """(t_s, ref, name, unbiased) - the signal the observation is aligned with."""
+    log = ctx.log
+    mo = log.motion
+    st = log.states.get(ctx.stream.instance)
+    if kind == "velocity":
+        if mo is not None and mo.acceleration_ned is not None and len(mo.time_us) > 20:
+            tm = mo.time_us * 1e-6
+            acc = np.nan_to_num(mo.acceleration_ned)
+            return tm, integrate(tm, acc), "IMU acceleration integrated (output predictor)", True
+        if mo is not None and len(mo.time_us) > 20:
+            return mo.time_us * 1e-6, mo.velocity_ned, "output-predictor velocity", False
+        if st is not None:
+            return st.time_us * 1e-6, st.velocity_ned, "filter velocity history", False
+    if kind == "yaw":
+        if mo is not None and mo.angular_rate is not None and mo.angular_rate_time_us is not None \
+                and len(mo.angular_rate_time_us) > 20:
+            tr = mo.angular_rate_time_us * 1e-6
+            order = np.argsort(tr)
+            tr = tr[order]
+            return tr, integrate(tr, np.nan_to_num(mo.angular_rate[order, 2:3])), \
+                "body yaw rate integrated (gyro)", True
+        if st is not None and st.yaw is not None:
+            return st.time_us * 1e-6, unwrap_angle(st.yaw)[:, None], "filter yaw history", False
+    return None
+
+
+def _lever_features(ctx, t):
+    """(n, 2, 2) lever-arm signature of a yaw rotation for NE velocity: e = z - v ~ F @ (dx, dy)."""
+    mo = ctx.log.motion
+    if mo is None or mo.angular_rate is None or mo.angular_rate_time_us is None or mo.yaw is None:
+        return None
+    order = np.argsort(mo.angular_rate_time_us)
+    wz = interp_columns(mo.angular_rate_time_us[order] * 1e-6, mo.angular_rate[order, 2], t)[:, 0]
+    psi = interp_columns(mo.time_us * 1e-6, unwrap_angle(mo.yaw), t)[:, 0]
+    sp, cp = np.sin(psi), np.cos(psi)
+    F = np.zeros((len(t), 2, 2))
+    F[:, 0, 0], F[:, 1, 0] = -wz * sp, wz * cp     # dx (forward)
+    F[:, 0, 1], F[:, 1, 1] = -wz * cp, -wz * sp    # dy (right)
+    return F
+
+
+@evidence("delay", needs=("rows",))
+def stream_delay(ctx) -> StreamDelay | None:
+    """The delay estimate of a GNSS-velocity or heading stream (None for other sensors, or when
+    the log has no observation or reference to align)."""
+    s = ctx.stream
+    if s.sensor == "gnss_vel":
+        dims = [0, 1] if s.dim >= 2 else [0]
+        kind = "velocity"
+    elif s.sensor in ANGLE_SENSORS:
+        dims = [0]
+        kind = "yaw"
+    else:
+        return None
+    z, zsrc = _observation(ctx, dims)
+    ref = _reference(ctx, kind)
+    if z is None or ref is None:
+        return None
+    tr, xr, rname, unbiased = ref
+    rows = ctx.evidence("rows")
+    F = None
+    if kind == "velocity":
+        xr = np.asarray(xr).reshape(len(tr), -1)[:, dims]
+        F = _lever_features(ctx, rows.t) if len(dims) == 2 else None
+    else:
+        z = unwrap_angle(z[:, 0])[:, None]
+        # a scale nuisance: the body z rate is the yaw rate times cos(roll) in banked turns
+        F = interp_columns(tr, np.asarray(xr).reshape(len(tr), -1), rows.t)[:, :, None]
+    w = 1.0 / rows.S[:, dims]
+    est = estimate_delay(rows.t, z, tr, xr, max_shift_s=MAX_DELAY_SHIFT_S, step_s=DELAY_STEP_S,
+                         highpass_s=HIGHPASS_S[kind], segment=rows.seg, weights=w, bootstrap=DELAY_BOOTSTRAP,
+                         reference=rname, nuisance=F)
+    return StreamDelay(est, zsrc, unbiased)
+
+
+def delay_interval(est: DelayEstimate, alpha: float) -> tuple[float, float]:
+    """delay +- t_{1-alpha/2, B-1} sd, sd = max(bootstrap, jackknife) spread over the B blocks.
+
+    Student's t with B - 1 degrees of freedom: with few blocks (a short flight) the spread itself
+    is uncertain, and the interval widens accordingly.
+    """
+    if not np.isfinite(est.sd_s) or est.blocks < 3:
+        return float("nan"), float("nan")
+    q = dist.t_ppf(1 - alpha / 2, est.blocks - 1)
+    return est.delay_s - q * est.sd_s, est.delay_s + q * est.sd_s
+
+
+def delay_diagnosed(est: DelayEstimate, lo: float, hi: float, current_s: float | None = None,
+                    unbiased: bool = True) -> bool:
+    """Significant, large enough, inside the searched range, and physically possible.
+
+    A negative shift means the configured delay is too large; it cannot exceed the configured
+    delay itself (the data cannot be older than zero delay) - a larger negative shift means the
+    reference lags the observation (a filter that lags the motion: unmodelled dynamics), not a
+    timing error.
+    """
+    if not (np.isfinite(est.delay_s) and np.isfinite(lo) and np.isfinite(hi)):
+        return False
+    edge = abs(est.delay_s) > abs(est.taus_s[-1]) - 3 * abs(est.taus_s[1] - est.taus_s[0])
+    possible = est.delay_s > -(current_s if current_s is not None else 0.0) - MIN_DELAY_S
+    if not unbiased and est.delay_s < 0:
+        # a corrected reference (ArduPilot's output predictor) lags the motion by its own time
+        # constant: a negative shift against it is the predictor's lag, not the sensor's timing
+        return False
+    return bool((lo > 0 or hi < 0) and abs(est.delay_s) >= MIN_DELAY_S and not est.at_edge and not edge
+                and possible)
+
+
+def configured_delay_s(ctx) -> float | None:
+    """The stream's delay parameter in the log, in seconds (None when it has none)."""
+    cur = param(ctx.log, ctx.stream.delay_param)
+    return None if cur is None else float(cur) / DELAY_PARAM_PER_S
+
+
+def diagnosed_delay(ctx) -> float | None:
+    """The delay (s) EKF501 diagnoses on this stream (GNSS position: its velocity stream's), else
+    None. ``ctx`` must declare the ``delay`` evidence."""
+    if ctx.stream.sensor == "gnss_pos":
+        ctx = ctx.peer("gnss_vel")
+        if ctx is None or ctx.record.reason:
+            return None
+    got = ctx.evidence("delay")
+    if got is None:
+        return None
+    lo, hi = delay_interval(got.estimate, family_alpha(ctx))
+    diagnosed = delay_diagnosed(got.estimate, lo, hi, configured_delay_s(ctx), got.unbiased)
+    return got.estimate.delay_s if diagnosed else None
+
+
+@register
+class TimeDelay(Check):
+    """What it detects
+    ----------------
+    An uncompensated sensor delay: the observation z(t) is aligned with a reference signal r over
+    candidate shifts tau in [-${MAX_DELAY_SHIFT_S}, ${MAX_DELAY_SHIFT_S}] s, and the shift minimising the residual
+    sum_t |HP[z](t) - HP[r](t - tau)|^2 / S_t (HP removes a ${HIGHPASS_VELOCITY_S} s centred moving average from
+    both; ${HIGHPASS_YAW_S} s for yaw) is the delay the filter does not know about. The reference is the
+    IMU-propagated motion
+    (PX4: the output predictor's NED acceleration integrated; yaw: the gyro's body-z rate
+    integrated), which contains no measurement corrections, so the estimate is unbiased for a
+    running filter - unlike the slope of innovation on acceleration, which under-states the lag
+    because the filter absorbs part of it. Where only the filter's corrected velocity is logged
+    (ArduPilot), the estimate is biased and says so (simulated: -50 ms at 50 ms, +50 ms at 300 ms;
+    only positive delays are then diagnosed). The confidence interval is a block
+    bootstrap over 10 s blocks. A delay is reported when its interval at the stream's alpha
+    excludes zero **and** |delay| >= ${MIN_DELAY_MS} ms. GNSS position shares the receiver's delay: its record
+    carries the velocity stream's estimate. The naive Huber regression of the innovation on
+    acceleration (GNSS) or yaw rate (heading) is kept as ``motion.correlated``.
+
+    Why it matters
+    --------------
+    A filter that fuses a measurement at the wrong time sees motion as error: innovations grow
+    with acceleration or turn rate, the NIS rises in manoeuvres, fixes are rejected exactly when
+    the vehicle needs them, and the attitude is corrupted in turns.
+
+    Example
+    -------
+    GNSS velocity 180 ms later than ``EKF2_GPS_DELAY`` = 110 ms: delay 0.176 s, interval
+    [0.150, 0.201] s; suggested ``EKF2_GPS_DELAY`` = 286 ms.
+
+    Fix
+    ---
+    Set the delay parameter to current + estimate: PX4 ``EKF2_GPS_DELAY`` / ``EKF2_MAG_DELAY``
+    (ms), ArduPilot ``GPS_DELAY_MS`` / ``GPS1_DELAY_MS`` (ms; 0 means the driver's default lag,
+    then start from that default). ArduPilot's magnetometer delay is fixed in the firmware: the
+    finding then recommends fixing the sensor timing. Measured on 3-minute simulated PX4 flights
+    (6 seeds per delay): full-rate logging, 50-300 ms delays, error within +-20 ms (rms 9-13 ms,
+    no bias beyond -6 ms), diagnosed from 100 ms up (50 ms: 1 of 6); 2 Hz logging of the
+    innovations, error within +-35 ms (rms 18-19 ms), diagnosed from 180 ms up (100 ms: 3 of 6).
+    Healthy flights: 0 of 15 with a delay (or any other) diagnosis.
+    """
+
+    code = "EKF501"
+    name = "time-delay"
+    needs = ("delay", "rows")
+
+    def run(self, ctx):
+        rec = ctx.record
+        s = ctx.stream
+        if not ctx.evaluation.evaluated:
+            return []
+        if s.sensor == "gnss_pos":
+            return self._from_velocity(ctx)
+        got = ctx.evidence("delay")
+        if got is None:
+            return []
+        est, unbiased = got.estimate, got.unbiased
+        lo, hi = delay_interval(est, family_alpha(ctx))
+        rows = ctx.evidence("rows")
+        corr = self._naive(ctx, rows)
+        delay_ok = delay_diagnosed(est, lo, hi, configured_delay_s(ctx), unbiased)
+        rec.evidence.setdefault("motion", {}).update({
+            "correlated": corr.get("correlated", False), "delay_s": rounded(est.delay_s, 4),
+            "delay_interval_s": [rounded(lo, 4), rounded(hi, 4)], "time_delay": delay_ok,
+            "reference": est.reference, "observation": got.observation, "unbiased_reference": unbiased,
+            "improvement": rounded(est.improvement, 4), "samples": est.n, "blocks": est.blocks,
+            "naive_slope_s": corr.get("slope_s"), "notes": list(est.notes) + (
+                [] if unbiased else ["reference is the filter's own corrected output (no NED acceleration logged): "
+                                     "the delay estimate is biased (simulated: -50 ms at 50 ms, +50 ms at 300 ms)"]),
+        })
+        if not delay_ok:
+            return []
+        diagnose(rec, "time_delay")
+        return [self.finding("warn", self._message(rec, est, lo, hi), sensor=s.sensor, instance=s.instance,
+                             t_start=float(rows.t[0]), t_end=float(rows.t[-1]),
+                             fix=self._repair(ctx, est.delay_s, unbiased))]
+
+    @staticmethod
+    def _naive(ctx, rows):
+        """The naive Huber regression of the innovation on acceleration or yaw rate."""
+        mo = ctx.log.motion
+        s = ctx.stream
+        if mo is None:
+            return {}
+        t, nu, S, seg = rows.t, rows.nu, rows.S, rows.seg
+        if s.sensor == "gnss_vel" and mo.acceleration_ned is not None:
+            acc = interp_columns(mo.time_us * 1e-6, mo.acceleration_ned, t)
+            fits = [motion_regression(nu[:, a], {"acc": acc[:, a]}, S[:, a], seg) for a in range(min(2, s.dim))]
+        elif s.sensor in ANGLE_SENSORS and mo.angular_rate is not None and mo.angular_rate_time_us is not None:
+            order = np.argsort(mo.angular_rate_time_us)
+            rate = interp_columns(mo.angular_rate_time_us[order] * 1e-6, mo.angular_rate[order, 2], t)[:, 0]
+            fits = [motion_regression(nu[:, 0], {"yaw_rate": rate}, S[:, 0], seg)]
+        else:
+            return {}
+        ok = [f for f in fits if np.isfinite(f.p_value)]
+        if not ok:
+            return {}
+        return {"correlated": any(f.correlated(family_alpha(ctx) / len(fits), 0.05) for f in ok),
+                "slope_s": rounded(float(np.mean([f.coef[0] for f in ok])), 4)}
+
+    @staticmethod
+    def _message(rec, est, lo, hi):
+        return (f"{rec.sensor} (EKF {rec.instance}): observations are {est.delay_s * 1000:+.0f} ms "
+                f"late relative to {est.reference} (interval {lo * 1000:+.0f} to {hi * 1000:+.0f} ms, "
+                f"{est.blocks} blocks); the residual falls by {100 * est.improvement:.0f} % at that shift")
+
+    @staticmethod
+    def _repair(ctx, delay_s, unbiased) -> Fix:
+        s = ctx.stream
+        name = s.delay_param
+        cur = param(ctx.log, name)
+        bound = "" if unbiased else (" (approximate: the reference carries the filter's corrections; re-check after "
+                                     "the change)")
+        if name is None:
+            return Fix(None, None, None,
+                       f"the sensor's data are {delay_s * 1000:.0f} ms later than the filter assumes{bound}, and "
+                       "this autopilot has no delay parameter for it (ArduPilot's magnetometer delay is fixed "
+                       "at 60 ms): fix the sensor's timing or driver")
+        if cur is not None and cur == 0 and not name.startswith("EKF2_") and not name.startswith("EK"):
+            return Fix(name, cur, None,
+                       f"{name} = 0 means the GPS driver's default lag (u-blox M8/F9: 120 ms); set it to that "
+                       f"default + {delay_s * 1000:.0f} ms{bound}")
+        sug = round(cur + delay_s * DELAY_PARAM_PER_S, 1) if cur is not None else None
+        return Fix(name, cur, sug,
+                   f"the observations are {delay_s * 1000:.0f} ms later than {name} says{bound}: "
+                   "set it to current + estimate")
+
+    def _from_velocity(self, ctx):
+        """GNSS position shares the receiver's delay: record the velocity stream's estimate."""
+        vel = ctx.peer("gnss_vel")
+        if vel is None or vel.record.reason:
+            return []
+        got = vel.evidence("delay")
+        if got is None:
+            return []
+        est = got.estimate
+        lo, hi = delay_interval(est, family_alpha(ctx))
+        delay_ok = delay_diagnosed(est, lo, hi, configured_delay_s(vel), got.unbiased)
+        rec = ctx.record
+        rec.evidence["motion"] = {"correlated": None, "delay_s": rounded(est.delay_s, 4),
+                                  "delay_interval_s": [rounded(lo, 4), rounded(hi, 4)],
+                                  "time_delay": delay_ok, "reference": est.reference,
+                                  "notes": ["the receiver's delay, estimated from its velocity stream (gnss_vel)"]}
+        if not delay_ok:
+            return []
+        diagnose(rec, "time_delay")
+        return []   # the finding (and the fix) is raised once, on gnss_vel
+
+
+@register
+class LeverArm(Check):
+    """What it detects
+    ----------------
+    A GNSS antenna offset the filter does not know. The GNSS velocity observation minus the
+    IMU-propagated velocity (high-passed, as in EKF501) is fitted jointly with the delay to the
+    lever-arm signature of a yaw rotation, e_N = -w_z (dx sin psi + dy cos psi),
+    e_E = w_z (dx cos psi - dy sin psi) (weighted least squares at every candidate shift), so a
+    delay and a lever arm are told apart as far as speed changes allow, and the filter's absorption
+    of the error does not shrink the estimate (the innovations themselves would under-state it).
+    The interval is the block-bootstrap spread. Reported when an axis's interval at the stream's
+    alpha excludes zero and the offset is at least ${MIN_LEVER_M} m.
+
+    Why it matters
+    --------------
+    An antenna 0.5 m from the IMU moves at 0.5 m/s relative to it in a 60 deg/s yaw: the filter
+    reads that as velocity error in every turn, tilts its attitude to explain it, and looks
+    non-white and overconfident in turns only.
+
+    Example
+    -------
+    Antenna 0.6 m forward, ``EKF2_GPS_POS_X`` = 0: offset (+0.58, -0.02) m, p = 1e-12; suggested
+    ``EKF2_GPS_POS_X`` = 0.58.
+
+    Fix
+    ---
+    Measure the antenna position and set PX4 ``EKF2_GPS_POS_X/Y`` or ArduPilot ``GPS_POS1_X/Y``
+    (``GPS1_POS_X/Y`` from 4.6) to current + estimate (body frame, metres, x forward, y right).
+    """
+
+    code = "EKF502"
+    name = "lever-arm"
+    needs = ("delay",)
+
+    def run(self, ctx):
+        rec = ctx.record
+        s = ctx.stream
+        if s.sensor != "gnss_vel" or not ctx.evaluation.evaluated or s.dim < 2:
+            return []
+        got = ctx.evidence("delay")
+        if got is None or got.estimate.coef is None or got.estimate.coef_sd is None:
+            return []
+        est = got.estimate
+        b, sd = np.asarray(est.coef, float), np.asarray(est.coef_sd, float)
+        if not (np.all(np.isfinite(b)) and np.all(sd > 0)):
+            return []
+        zq = dist.norm_ppf(1 - family_alpha(ctx) / 4)          # two axes
+        p = float(min(1.0, 2 * np.min(2 * dist.norm_sf(np.abs(b / sd)))))
+        motion = rec.evidence.setdefault("motion", {})
+        motion["lever_arm_m"] = [rounded(v, 3) for v in b]
+        motion["lever_arm_interval_m"] = [[rounded(v - zq * e, 3), rounded(v + zq * e, 3)] for v, e in zip(b, sd)]
+        motion["lever_arm_p"] = p
+        sig = bool(np.any(np.abs(b) > zq * sd) and float(np.hypot(*b)) >= MIN_LEVER_M)
+        if not sig:
+            return []
+        motion["correlated"] = True
+        diagnose(rec, "non_white")   # motion-correlated innovations in turns
+        if is_px4(ctx.log):
+            names = ("EKF2_GPS_POS_X", "EKF2_GPS_POS_Y")
+        else:
+            prm = ctx.log.parameters
+            names = ("GPS1_POS_X", "GPS1_POS_Y") if "GPS1_POS_X" in prm else ("GPS_POS1_X", "GPS_POS1_Y")
+        i = int(np.argmax(np.abs(b)))
+        cur = param(ctx.log, names[i])
+        sug = round(cur + float(b[i]), 3) if cur is not None else None
+        t = ctx.evaluation.time_s
+        msg = (f"{s.sensor} (EKF {s.instance}): the velocity observations carry a yaw-rate term like an antenna "
+               f"offset of ({b[0]:+.2f}, {b[1]:+.2f}) m (x forward, y right; +-{zq * sd[0]:.2f}, +-{zq * sd[1]:.2f}) "
+               f"that the filter does not know (p = {p:.1e})")
+        repair = Fix(names[i], cur, sug,
+                     f"set the antenna position to current + estimate ({names[0]} {b[0]:+.2f} m, {names[1]} "
+                     f"{b[1]:+.2f} m); better, measure it")
+        return [self.finding("warn", msg, sensor=s.sensor, instance=s.instance, t_start=float(t[0]),
+                             t_end=float(t[-1]), fix=repair)]

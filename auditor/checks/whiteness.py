@@ -1,0 +1,195 @@
+"""Whiteness (EKF2xx): are the normalised innovations uncorrelated in time?"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..stats.bias import effective_sample_size
+from ..stats.whiteness import Whiteness, acf_shape, whiteness
+from .base import Check, Fix, evidence, register
+from .bias import bias_fix
+from .common import ANGLE_SENSORS, axis_alpha, diagnose, param, process_noise_param
+from .rows import Rows
+from .thresholds import MAX_NOISE_FACTOR, MIN_RHO, MIN_RHO_FLAGGED, MIN_TAU_INT
+from .timing import diagnosed_delay
+
+
+@dataclass
+class WhitenessEvidence:
+    """The per-axis whiteness tests of one stream (on its rows outside glitch bursts)."""
+
+    rows: Rows
+    alpha: float
+    per_axis: list[dict]                         # the record's ``whiteness.per_axis`` entries
+    bad: list[tuple[int, Whiteness, float]]      # (axis, test, N/N_eff) of the non-white axes
+    notes: list[str]
+
+    @property
+    def non_white(self) -> bool:
+        return bool(self.bad)
+
+
+@evidence("whiteness", needs=("rows_outside_bursts",))
+def whiteness_tests(ctx) -> WhitenessEvidence | None:
+    """Ljung-Box and N/N_eff per axis, with the non-white decision (None: stream not evaluated)."""
+    rec = ctx.record
+    if not ctx.evaluation.evaluated:
+        return None
+    rows = ctx.evidence("rows_outside_bursts")
+    y, seg = rows.y, rows.seg
+    alpha = axis_alpha(ctx)
+    flagged = rec.verdict in ("overconfident", "underconfident")
+    min_rho = MIN_RHO_FLAGGED if flagged else MIN_RHO
+    per_axis, bad, notes = [], [], []
+    for a in range(ctx.stream.dim):
+        w = whiteness(y[:, a], seg, rec.rate_hz, decimated=ctx.stream.rate_note)
+        if a == 0:
+            notes = w.notes
+        n_eff, _ = effective_sample_size(y[:, a], seg)
+        tau = w.n / max(n_eff, 1.0)
+        significant = bool(np.isfinite(w.p_value) and w.p_value < alpha)
+        effect = w.max_abs_rho >= min_rho or (not flagged and tau >= MIN_TAU_INT)
+        non_white = significant and effect
+        per_axis.append({"axis": ctx.stream.axes[a], "ljung_box": round(float(w.ljung_box), 3),
+                         "ljung_box_p": float(w.p_value), "breach_fraction": round(w.breach_fraction, 3),
+                         "shape": w.shape, "rho1": round(float(np.nan_to_num(w.rho[0])), 3),
+                         "max_abs_rho": round(w.max_abs_rho, 3), "tau_int": round(float(tau), 2),
+                         "lags": w.lags, "white": not non_white})
+        if non_white:
+            bad.append((a, w, tau))
+    return WhitenessEvidence(rows=rows, alpha=alpha, per_axis=per_axis, bad=bad, notes=notes)
+
+
+def _dominant_period(rho: np.ndarray, rate_hz: float | None) -> float | None:
+    """Lag of the first positive ACF peak after the first negative excursion, in seconds."""
+    if not rate_hz:
+        return None
+    neg = np.flatnonzero(rho < 0)
+    if not len(neg):
+        return None
+    after = rho[neg[0]:]
+    if len(after) < 2:
+        return None
+    k = int(np.argmax(after)) + neg[0] + 1
+    return k / rate_hz if rho[k - 1] > 0 else None
+
+
+@register
+class InnovationsNotWhite(Check):
+    """What it detects
+    ----------------
+    The normalised innovations nu/sqrt(S) of an axis are autocorrelated: the Ljung-Box statistic
+    Q = N(N+2) sum_k rho_k^2/(N-k) over lags up to about 3 s of samples rejects whiteness at the
+    stream's alpha (per-flight ${FAMILY_ALPHA_PCT} % split over streams, test families and axes), **and** the effect
+    is substantial: some |rho_k| >= ${MIN_RHO}, or the integrated autocorrelation time N/N_eff >= ${MIN_TAU_INT} (a
+    long tail of small correlations). When the NIS verdict already flags the stream, |rho| >= ${MIN_RHO_FLAGGED}
+    is required (a mis-sized R alone colours the innovations mildly). Lag products are never
+    formed across a data gap. The shape is named: slowly decaying positive tail (unmodelled bias
+    or drift, process noise too small), oscillating (unmodelled periodic dynamic, with its
+    period), lag 1 only (Q slightly off or a one-step delay).
+
+    Why it matters
+    --------------
+    An optimal filter's innovations are white (orthogonality principle). Correlated innovations
+    mean the filter's model is wrong in *shape*, not only in size: the gain is suboptimal, and NIS
+    can look consistent while the filter lags the vehicle.
+
+    Example
+    -------
+    Process noise 10x too small: GNSS position innovations with rho_1 = 0.45 decaying over 2 s,
+    Ljung-Box p = 1e-40, while the NIS ratio is only 1.2.
+
+    Fix
+    ---
+    When the same instance's heading is biased (EKF301), GNSS and heading non-whiteness is traced
+    to it and the fix is the compass. When EKF501 finds a delay, the fix is the delay parameter.
+    Otherwise, decaying tail: raise the process noise driving the observed states (PX4 ``EKF2_ACC_NOISE`` /
+    ``EKF2_GYR_NOISE``, ArduPilot ``EK3_ACC_P_NSE`` / ``EK3_GYRO_P_NSE``); the suggestion scales it
+    by sqrt(N/N_eff), capped at ${MAX_NOISE_FACTOR}x. Lag 1 only: check the sensor delay (EKF5xx). Oscillating:
+    find the periodic source (vibration, lever arm, control loop) - no noise parameter fixes it.
+    On real receivers GNSS position noise is itself time-correlated; then raising the GNSS noise
+    is the conservative alternative. At low logging rates (2 Hz) short correlations are invisible:
+    the record's ``notes`` say so.
+    """
+
+    code = "EKF201"
+    name = "innovations-not-white"
+    needs = ("whiteness", "delay", "heading_bias")
+
+    def run(self, ctx):
+        rec = ctx.record
+        wt = ctx.evidence("whiteness")
+        if wt is None:
+            return []
+        t = wt.rows.t
+        per_axis, bad = wt.per_axis, wt.bad
+        worst = min(per_axis, key=lambda e: e["ljung_box_p"] if np.isfinite(e["ljung_box_p"]) else 1.0)
+        rec.evidence["whiteness"] = {
+            "ljung_box_p": worst["ljung_box_p"], "breach_fraction": max(e["breach_fraction"] for e in per_axis),
+            "shape": (max(bad, key=lambda b: b[1].max_abs_rho)[1].shape if bad else "white"),
+            "white": not bad, "alpha": wt.alpha, "per_axis": per_axis, "notes": wt.notes,
+        }
+        if not bad:
+            return []
+        diagnose(rec, "non_white")
+        a, w, tau = max(bad, key=lambda b: b[1].max_abs_rho)
+        shape = acf_shape(w.rho, w.band, min_rho=0.1)     # the shape of a long tail of small rho too
+        rec.evidence["whiteness"]["shape"] = shape
+        axes = ", ".join(ctx.stream.axes[b[0]] for b in bad)
+        msg = (f"{rec.sensor} (EKF {rec.instance}): innovations not white on {axes}: "
+               f"rho_1 = {w.rho[0]:.2f}, max |rho| = {w.max_abs_rho:.2f} over {w.lags} lags, "
+               f"N/N_eff = {tau:.1f}, Ljung-Box p = {w.p_value:.1e}, shape {shape}")
+        severity = "warn"
+        s = ctx.stream
+        slow = shape in ("decaying", "other", "white")
+        if slow and rec.verdict == "underconfident":
+            # correlated AND smaller than S: coloured sensor noise covered by an inflated R - the
+            # usual, safe compromise (real GNSS and baro); not a reason to raise Q
+            severity = "info"
+            repair = Fix(s.noise_param, param(ctx.log, s.noise_param), None,
+                         "the innovations are time-correlated but smaller than S: the sensor's noise is coloured "
+                         "(GNSS and baro errors wander) and the measurement noise is inflated to cover it; keep "
+                         "it unless the filter visibly lags the vehicle (see the delay and NEES findings)")
+        elif slow and (delay := diagnosed_delay(ctx)) is not None:
+            cur = param(ctx.log, s.delay_param)
+            repair = Fix(s.delay_param, cur, round(cur + 1000 * delay, 1) if cur is not None else None,
+                         f"the correlation comes with an uncompensated delay of {1000 * delay:.0f} ms (EKF501): "
+                         "set the delay first, then re-check whiteness before touching the process noise")
+        elif slow and (s.sensor.startswith("gnss") or s.sensor in ANGLE_SENSORS) and \
+                (hb := ctx.evidence("heading_bias")) is not None:
+            heading, b = hb
+            repair = bias_fix(heading.log, heading.stream, [b.mean], [0])
+            if s.sensor in ANGLE_SENSORS:
+                lead = ("the heading innovations are correlated because they carry a constant offset that the "
+                        "filter keeps absorbing and losing again with every manoeuvre (EKF301). ")
+            else:
+                lead = (f"the GNSS innovations follow the manoeuvres because the heading is biased by "
+                        f"{math.degrees(-b.mean):+.1f} deg (EKF301 on {heading.stream.sensor}): a yaw error turns "
+                        "the accelerometer's thrust into the wrong direction. ")
+            repair.why = lead + "Fix the heading first: " + repair.why
+        elif slow:
+            name = process_noise_param(ctx.log, s.sensor)
+            cur = param(ctx.log, name)
+            factor = float(min(MAX_NOISE_FACTOR, math.sqrt(max(tau, 1.0))))
+            repair = Fix(name, cur, round(cur * factor, 4) if cur is not None else None,
+                         f"a slowly decaying positive autocorrelation means the filter lags a slowly varying "
+                         f"error it believes cannot happen; raising the process noise by sqrt(N/N_eff) = "
+                         f"{factor:.2f} lets it follow. If the sensor's own noise is time-correlated "
+                         f"(real GNSS), raise {s.noise_param} instead.")
+        elif shape == "lag1":
+            repair = Fix(s.delay_param, param(ctx.log, s.delay_param), None,
+                         "a large lag-1 correlation alone is the signature of a one-step timing error or a "
+                         "slightly wrong process noise; see the time-delay check (EKF501) for the estimate")
+        else:
+            period = _dominant_period(w.rho, rec.rate_hz)
+            ptxt = f" with a period of about {period:.2f} s" if period else ""
+            msg += ptxt
+            repair = Fix(None, None, None,
+                         f"an oscillating autocorrelation{ptxt} is an unmodelled periodic dynamic (vibration "
+                         f"aliasing, an antenna lever arm rotating with the vehicle, a control-loop "
+                         f"oscillation); no noise parameter fixes it: find and model or remove the source")
+        return [self.finding(severity, msg, sensor=rec.sensor, instance=rec.instance,
+                             t_start=float(t[0]), t_end=float(t[-1]), fix=repair)]
