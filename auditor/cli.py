@@ -1,7 +1,8 @@
 """The ``ekf-audit`` command: a thin layer over the library API.
 
 Each subcommand lives in its own module, which exposes ``register(subparsers)``; that adds an
-argparse sub-parser with ``set_defaults(func=run)`` where ``run(args) -> int`` is the exit status.
+argparse sub-parser with ``set_defaults(func=run)`` where ``run(args, out=None, err=None)`` returns
+the :class:`~auditor.commands.ExitCode` and writes to the given streams (stdout/stderr by default).
 Modules import their heavy dependencies (rerun, dask) inside ``run`` so start-up stays fast.
 """
 
@@ -10,6 +11,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+
+from .commands import ExitCode
 
 #: subcommand -> the module that registers it, in help order
 SUBCOMMANDS = {"check": "auditor.commands.check", "simulate": "auditor.sim.command",
@@ -32,21 +35,22 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, out=None, err=None) -> int:
+    """Run ``ekf-audit`` with ``argv`` (default: the process's), writing to ``out`` / ``err``."""
     args_in = sys.argv[1:] if argv is None else argv
     first = args_in[0] if args_in else None
     parser = build_parser(first if first in SUBCOMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
-        parser.print_help()
-        return 2
+        parser.print_help(out or sys.stdout)
+        return ExitCode.BAD_INPUT
     try:
-        return int(args.func(args) or 0)
+        return int(args.func(args, out=out, err=err))
     except KeyboardInterrupt:
-        print("ekf-audit: interrupted", file=sys.stderr)
-        return 130
+        (err or sys.stderr).write("ekf-audit: interrupted\n")
+        return ExitCode.INTERRUPTED
     except BrokenPipeError:
-        return 0
+        return ExitCode.OK
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -130,7 +130,7 @@ def _points(log) -> int:
 
 
 def bench_real(source: Path, mb: float, big: Path | None = None) -> None:
-    from auditor import audit
+    from auditor import evaluate
     from auditor.timeline import write_rrd
     from parsers import open_log
 
@@ -143,7 +143,7 @@ def bench_real(source: Path, mb: float, big: Path | None = None) -> None:
               f"(from {source.name}, {source.stat().st_size / 1e6:.1f} MB)")
     res: dict[str, float] = {}
     log = _timed("parse", lambda: open_log(big), res)
-    report = _timed("audit", lambda: audit(log).to_dict().to_dict(), res)
+    report = _timed("audit", lambda: evaluate(log), res)
     rrd = WORK / (big.stem + ".rrd")
     _timed("write_rrd", lambda: write_rrd(log, report, rrd), res)   # cold: includes rerun/pyarrow imports
     _timed("write_rrd_warm", lambda: write_rrd(log, report, rrd), res)

@@ -19,7 +19,9 @@ pytest.importorskip("rerun")
 import pyarrow as pa  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
-from auditor.stats.consistency import chi2_band, nis  # noqa: E402
+from auditor import evaluate  # noqa: E402
+from auditor.report.result import Finding, Fix  # noqa: E402
+from auditor.stats.consistency import chi2_band, nis, window_bands  # noqa: E402
 from auditor.timeline import build_recording, write_rrd  # noqa: E402
 from auditor.timeline import paths as P  # noqa: E402
 from parsers.model import Event, FlightLog, InnovationStream, Motion, Provenance  # noqa: E402
@@ -81,28 +83,25 @@ def synthetic_log(path="synthetic.ulg") -> FlightLog:
         estimator="EKF2")
 
 
-def synthetic_report() -> dict:
-    return {
-        "log": {"path": "synthetic.ulg", "format": "ulog", "autopilot": "PX4"},
-        "status": "fail",
-        "sensors": [
-            {"sensor": "gnss_vel", "instance": 0, "primary": True, "dim": 3, "verdict": "consistent",
-             "window": 100, "nis_band": [2.4, 3.6]},
-            {"sensor": "gnss_vel", "instance": 1, "primary": False, "dim": 3, "verdict": "overconfident",
-             "window": 40},
-            {"sensor": "baro_hgt", "instance": 0, "dim": 1, "verdict": "consistent", "diagnoses": []},
-            {"sensor": "mag", "instance": 1, "dim": 3, "verdict": "consistent",
-             "diagnoses": [{"code": "bias"}]},
-        ],
-        "findings": [
-            {"code": "NIS001", "severity": "fail", "sensor": "gnss_vel", "instance": 1,
-             "t_start": 100.5, "t_end": 120.0, "message": "NIS above band"},
-            {"code": "GATE002", "severity": "warn", "sensor": "mag", "instance": 1,
-             "t_start": 50.0, "t_end": None, "message": "rejections cluster"},
-            {"code": "LOG003", "severity": "info", "sensor": None, "instance": None,
-             "t_start": None, "t_end": None, "message": "in-air from land detector"},
-        ],
-    }
+def synthetic_evaluation(log: FlightLog | None = None):
+    """The engine's own evaluation of the synthetic flight (its windows are what the timeline must
+    draw), with verdicts, diagnoses and findings set as a faulty flight would give them: the
+    blueprint and finding tests need a known set, whatever the engine makes of random data."""
+    ev = evaluate(log or synthetic_log())
+    verdicts = {("gnss_vel", 0): ("consistent", []), ("gnss_vel", 1): ("overconfident", ["overconfident"]),
+                ("baro_hgt", 0): ("consistent", []), ("mag", 1): ("consistent", ["biased"])}
+    for rec in ev.result.sensors:
+        rec.verdict, rec.diagnoses = verdicts[(rec.sensor, rec.instance)]
+    ev.result.status = "fail"
+    ev.result.findings = [
+        Finding(code="NIS001", severity="fail", sensor="gnss_vel", instance=1, t_start=100.5, t_end=120.0,
+                message="NIS above band"),
+        Finding(code="GATE002", severity="warn", sensor="mag", instance=1, t_start=50.0, t_end=None,
+                message="rejections cluster"),
+        Finding(code="LOG003", severity="info", sensor=None, instance=None, t_start=None, t_end=None,
+                message="in-air from land detector"),
+    ]
+    return ev
 
 
 # ----------------------------------------------------------------------------------------------
@@ -160,10 +159,11 @@ class Rrd:
 
 @pytest.fixture(scope="module")
 def synthetic_rrd(tmp_path_factory):
-    log, report = synthetic_log(), synthetic_report()
+    log = synthetic_log()
+    ev = synthetic_evaluation(log)
     path = tmp_path_factory.mktemp("rrd") / "synthetic.rrd"
-    write_rrd(log, report, path)
-    return log, report, Rrd(path)
+    write_rrd(log, ev, path)
+    return log, ev, Rrd(path)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -213,17 +213,26 @@ def test_nis_and_band(synthetic_rrd):
     t, v = rrd.scalars(P.nis_path(1, "gnss_vel", "sample"))
     np.testing.assert_array_equal(t, s.time_us)
     np.testing.assert_allclose(v, nis(s.innovation, s.innovation_variance))
-    # per-window bands (windows of 40..79 samples, report window 40, k = 3), E[NIS] = k
-    from auditor.stats.consistency import window_bands
-    _, band = rrd.scalars(P.nis_path(1, "gnss_vel", "band"))
-    lo, hi = window_bands(np.array([40.0, 79.0]), 3, 0.05)
-    eps = 1e-12
-    assert lo[0] - eps <= band[:, 0].min() and band[:, 0].max() <= lo[1] + eps
-    assert hi[1] - eps <= band[:, 1].min() and band[:, 1].max() <= hi[0] + eps
+    # the audit's windows: in-air rows only (20-280 s), 50..99 samples each (2600 in-air rows at 10 Hz),
+    # each drawn at its first and last sample with its own chi-square band (k = 3), E[NIS] = k
+    air = (s.time_us >= 20_000_000) & (s.time_us <= 280_000_000)
+    t_air, nis_air = s.time_us[air], nis(s.innovation, s.innovation_variance)[air]
+    tb, band = rrd.scalars(P.nis_path(1, "gnss_vel", "band"))
+    tm, means = rrd.scalars(P.nis_path(1, "gnss_vel", "window_mean"))
+    np.testing.assert_array_equal(tm, tb)
+    first, last = tm[0::2], tm[1::2]
+    start, stop = np.searchsorted(t_air, first), np.searchsorted(t_air, last) + 1
+    np.testing.assert_array_equal(t_air[start], first)
+    np.testing.assert_array_equal(start[1:], stop[:-1])        # the windows tile the in-air rows
+    assert start[0] == 0 and stop[-1] == len(t_air)
+    sizes = stop - start
+    assert sizes.min() >= 50 and sizes.max() <= 99 and len(sizes) == len(t_air) // 50
+    np.testing.assert_allclose(means[0::2], [nis_air[a:b].mean() for a, b in zip(start, stop)], rtol=1e-12)
+    lo, hi = window_bands(sizes.astype(float), 3, 0.05)
+    np.testing.assert_allclose(band[0::2, 0], lo, rtol=1e-12)
+    np.testing.assert_allclose(band[0::2, 1], hi, rtol=1e-12)
     assert np.all(band[:, 2] == 3.0)
-    # window means: 100-sample windows for ekf0, 40 for ekf1, inside the in-air phase
-    _, means = rrd.scalars(P.nis_path(1, "gnss_vel", "window_mean"))
-    assert len(means) > 10 and means.max() > hi[0]  # the burst is visible as a window mean
+    assert means.max() > hi.max()  # the burst is visible as a window mean
     # the NaN-variance row of baro was dropped, not logged as NaN
     t_b, v_b = rrd.scalars(P.nis_path(0, "baro_hgt", "sample"))
     assert len(t_b) == log.stream("baro_hgt", 0).n - 1 and np.isfinite(v_b).all()
@@ -261,9 +270,9 @@ def test_rejected_markers_exactly_at_rejected_samples(synthetic_rrd):
 
 
 def test_findings_are_text_log_rows(synthetic_rrd):
-    log, report, rrd = synthetic_rrd
+    log, ev, rrd = synthetic_rrd
     rows = rrd.texts("/findings")
-    assert len(rows) == len(report["findings"])
+    assert len(rows) == len(ev.result.findings)
     by_code = {text.split("]")[0][1:]: (e, t, level) for e, t, text, level in rows}
     e, t, level = by_code["NIS001"]
     assert e == "/findings/ekf1/gnss_vel" and t == 100_500_000 and level == "ERROR"
@@ -289,7 +298,7 @@ def test_blueprint_in_file_flagged_first(synthetic_rrd):
     assert rrd.reader.blueprints(), "no blueprint store in the .rrd"
     assert rrd.reader.recordings()[0].application_id == "ekf-audit"
     from auditor.timeline.recording import record
-    _, lay = record(synthetic_log(), synthetic_report())
+    _, lay = record(synthetic_log(), synthetic_evaluation())
     order = [(s.instance, s.sensor) for s in lay.streams]
     # flagged (overconfident ekf1 gnss_vel, diagnosed ekf1 mag) first, worst finding first
     assert order[:2] == [(1, "gnss_vel"), (1, "mag")]
@@ -299,9 +308,9 @@ def test_blueprint_in_file_flagged_first(synthetic_rrd):
 def test_blueprint_view_names():
     from auditor.timeline.layout import tab_name
     from auditor.timeline.recording import record
-    _, lay = record(synthetic_log(), synthetic_report())
+    _, lay = record(synthetic_log(), synthetic_evaluation())
     assert tab_name(lay.streams[0]) == "⚠ ekf1 gnss_vel (overconfident)"
-    assert tab_name(lay.streams[1]) == "⚠ ekf1 mag (bias)"
+    assert tab_name(lay.streams[1]) == "⚠ ekf1 mag (biased)"
     assert not lay.streams[-1].flagged
 
 
@@ -310,21 +319,17 @@ def test_no_report_means_no_findings_no_flags(tmp_path):
     rrd = Rrd(path)
     assert not rrd.texts("/findings")
     assert "/ekf0/gnss_vel/innovation/N" in rrd.entities()
-    # window falls back to 50 samples: every window holds 50..99 samples
-    _, band = rrd.scalars(P.nis_path(1, "gnss_vel", "band"))
-    assert chi2_band(50, 3).low - 1e-12 <= band[:, 0].min() and band[:, 0].max() <= chi2_band(99, 3).low + 1e-12
-    assert chi2_band(99, 3).high - 1e-12 <= band[:, 1].min() and band[:, 1].max() <= chi2_band(50, 3).high + 1e-12
-
-
-def test_report_with_missing_keys(tmp_path):
-    report = {"sensors": [{"sensor": "gnss_vel"}, {"instance": 3}, "junk"],
-              "findings": [{"message": "bare"}, {"severity": "weird", "t_start": "x"}]}
-    rrd = Rrd(write_rrd(synthetic_log(), report, tmp_path / "partial.rrd"))
-    assert len(rrd.texts("/findings")) == 2
+    # not audited: no window means, the nominal band for 50 samples over the whole stream
+    s = synthetic_log().stream("gnss_vel", 1)
+    assert P.nis_path(1, "gnss_vel", "window_mean") not in rrd.entities()
+    t, band = rrd.scalars(P.nis_path(1, "gnss_vel", "band"))
+    b = chi2_band(50, 3)
+    assert list(t) == [s.time_us[0], s.time_us[-1]]
+    np.testing.assert_allclose(band, [[b.low, b.high, 3.0]] * 2)
 
 
 def test_build_recording_memory_sink():
-    rec = build_recording(synthetic_log(), synthetic_report())
+    rec = build_recording(synthetic_log(), synthetic_evaluation())
     mem = rec.memory_recording()
     rec.flush()
     data = mem.drain_as_bytes()
@@ -346,7 +351,7 @@ def test_native_view_without_display_falls_back_to_file(tmp_path, monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     log = synthetic_log(str(tmp_path / "flight.ulg"))
-    result = open_native(log, synthetic_report())
+    result = open_native(log, synthetic_evaluation(log))
     assert result.mode == "file" and result.rrd == tmp_path / "flight.rrd"
     assert "no display" in result.message and str(result.rrd) in result.message
     assert "/ekf0/gnss_vel/innovation/N" in Rrd(result.rrd).entities()
@@ -381,7 +386,7 @@ def test_native_viewer_receives_the_recording(tmp_path, monkeypatch):
         if x.poll() is not None:
             pytest.skip("Xvfb did not start")
         monkeypatch.setenv("DISPLAY", display)
-        result = viewer.open_native(synthetic_log(str(tmp_path / "flight.ulg")), synthetic_report())
+        result = viewer.open_native(synthetic_log(str(tmp_path / "flight.ulg")), synthetic_evaluation())
         if result.mode == "file":
             pytest.skip(f"no usable graphics under Xvfb: {result.message}")
         assert result.mode == "native" and result.pid and result.url.startswith("rerun+http://127.0.0.1:")
@@ -414,7 +419,7 @@ def test_web_viewer_serves_on_localhost(tmp_path):
         with urllib.request.urlopen(url.split("?")[0], timeout=10) as resp:
             seen["html"] = resp.read(4000).decode("utf-8", "replace")
 
-    result = viewer.serve_web(synthetic_log(), synthetic_report(), serve_seconds=0.5, on_ready=ready)
+    result = viewer.serve_web(synthetic_log(), synthetic_evaluation(), serve_seconds=0.5, on_ready=ready)
     assert result.mode == "web" and "rerun" in seen["html"].lower()
     assert "127.0.0.1" in seen["url"]
 
@@ -497,9 +502,8 @@ def test_real_log_roundtrip(name, tmp_path):
     log = _open_real(name)
     if not log.streams:
         pytest.skip(f"{name}: parser found no innovation streams")
-    from auditor import audit
-    report = audit(log).to_dict()
-    rrd = Rrd(write_rrd(log, report, tmp_path / "real.rrd"))
+    ev = evaluate(log)
+    rrd = Rrd(write_rrd(log, ev, tmp_path / "real.rrd"))
     assert rrd.reader.blueprints()
     ents = rrd.entities()
     for s in log.streams:
@@ -515,17 +519,17 @@ def test_real_log_roundtrip(name, tmp_path):
         if s.rejected.any():
             t, _ = rrd.scalars(P.rejected_path(s.instance, s.sensor))
             np.testing.assert_array_equal(t, s.time_us[s.rejected])
-    assert len(rrd.texts("/findings")) == len(report["findings"])
+    assert len(rrd.texts("/findings")) == len(ev.result.findings)
 
 
 @pytest.mark.parametrize("name", ["flight-review-rs__ekf_failure.ulg",
                                   "ardupilot-log-diagnosis__log_0036_mechanical_failure.bin"])
 def test_window_means_are_the_reports_windows(name, tmp_path):
     """The plotted NIS window means reproduce the report's window counts above/below its band."""
-    from auditor import audit
     log = _open_real(name)
-    report = audit(log).to_dict()
-    rrd = Rrd(write_rrd(log, report, tmp_path / "w.rrd"))
+    ev = evaluate(log)
+    report = ev.result.to_dict()
+    rrd = Rrd(write_rrd(log, ev, tmp_path / "w.rrd"))
     checked = 0
     for e in report["sensors"]:
         if not e.get("window"):
@@ -545,9 +549,10 @@ def test_window_means_are_the_reports_windows(name, tmp_path):
 
 
 def test_findings_carry_the_fix(tmp_path):
-    report = synthetic_report()
-    report["findings"][0]["fix"] = {"param": "EKF2_GPS_V_NOISE", "current": 0.5, "suggested": 0.9, "why": "x"}
-    rrd = Rrd(write_rrd(synthetic_log(), report, tmp_path / "fix.rrd"))
+    log = synthetic_log()
+    ev = synthetic_evaluation(log)
+    ev.result.findings[0].fix = Fix(param="EKF2_GPS_V_NOISE", current=0.5, suggested=0.9, why="x")
+    rrd = Rrd(write_rrd(log, ev, tmp_path / "fix.rrd"))
     texts = [r[2] for r in rrd.texts("/findings")]
     assert any("fix: EKF2_GPS_V_NOISE 0.5 → 0.9" in x for x in texts)
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from . import ExitCode, say, streams
+
 
 def register(sub) -> None:
     p = sub.add_parser("explain", help="show what a finding code means and how to fix it")
@@ -9,16 +11,17 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args, out=None, err=None) -> ExitCode:
     from ..checks import all_checks, explain
 
+    out, err = streams(out, err)
     if not args.code:
         for c in all_checks():
-            print(f"{c.code}  {c.name}")
-        return 0
+            say(out, f"{c.code}  {c.name}")
+        return ExitCode.OK
     text = explain(args.code)
     if text is None:
-        print(f"ekf-audit: unknown rule {args.code!r} (see `ekf-audit explain` for the list)")
-        return 2
-    print(text)
-    return 0
+        say(err, f"ekf-audit: unknown rule {args.code!r} (see `ekf-audit explain` for the list)")
+        return ExitCode.BAD_INPUT
+    say(out, text)
+    return ExitCode.OK

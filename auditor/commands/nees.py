@@ -2,7 +2,7 @@
 
 For each run (a log carrying truth: PX4 ``vehicle_local_position_groundtruth``, ArduPilot
 SIM/SIM2, or the simulator), the NEES of the position and velocity states is computed against
-truth with the logged covariance diagonal (:func:`auditor.checks.diagnostics.nees_series`), put on
+truth with the logged covariance diagonal (:func:`auditor.engine.nees_series`), put on
 a common grid of time since take-off (first in-air instant), and averaged across the M runs at
 each grid step. A consistent filter's averaged NEES lies in the Monte-Carlo band
 ``[chi2_{a/2}(M n)/M, chi2_{1-a/2}(M n)/M]`` (Bar-Shalom 5.4.2) at a fraction 1 - alpha of the
@@ -11,9 +11,7 @@ steps; the command prints that fraction per state group.
 
 from __future__ import annotations
 
-import sys
-
-EXIT_OK, EXIT_BAD_INPUT = 0, 2
+from . import ExitCode, open_or_report, say, streams
 
 
 def register(sub) -> None:
@@ -85,58 +83,57 @@ def monte_carlo_nees(runs: list[dict], step: float = 1.0, alpha: float = 0.05) -
     return out
 
 
-def run(args) -> int:
+def run(args, out=None, err=None) -> ExitCode:
     import json
 
     import numpy as np
 
-    from parsers import LogError, open_log
-
     from ..engine import nees_series
 
+    out, err = streams(out, err)
     if args.step <= 0 or not (0 < args.alpha < 1):
-        print("ekf-audit nees: --step must be > 0 and --alpha in (0, 1)", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        say(err, "ekf-audit nees: --step must be > 0 and --alpha in (0, 1)")
+        return ExitCode.BAD_INPUT
     runs, notes = [], set()
     for path in args.logs:
-        try:
-            log = open_log(path)
-        except LogError as exc:
-            print(f"ekf-audit nees: {exc}", file=sys.stderr)
-            return EXIT_BAD_INPUT
+        log, _ = open_or_report(path, err, prefix="ekf-audit nees")
+        if log is None:
+            return ExitCode.BAD_INPUT
         if log.truth is None:
-            print(f"ekf-audit nees: {path}: no ground truth in this log (needs *_groundtruth topics, SIM/SIM2 or a "
-                  "simulated log)", file=sys.stderr)
-            return EXIT_BAD_INPUT
+            say(err, f"ekf-audit nees: {path}: no ground truth in this log (needs *_groundtruth topics, SIM/SIM2 "
+                     "or a simulated log)")
+            return ExitCode.BAD_INPUT
         series = nees_series(log, args.instance)
         if not series:
-            print(f"ekf-audit nees: {path}: no state covariance logged to compare with truth", file=sys.stderr)
-            return EXIT_BAD_INPUT
+            say(err, f"ekf-audit nees: {path}: no state covariance logged to compare with truth")
+            return ExitCode.BAD_INPUT
         t_off = (log.in_air[0][0] if log.in_air else log.start_us) * 1e-6
         runs.append({g: (np.asarray(t) - t_off, np.asarray(e), dim) for g, (t, e, dim, note, inst) in series.items()})
         notes.update(note.split("; truth-frame offset")[0] for (_, _, _, note, _) in series.values())
     try:
         summary = monte_carlo_nees(runs, args.step, args.alpha)
     except ValueError as exc:
-        print(f"ekf-audit nees: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        say(err, f"ekf-audit nees: {exc}")
+        return ExitCode.BAD_INPUT
+    text = json.dumps(summary, indent=1) + "\n"
     if args.json == "-":
-        sys.stdout.write(json.dumps(summary, indent=1) + "\n")
-        return EXIT_OK
-    print(f"Monte-Carlo NEES over {len(runs)} run(s), {args.step:g} s steps since take-off, "
-          f"band at alpha {args.alpha:g}")
-    print(f"covariance: {' | '.join(sorted(notes))}; position: each run's constant truth-frame offset removed "
-          "(median in-air error)")
-    print(f"{'group':10s} {'dim':>3s} {'runs':>4s} {'steps':>6s} {'mean NEES':>9s} {'band (M runs)':>17s} "
-          f"{'inside':>7s} {'above':>6s} {'below':>6s}")
+        out.write(text)
+        return ExitCode.OK
+    say(out, f"Monte-Carlo NEES over {len(runs)} run(s), {args.step:g} s steps since take-off, "
+             f"band at alpha {args.alpha:g}")
+    say(out, f"covariance: {' | '.join(sorted(notes))}; position: each run's constant truth-frame offset removed "
+             "(median in-air error)")
+    say(out, f"{'group':10s} {'dim':>3s} {'runs':>4s} {'steps':>6s} {'mean NEES':>9s} {'band (M runs)':>17s} "
+             f"{'inside':>7s} {'above':>6s} {'below':>6s}")
     for g, r in summary.items():
         frac = "-" if r["fraction_inside"] is None else f"{100 * r['fraction_inside']:.1f} %"
         mean = "-" if r["mean_nees"] is None else f"{r['mean_nees']:.2f}"
-        print(f"{g:10s} {r['dim']:3d} {r['runs']:4d} {r['steps']:6d} {mean:>9s} "
-              f"{str(r['band_M']):>17s} {frac:>7s} {r['above']:6d} {r['below']:6d}")
+        say(out, f"{g:10s} {r['dim']:3d} {r['runs']:4d} {r['steps']:6d} {mean:>9s} "
+                 f"{str(r['band_M']):>17s} {frac:>7s} {r['above']:6d} {r['below']:6d}")
     if len(runs) < 2:
-        print("note: one run - the band needs M >= 2 runs per step; pass several seeds of the same scenario")
+        say(out, "note: one run - the band needs M >= 2 runs per step; pass several seeds of the same scenario")
     if args.json:
-        with open(args.json, "w") as fh:
-            fh.write(json.dumps(summary, indent=1) + "\n")
-    return EXIT_OK
+        from ..atomic import atomic_write
+        with atomic_write(args.json) as fh:
+            fh.write(text)
+    return ExitCode.OK

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import sys
+from ..commands import ExitCode, say, streams
 
 
 def register(subparsers) -> None:
@@ -38,13 +38,14 @@ def _list() -> str:
     return "\n".join(lines)
 
 
-def run(args) -> int:
+def run(args, out=None, err=None) -> ExitCode:
+    out, err = streams(out, err)
     if args.list:
-        print(_list())
-        return 0
+        say(out, _list())
+        return ExitCode.OK
     if not args.out:
-        print("ekf-audit simulate: an output path is required (or --list)", file=sys.stderr)
-        return 2
+        say(err, "ekf-audit simulate: an output path is required (or --list)")
+        return ExitCode.BAD_INPUT
     from . import simulate
     fmt = args.fmt or ("dataflash" if args.out.lower().endswith((".bin", ".log")) else "ulog")
     knobs = {k[5:]: v for k, v in vars(args).items() if k.startswith("knob_") and v is not None}
@@ -52,9 +53,9 @@ def run(args) -> int:
         lab = simulate(args.scenario, args.out, fmt=fmt, rate=args.rate, duration=args.duration,
                        seed=args.seed, truth_json=not args.no_truth, **knobs)
     except ValueError as exc:
-        print(f"ekf-audit simulate: {exc}", file=sys.stderr)
-        return 2
+        say(err, f"ekf-audit simulate: {exc}")
+        return ExitCode.BAD_INPUT
     faults = ", ".join(f"{f['sensor']}: {'/'.join(f['diagnoses'])}" for f in lab["faults"]) or "none (healthy)"
-    print(f"wrote {args.out} ({lab['format']}, {lab['rate']}, {lab['duration_s']:.0f} s, seed {lab['seed']}); "
-          f"scenario {lab['scenario']}; injected: {faults}")
-    return 0
+    say(out, f"wrote {args.out} ({lab['format']}, {lab['rate']}, {lab['duration_s']:.0f} s, seed {lab['seed']}); "
+             f"scenario {lab['scenario']}; injected: {faults}")
+    return ExitCode.OK

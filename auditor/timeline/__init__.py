@@ -11,8 +11,8 @@ Entity tree (time on the ``time`` timeline: the log's ``time_us`` as a duration)
 
     /ekf<i>/<sensor>/innovation/<axis>      innovation, one scalar per sample
     /ekf<i>/<sensor>/sigma/<axis>           +√S, −√S, +gate·√S, −gate·√S
-    /ekf<i>/<sensor>/nis/sample             NIS per sample (auditor.stats.consistency.nis)
-    /ekf<i>/<sensor>/nis/window_mean        mean NIS over the report's window (N samples)
+    /ekf<i>/<sensor>/nis/sample             NIS per sample (auditor.engine.stream_nis, as the audit)
+    /ekf<i>/<sensor>/nis/window_mean        mean NIS of each of the audit's windows (StreamEvaluation)
     /ekf<i>/<sensor>/nis/band               χ² band for that mean (low, high) and E[NIS] = k
     /ekf<i>/<sensor>/test_ratio/<axis|max|pooled>   the autopilot's squared test ratio
     /ekf<i>/<sensor>/test_ratio/gate        the gate line at 1

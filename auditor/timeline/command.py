@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
+
+from ..commands import ExitCode, open_or_report, say, streams
 
 DESCRIPTION = """\
 Open the flight in the rerun viewer: per-sensor innovations with their sigma and gate bands,
@@ -36,65 +37,61 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _err(msg: str) -> None:
-    print(f"ekf-audit view: {msg}", file=sys.stderr)
-
-
-def _report(log, args):
-    """The audit report for ``log``, or None when the audit is unavailable or was declined."""
+def _evaluation(log, args, err):
+    """The audit of ``log`` (an Evaluation), or None when it was declined or failed."""
     if args.no_audit:
         return None
-    from auditor import audit
+    from auditor import evaluate
 
-    return audit(log).to_dict()
+    try:
+        return evaluate(log)
+    except Exception as exc:  # the audit failing must not hide the data
+        say(err, f"ekf-audit view: {args.log}: the audit failed ({type(exc).__name__}: {exc}); "
+                 "showing streams without findings")
+        return None
 
 
-def run(args) -> int:
-    from parsers import LogError, open_log
-
+def run(args, out=None, err=None) -> ExitCode:
     from .recording import TimelineError, rerun_disabled_by_env
     from .viewer import open_native, serve_web, write_rrd
 
-    try:
-        log = open_log(args.log)
-    except LogError as exc:
-        _err(str(exc))
-        return 2
-    try:
-        report = _report(log, args)
-    except Exception as exc:  # the audit failing must not hide the data
-        _err(f"{args.log}: the audit failed ({type(exc).__name__}: {exc}); showing streams without findings")
-        report = None
+    out, err = streams(out, err)
+    log, _ = open_or_report(args.log, err, prefix="ekf-audit view")
+    if log is None:
+        return ExitCode.BAD_INPUT
+    evaluation = _evaluation(log, args, err)
+    note_off = "ekf-audit view: note: RERUN=off ignored for the explicit --rrd file"
     try:
         if args.web:
             def ready(url):
-                print(url, flush=True)
-                _err("serving rerun's web viewer on 127.0.0.1; press Ctrl-C to stop")
+                say(out, url)
+                out.flush()
+                say(err, "ekf-audit view: serving rerun's web viewer on 127.0.0.1; press Ctrl-C to stop")
             if args.rrd and rerun_disabled_by_env():
-                _err("note: RERUN=off ignored for the explicit --rrd file")
-            serve_web(log, report, rrd=args.rrd, serve_seconds=args.serve_seconds,
+                say(err, note_off)
+            serve_web(log, evaluation, rrd=args.rrd, serve_seconds=args.serve_seconds,
                       web_port=args.web_port, grpc_port=args.grpc_port, on_ready=ready)
-            return 0
+            return ExitCode.OK
         if args.rrd and not args.viewer:
             if rerun_disabled_by_env():
-                _err("note: RERUN=off ignored for the explicit --rrd file")
-            path = write_rrd(log, report, args.rrd)
-            print(f"wrote {path}")
-            return 0
-        result = open_native(log, report, rrd=args.rrd)
+                say(err, note_off)
+            path = write_rrd(log, evaluation, args.rrd)
+            say(out, f"wrote {path}")
+            return ExitCode.OK
+        result = open_native(log, evaluation, rrd=args.rrd)
         if result.mode == "file":
-            _err(result.message)
-            print(f"wrote {result.rrd}")
+            say(err, f"ekf-audit view: {result.message}")
+            say(out, f"wrote {result.rrd}")
         else:
-            print(result.message)
+            say(out, result.message)
             if result.rrd:
-                print(f"wrote {result.rrd}")
-        return 0
+                say(out, f"wrote {result.rrd}")
+        return ExitCode.OK
     except TimelineError as exc:
-        _err(f"{args.log}: {exc}")
-        return 2
+        say(err, f"ekf-audit view: {args.log}: {exc}")
+        return ExitCode.BAD_INPUT
     except OSError as exc:
-        _err(f"{args.log}: {exc.strerror or exc}" + (f" ({exc.filename})" if exc.filename else ""))
-        return 2
+        say(err, f"ekf-audit view: {args.log}: {exc.strerror or exc}" + (f" ({exc.filename})" if exc.filename else ""))
+        return ExitCode.BAD_INPUT
     except KeyboardInterrupt:
-        return 130
+        return ExitCode.INTERRUPTED

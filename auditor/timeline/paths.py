@@ -1,4 +1,4 @@
-"""Entity paths and report look-ups shared by the recording and its blueprint.
+"""Entity paths shared by the recording and its blueprint.
 
 Kept free of rerun imports so tests and callers can name paths without loading the SDK.
 """
@@ -6,6 +6,8 @@ Kept free of rerun imports so tests and callers can name paths without loading t
 from __future__ import annotations
 
 import re
+
+from auditor.report.result import Finding, SensorRecord
 
 #: The one timeline of a recording: flight time on the log's own clock (``time_us``), as a
 #: rerun duration, so the viewer shows seconds since the autopilot booted.
@@ -23,7 +25,7 @@ SEVERITY_RANK = {"fail": 3, "error": 3, "warn": 2, "warning": 2, "info": 1}
 #: Verdicts that make a sensor "flagged" (shown first in the blueprint).
 FLAG_VERDICTS = ("overconfident", "underconfident")
 
-#: Fallback NIS window (samples) when the report does not say which it used.
+#: NIS window (samples) of the nominal band drawn for a stream the audit did not window.
 DEFAULT_WINDOW = 50
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9_\-.]")
@@ -62,63 +64,17 @@ def rejected_path(instance: int, sensor: str) -> str:
     return f"{stream_path(instance, sensor)}/rejected"
 
 
-def finding_path(finding: dict) -> str:
+def finding_path(finding: Finding) -> str:
     """``/findings/ekf<i>/<sensor>`` for a sensor's finding, ``/findings/log`` otherwise."""
-    sensor, instance = finding.get("sensor"), finding.get("instance")
-    if sensor and instance is not None:
-        try:
-            return f"{FINDINGS}{stream_path(int(instance), str(sensor))}"
-        except (TypeError, ValueError):
-            pass
-    if sensor:
-        return f"{FINDINGS}/{part(sensor)}"
+    if finding.sensor and finding.instance is not None:
+        return f"{FINDINGS}{stream_path(finding.instance, finding.sensor)}"
+    if finding.sensor:
+        return f"{FINDINGS}/{part(finding.sensor)}"
     return f"{FINDINGS}/log"
 
 
-def report_sensors(report: dict | None) -> dict[tuple[int, str], dict]:
-    """The report's per-sensor entries keyed by ``(instance, sensor)``; tolerant of gaps."""
-    out: dict[tuple[int, str], dict] = {}
-    if not isinstance(report, dict):
-        return out
-    for entry in report.get("sensors") or []:
-        if not isinstance(entry, dict) or not entry.get("sensor"):
-            continue
-        try:
-            instance = int(entry.get("instance") or 0)
-        except (TypeError, ValueError):
-            continue
-        out[(instance, str(entry["sensor"]))] = entry
-    return out
-
-
-def report_findings(report: dict | None) -> list[dict]:
-    if not isinstance(report, dict):
-        return []
-    return [f for f in (report.get("findings") or []) if isinstance(f, dict)]
-
-
-def is_flagged(entry: dict | None) -> bool:
+def is_flagged(record: SensorRecord | None) -> bool:
     """A sensor is flagged when its verdict is over/underconfident or it has diagnoses."""
-    if not entry:
+    if record is None:
         return False
-    return entry.get("verdict") in FLAG_VERDICTS or bool(entry.get("diagnoses"))
-
-
-def diagnoses_of(entry: dict | None) -> list[str]:
-    """The report's diagnoses as short names (entries may be strings or dicts with a code/name)."""
-    out = []
-    for d in (entry or {}).get("diagnoses") or []:
-        if isinstance(d, dict):
-            d = d.get("name") or d.get("code") or ""
-        if d:
-            out.append(str(d))
-    return out
-
-
-def window_of(entry: dict | None) -> int:
-    """The NIS window (samples) the report used for this sensor, else :data:`DEFAULT_WINDOW`."""
-    try:
-        window = int((entry or {}).get("window") or 0)
-    except (TypeError, ValueError):
-        window = 0
-    return window if window > 0 else DEFAULT_WINDOW
+    return record.verdict in FLAG_VERDICTS or bool(record.diagnoses)

@@ -1,4 +1,8 @@
-"""Turn a :class:`~parsers.model.FlightLog` (and its audit report) into one rerun recording.
+"""Turn a :class:`~parsers.model.FlightLog` (and its audit, an :class:`~auditor.engine.Evaluation`)
+into one rerun recording.
+
+The NIS windows and bands drawn are the engine's own (``StreamEvaluation``): the timeline never
+re-derives which samples the audit used.
 
 Everything bulk goes through ``send_columns`` (one call per entity), so the cost is a few
 milliseconds per 100k samples; only styles are logged row-wise, once, as static data.
@@ -14,7 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from auditor.stats.consistency import chi2_band, nis, windowed_means
+from auditor.engine import AuditConfig, Evaluation, StreamEvaluation, stream_nis
+from auditor.report.result import Finding, Fix, SensorRecord
+from auditor.stats.consistency import chi2_band
 from parsers.model import FlightLog, InnovationStream
 
 from . import paths as P
@@ -146,13 +152,6 @@ def _axis_color(axis: str, j: int):
     return AXIS_COLORS.get(axis, FALLBACK_COLORS[j % len(FALLBACK_COLORS)])
 
 
-def stream_nis(stream: InnovationStream) -> np.ndarray:
-    """Per-sample NIS exactly as the audit computes it (:func:`auditor.audit.stream_nis`)."""
-    from auditor.engine import stream_nis as audit_stream_nis
-
-    return audit_stream_nis(stream)[0]
-
-
 def rejection_ratio(stream: InnovationStream) -> np.ndarray:
     """The test ratio shown at a rejected sample: the worst axis, NaN when not logged."""
     tr = np.asarray(stream.test_ratio, float)
@@ -183,15 +182,17 @@ def _test_ratio_columns(stream: InnovationStream) -> list[tuple[int, str]]:
     return cols
 
 
-def _log_stream(w: _Writer, stream: InnovationStream, entry: dict | None, primary: bool,
-                select) -> StreamLayout:
+def _log_stream(w: _Writer, stream: InnovationStream, ev: StreamEvaluation | None, primary: bool,
+                alpha: float) -> StreamLayout:
     rr = w.rr
     inst, sensor = stream.instance, stream.sensor
     t_ns = _ns(stream.time_us)
+    rec = ev.record if ev is not None else None
     lay = StreamLayout(instance=inst, sensor=sensor, units=stream.units, axes=tuple(stream.axes),
-                       flagged=P.is_flagged(entry), verdict=(entry or {}).get("verdict"),
-                       primary=bool(entry["primary"]) if entry and "primary" in entry else primary,
-                       dim=stream.dim, window=P.window_of(entry), diagnoses=P.diagnoses_of(entry))
+                       flagged=P.is_flagged(rec), verdict=rec.verdict if rec else None,
+                       primary=rec.primary if rec else primary, dim=stream.dim,
+                       window=(ev.window or rec.window or P.DEFAULT_WINDOW) if ev else P.DEFAULT_WINDOW,
+                       diagnoses=list(rec.diagnoses) if rec else [])
     if stream.n == 0:
         return lay
     t0, t1 = int(t_ns.min()), int(t_ns.max())
@@ -223,7 +224,7 @@ def _log_stream(w: _Writer, stream: InnovationStream, entry: dict | None, primar
             w.scalars(spath, t_ns, cols)
         lay.innovation.append((ipath, spath))
 
-    _log_nis(w, stream, entry, lay, select, t_ns, t0, t1)
+    _log_nis(w, stream, ev, lay, alpha, t_ns, t0, t1)
 
     # the autopilot's own test ratio, the gate at 1, and rejected samples as crosses
     tr = np.asarray(stream.test_ratio, float).reshape(stream.n, -1)
@@ -258,87 +259,48 @@ def _log_stream(w: _Writer, stream: InnovationStream, entry: dict | None, primar
     return lay
 
 
-def _window_rows(win, te: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _window_rows(ev: StreamEvaluation, te: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Row times and window index for step lines: two rows per window, at its first and its
     last sample, so each window is drawn over exactly the samples it averaged."""
-    times = np.column_stack([te[win.start], te[win.stop - 1]]).ravel()
-    return times.astype(np.int64), np.repeat(np.arange(len(win.start)), 2)
+    times = np.column_stack([te[ev.win_start], te[ev.win_stop - 1]]).ravel()
+    return times.astype(np.int64), np.repeat(np.arange(len(ev.win_start)), 2)
 
 
-def _log_nis(w: _Writer, stream: InnovationStream, entry: dict | None, lay: StreamLayout,
-             select: "WindowSelection", t_ns: np.ndarray, t0: int, t1: int) -> None:
+def _log_nis(w: _Writer, stream: InnovationStream, ev: StreamEvaluation | None, lay: StreamLayout,
+             alpha: float, t_ns: np.ndarray, t0: int, t1: int) -> None:
     """NIS per sample, the audit's window means, and each window's chi-square band."""
-    eps = stream_nis(stream)
+    eps, k = (ev.sample_nis, ev.record.dof) if ev is not None else stream_nis(stream)
     finite = np.isfinite(eps)
     if not finite.any():
         return
     inst, sensor = stream.instance, stream.sensor
-    k = int((entry or {}).get("dof") or (entry or {}).get("dim") or stream.dim or 1)
-    window, alpha = lay.window, select.alpha
+    window = lay.window
     sample = P.nis_path(inst, sensor, "sample")
     w.style_lines(sample, names=f"NIS per sample (k={k})", colors=NIS_SAMPLE_COLOR, widths=1.0)
     w.scalars(sample, t_ns[finite], eps[finite])
     lay.nis.append(sample)
 
-    used, seg = select(stream, finite)
-    te, ve = t_ns[used], eps[used]
-    win = windowed_means(ve, window, seg)
     bpath = P.nis_path(inst, sensor, "band")
     band_names = [f"χ² band low ({100 * (1 - alpha):g} %, N≈{window}, k={k})", "χ² band high", f"E[NIS] = {k}"]
     band_style = dict(colors=[BAND_COLOR, BAND_COLOR, (100, 100, 100)], widths=[1.5, 1.5, 1.0])
-    if len(win.start):
-        rows, which = _window_rows(win, te)
-        sizes = (win.stop - win.start).astype(float)
-        try:
-            from auditor.stats.consistency import window_bands
-            low, high = window_bands(sizes, k, alpha)
-        except ImportError:  # pragma: no cover - older statistics module: one band for all
-            b = chi2_band(window, k, alpha)
-            low, high = np.full(len(sizes), b.low), np.full(len(sizes), b.high)
+    if ev is not None and len(ev.win_start):
+        rows, which = _window_rows(ev, t_ns[ev.mask])
         mean = P.nis_path(inst, sensor, "window_mean")
         w.style_lines(mean, names=f"mean NIS per window (≈{window} samples)", colors=NIS_MEAN_COLOR,
                       widths=2.5, policy="MinMax", interpolation="StepAfter")
-        w.scalars(mean, rows, win.mean[which])
+        w.scalars(mean, rows, ev.win_mean[which])
         lay.nis.append(mean)
         w.style_lines(bpath, names=band_names, policy="Off", interpolation="StepAfter", **band_style)
-        w.scalars(bpath, rows, np.column_stack([low[which], high[which], np.full(len(which), float(k))]))
-        finite_means = win.mean[np.isfinite(win.mean)]
-        lay.nis_ymax = 1.2 * float(max(np.max(high), finite_means.max() if len(finite_means) else 0.0, k))
-    else:  # too few samples for a window: the nominal band for N samples, as a reference
+        w.scalars(bpath, rows, np.column_stack([ev.win_low[which], ev.win_high[which], np.full(len(which), float(k))]))
+        finite_means = ev.win_mean[np.isfinite(ev.win_mean)]
+        lay.nis_ymax = 1.2 * float(max(np.max(ev.win_high), finite_means.max() if len(finite_means) else 0.0, k))
+    else:  # not audited, or the audit evaluated no windows: the nominal band for N samples, as a reference
         b = chi2_band(window, k, alpha)
         w.style_lines(bpath, names=band_names, policy="Off", **band_style)
         w.constant(bpath, t0, t1, [b.low, b.high, float(k)])
         if np.isfinite(b.high):
             lay.nis_ymax = 1.2 * float(max(b.high, np.nanpercentile(eps[finite], 95), k))
     lay.nis.append(bpath)
-
-
-class WindowSelection:
-    """Which samples the audit averaged into NIS windows, and how they are split.
-
-    Mirrors ``auditor.audit.evaluate_stream``: in-air rows only (unless the report's config
-    included the ground, or in-air is unknown), windows split at phases and data gaps, so the
-    plotted window means are the report's windows.
-    """
-
-    def __init__(self, log: FlightLog, report: dict | None):
-        cfg = report.get("config") if isinstance(report, dict) else None
-        cfg = cfg if isinstance(cfg, dict) else {}
-        self.log = log
-        self.include_ground = bool(cfg.get("include_ground"))
-        try:
-            self.alpha = float(cfg.get("alpha") or 0.05)
-            self.gap_factor = float(cfg.get("gap_factor") or 10.0)
-        except (TypeError, ValueError):
-            self.alpha, self.gap_factor = 0.05, 10.0
-
-    def __call__(self, stream: InnovationStream, finite: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(mask of rows used, segment id per used row)``, by the audit's own rules."""
-        from auditor.engine import air_samples, segments
-
-        log = self.log
-        mask = finite & air_samples(log, stream.time_us, self.include_ground)
-        return mask, np.asarray(segments(stream.time_us[mask], log.in_air, self.gap_factor))
 
 
 def _log_motion(w: _Writer, log: FlightLog, lay: Layout) -> None:
@@ -414,71 +376,62 @@ def _log_phases(w: _Writer, log: FlightLog, lay: Layout) -> None:
         lay.has_events = True
 
 
-def _log_findings(w: _Writer, log: FlightLog, report: dict | None, lay: Layout) -> None:
-    findings = P.report_findings(report)
+def _log_findings(w: _Writer, log: FlightLog, findings: list[Finding]) -> None:
     groups: dict[str, tuple[list[int], list[str], list[str]]] = {}
     for f in findings:
-        t = f.get("t_start")
-        try:
-            t_ns = _seconds_to_ns(t) if t is not None else int(log.start_us) * 1000
-        except (TypeError, ValueError):
-            t_ns = int(log.start_us) * 1000
-        sev = str(f.get("severity") or "info").lower()
-        message = str(f.get("message") or "")
+        t_ns = _seconds_to_ns(f.t_start) if f.t_start is not None else int(log.start_us) * 1000
         where = ""
-        if f.get("sensor") and str(f["sensor"]) not in message:  # audit messages name it already
-            where = (f"ekf{f['instance']} " if f.get("instance") is not None else "") + f"{f['sensor']}: "
-        span = ""
-        if f.get("t_start") is not None and f.get("t_end") is not None:
-            try:
-                span = f" (t = {float(f['t_start']):.1f}–{float(f['t_end']):.1f} s)"
-            except (TypeError, ValueError):
-                span = ""
-        text = f"[{f.get('code', '?')}] {where}{message}{span}{_fix_text(f.get('fix'))}"
+        if f.sensor and f.sensor not in f.message:  # audit messages name it already
+            where = (f"ekf{f.instance} " if f.instance is not None else "") + f"{f.sensor}: "
+        span = f" (t = {f.t_start:.1f}–{f.t_end:.1f} s)" if f.t_start is not None and f.t_end is not None else ""
+        text = f"[{f.code}] {where}{f.message}{span}{_fix_text(f.fix)}"
         times, texts, levels = groups.setdefault(P.finding_path(f), ([], [], []))
-        times.append(t_ns); texts.append(text); levels.append(P.LEVELS.get(sev, "INFO"))
+        times.append(t_ns); texts.append(text); levels.append(P.LEVELS.get(f.severity, "INFO"))
     for path, (times, texts, levels) in groups.items():
         order = np.argsort(np.asarray(times), kind="stable")
         w.text(path, np.asarray(times)[order], [texts[i] for i in order], [levels[i] for i in order])
 
 
-def _fix_text(fix) -> str:
-    """`` — fix: PARAM 0.5 → 0.3`` from a finding's ``fix`` dict (empty when there is none)."""
-    if not isinstance(fix, dict) or not fix.get("param"):
+def _fix_text(repair: Fix | None) -> str:
+    """`` — fix: PARAM 0.5 → 0.3`` from a finding's repair advice (empty when it names no parameter)."""
+    if repair is None or not repair.param:
         return ""
 
     def num(v):
         return f"{v:.4g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else None
 
-    current, suggested = num(fix.get("current")), num(fix.get("suggested"))
+    current, suggested = num(repair.current), num(repair.suggested)
     if current and suggested:
-        return f" — fix: {fix['param']} {current} → {suggested}"
-    return f" — see {fix['param']}" + (f" (now {current})" if current else "")
+        return f" — fix: {repair.param} {current} → {suggested}"
+    return f" — see {repair.param}" + (f" (now {current})" if current else "")
 
 
-def _summary_markdown(log: FlightLog, report: dict | None, lay: Layout) -> str:
-    rep = report if isinstance(report, dict) else {}
+def _summary_markdown(log: FlightLog, evaluation: Evaluation | None, lay: Layout) -> str:
+    status = evaluation.result.status if evaluation is not None else "not audited (no report)"
     lines = [f"## {Path(log.path).name}",
              f"{log.autopilot} {log.firmware} · {log.vehicle} · {log.estimator or log.format} · "
              f"{log.duration_s:.0f} s",
-             "", f"**Status:** {rep.get('status', 'not audited (no report)')}", ""]
+             "", f"**Status:** {status}", ""]
     if lay.streams:
         lines += ["| stream | verdict | NIS mean | band | rejected |", "|---|---|---|---|---|"]
-        entries = P.report_sensors(report)
+        records = _records(evaluation)
         for s in lay.streams:
-            e = entries.get((s.instance, s.sensor), {})
-            band = e.get("nis_band")
-            band_txt = f"{band[0]:.2f}–{band[1]:.2f}" if isinstance(band, (list, tuple)) and len(band) == 2 \
-                and all(isinstance(b, (int, float)) for b in band) else ""
-            mean = e.get("nis_mean")
-            mean_txt = f"{mean:.2f}" if isinstance(mean, (int, float)) else ""
+            rec = records.get((s.instance, s.sensor))
+            band_txt = f"{rec.nis_band[0]:.2f}–{rec.nis_band[1]:.2f}" if rec and rec.nis_band else ""
+            mean_txt = f"{rec.nis_mean:.2f}" if rec and rec.nis_mean is not None else ""
             flag = " ⚠" if s.flagged else ""
-            lines.append(f"| ekf{s.instance} {s.sensor}{flag} | {e.get('verdict', '')} | {mean_txt} | "
+            lines.append(f"| ekf{s.instance} {s.sensor}{flag} | {rec.verdict if rec else ''} | {mean_txt} | "
                          f"{band_txt} | {s.rejected_count} |")
     if log.warnings:
         lines += ["", "**Parser notes:**"] + [f"- {x}" for x in log.warnings]
     lines += ["", f"in-air: {log.in_air_source or 'unknown'}"]
     return "\n".join(lines)
+
+
+def _records(evaluation: Evaluation | None) -> dict[tuple[int, str], SensorRecord]:
+    if evaluation is None:
+        return {}
+    return {(r.instance, r.sensor): r for r in evaluation.result.sensors}
 
 
 def _primary_instances(log: FlightLog) -> set[int]:
@@ -497,20 +450,22 @@ def _order(streams: list[StreamLayout]) -> list[StreamLayout]:
     return sorted(streams, key=key)
 
 
-def build_recording(log: FlightLog, report: dict | None = None, *, application_id: str = "ekf-audit",
+def build_recording(log: FlightLog, evaluation: Evaluation | None = None, *, application_id: str = "ekf-audit",
                     recording_id: str | None = None, force_enable: bool = False):
-    """Log ``log`` (and ``report``'s findings and flags) into a new, sink-less RecordingStream.
+    """Log ``log`` (and its audit: findings, flags, NIS windows) into a new, sink-less RecordingStream.
+
+    ``evaluation`` is :func:`auditor.evaluate`'s result (None: the raw streams only).
 
     The data is buffered in the stream; attach a sink afterwards (``rec.save(path)``,
     ``rec.connect_grpc(url)``, ``rec.memory_recording()``) and it is flushed there, blueprint
     included. Raises :class:`TimelineError` when rerun is disabled (``RERUN=off``) unless
     ``force_enable`` lifts that for this stream.
     """
-    return record(log, report, application_id=application_id, recording_id=recording_id,
+    return record(log, evaluation, application_id=application_id, recording_id=recording_id,
                   force_enable=force_enable)[0]
 
 
-def record(log: FlightLog, report: dict | None = None, *, application_id: str = "ekf-audit",
+def record(log: FlightLog, evaluation: Evaluation | None = None, *, application_id: str = "ekf-audit",
            recording_id: str | None = None, force_enable: bool = False):
     """:func:`build_recording`, also returning the :class:`Layout` of what was logged."""
     import rerun as rr
@@ -518,10 +473,10 @@ def record(log: FlightLog, report: dict | None = None, *, application_id: str = 
     if recording_id is None:
         recording_id = (log.sha256 or "")[:32] or None
     with rerun_enabled(force_enable):  # the blueprint makes its own stream: keep it lifted throughout
-        return _record(rr, log, report, application_id, recording_id)
+        return _record(rr, log, evaluation, application_id, recording_id)
 
 
-def _record(rr, log, report, application_id, recording_id):
+def _record(rr, log, evaluation, application_id, recording_id):
     from .layout import blueprint
 
     rec = rr.RecordingStream(application_id, recording_id=recording_id)
@@ -531,29 +486,32 @@ def _record(rr, log, report, application_id, recording_id):
     if hasattr(rec, "send_recording_name"):
         rec.send_recording_name(Path(log.path).name or "flight")
     w = _Writer(rec)
-    entries = P.report_sensors(report)
     prim = _primary_instances(log)
     lay = Layout(streams=[])
+    findings = evaluation.result.findings if evaluation is not None else []
     worst: dict[tuple[int, str], int] = {}
-    for f in P.report_findings(report):
-        try:
-            key = (int(f.get("instance")), str(f.get("sensor")))
-        except (TypeError, ValueError):
-            continue
-        rank = P.SEVERITY_RANK.get(str(f.get("severity") or "").lower(), 0)
-        worst[key] = max(worst.get(key, 0), rank)
-    select = WindowSelection(log, report)
+    for f in findings:
+        if f.instance is not None and f.sensor:
+            key = (f.instance, f.sensor)
+            worst[key] = max(worst.get(key, 0), P.SEVERITY_RANK.get(f.severity, 0))
+    config = (evaluation.result.config or {}) if evaluation is not None else {}
+    alpha = float(config.get("alpha", AuditConfig.alpha))
+    evaluated: dict[tuple[int, str], StreamEvaluation] = {}
+    for e in (evaluation.streams if evaluation is not None else []):
+        evaluated.setdefault((e.stream.instance, e.stream.sensor), e)
     for stream in log.streams:
-        s_lay = _log_stream(w, stream, entries.get((stream.instance, stream.sensor)),
-                            stream.instance in prim, select)
+        ev = evaluated.get((stream.instance, stream.sensor))
+        if ev is not None and len(ev.mask) != stream.n:
+            ev = None   # an evaluation of another log: its rows do not index this stream
+        s_lay = _log_stream(w, stream, ev, stream.instance in prim, alpha)
         s_lay.worst_severity = worst.get((stream.instance, stream.sensor), 0)
         if s_lay.innovation or s_lay.nis or s_lay.test_ratio:
             lay.streams.append(s_lay)
     lay.streams = _order(lay.streams)
     _log_motion(w, log, lay)
     _log_phases(w, log, lay)
-    _log_findings(w, log, report, lay)
-    rec.log(P.SUMMARY, rr.TextDocument(_summary_markdown(log, report, lay), media_type="text/markdown"),
+    _log_findings(w, log, findings)
+    rec.log(P.SUMMARY, rr.TextDocument(_summary_markdown(log, evaluation, lay), media_type="text/markdown"),
             static=True)
     rec.send_blueprint(blueprint(lay), make_active=True, make_default=True)
     return rec, lay

@@ -22,6 +22,7 @@ import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
 
+from auditor.engine import Evaluation
 from parsers.model import FlightLog
 
 from .recording import TimelineError, build_recording, rerun_disabled_by_env
@@ -31,7 +32,7 @@ SURVIVE_S = 2.0
 STARTUP_TIMEOUT_S = 30.0
 
 
-def write_rrd(log: FlightLog, report: dict | None, path: str | os.PathLike, *,
+def write_rrd(log: FlightLog, evaluation: Evaluation | None, path: str | os.PathLike, *,
               application_id: str = "ekf-audit") -> Path:
     """Write the recording (blueprint included) to ``path`` headlessly and return the path.
 
@@ -41,7 +42,7 @@ def write_rrd(log: FlightLog, report: dict | None, path: str | os.PathLike, *,
     path = Path(path)
     if path.parent and not path.parent.exists():
         raise TimelineError(f"{path}: directory {path.parent} does not exist")
-    rec = build_recording(log, report, application_id=application_id, force_enable=True)
+    rec = build_recording(log, evaluation, application_id=application_id, force_enable=True)
     try:
         rec.save(str(path))
         rec.flush(timeout_sec=120)
@@ -145,15 +146,15 @@ class ViewResult:
     pid: int | None = None      # native: the viewer process (left running for the user)
 
 
-def _fallback(log, report, rrd, reason, application_id) -> ViewResult:
+def _fallback(log, evaluation, rrd, reason, application_id) -> ViewResult:
     target = Path(rrd) if rrd else default_rrd_path(log.path)
-    write_rrd(log, report, target, application_id=application_id)
+    write_rrd(log, evaluation, target, application_id=application_id)
     return ViewResult("file", rrd=target,
                       message=f"cannot start the rerun viewer: {reason}; wrote {target} instead "
                               f"(open it later with `rerun {target}`)")
 
 
-def open_native(log: FlightLog, report: dict | None, *, rrd: str | os.PathLike | None = None,
+def open_native(log: FlightLog, evaluation: Evaluation | None, *, rrd: str | os.PathLike | None = None,
                 application_id: str = "ekf-audit") -> ViewResult:
     """Start the native viewer and stream the recording to it; fall back to a file."""
     if rerun_disabled_by_env():
@@ -164,7 +165,7 @@ def open_native(log: FlightLog, report: dict | None, *, rrd: str | os.PathLike |
     if problem is None and exe is None:
         problem = "the rerun viewer binary was not found (install rerun-sdk, or put it on PATH)"
     if problem:
-        return _fallback(log, report, rrd, problem, application_id)
+        return _fallback(log, evaluation, rrd, problem, application_id)
     port = free_port()
     err = Path(tempfile.mkstemp(prefix="ekf-audit-viewer-", suffix=".log")[1])
     with open(err, "wb") as fh:
@@ -175,19 +176,19 @@ def open_native(log: FlightLog, report: dict | None, *, rrd: str | os.PathLike |
         reason = _tail(err) or f"the viewer exited with status {proc.poll()}"
         if proc.poll() is None:
             proc.terminate()
-        return _fallback(log, report, rrd, reason, application_id)
+        return _fallback(log, evaluation, rrd, reason, application_id)
     url = f"rerun+http://127.0.0.1:{port}/proxy"
-    rec = build_recording(log, report, application_id=application_id)
+    rec = build_recording(log, evaluation, application_id=application_id)
     rec.connect_grpc(url)
     rec.flush(timeout_sec=120)
     rec.disconnect()
     if proc.poll() is not None:  # it died while receiving: keep the data anyway
-        return _fallback(log, report, rrd, _tail(err) or "the viewer exited", application_id)
+        return _fallback(log, evaluation, rrd, _tail(err) or "the viewer exited", application_id)
     err.unlink(missing_ok=True)
     result = ViewResult("native", url=url, pid=proc.pid,
                         message=f"opened the rerun viewer (pid {proc.pid}) on {log.path}")
     if rrd:
-        result.rrd = write_rrd(log, report, rrd, application_id=application_id)
+        result.rrd = write_rrd(log, evaluation, rrd, application_id=application_id)
     return result
 
 
@@ -255,7 +256,7 @@ class WebServer:
         self.stop()
 
 
-def serve_web(log: FlightLog, report: dict | None, *, rrd: str | os.PathLike | None = None,
+def serve_web(log: FlightLog, evaluation: Evaluation | None, *, rrd: str | os.PathLike | None = None,
               serve_seconds: float | None = None, web_port: int | None = None,
               grpc_port: int | None = None, application_id: str = "ekf-audit",
               on_ready=None) -> ViewResult:
@@ -276,7 +277,7 @@ def serve_web(log: FlightLog, report: dict | None, *, rrd: str | os.PathLike | N
     else:
         target = Path(rrd)
     try:
-        write_rrd(log, report, target, application_id=application_id)
+        write_rrd(log, evaluation, target, application_id=application_id)
         server = WebServer(target, web_port=web_port, grpc_port=grpc_port)
         with server:
             if on_ready:
@@ -295,7 +296,7 @@ def serve_web(log: FlightLog, report: dict | None, *, rrd: str | os.PathLike | N
             shutil.rmtree(tmpdir, ignore_errors=True)
 
 
-def view(log: FlightLog, report: dict | None = None, *, web: bool = False,
+def view(log: FlightLog, evaluation: Evaluation | None = None, *, web: bool = False,
          rrd: str | os.PathLike | None = None, serve_seconds: float | None = None,
          application_id: str = "ekf-audit", on_ready=None) -> ViewResult:
     """Show the recording: native viewer (default) or local web viewer (``web=True``).
@@ -304,6 +305,6 @@ def view(log: FlightLog, report: dict | None = None, *, web: bool = False,
     so in ``ViewResult.message``.
     """
     if web:
-        return serve_web(log, report, rrd=rrd, serve_seconds=serve_seconds,
+        return serve_web(log, evaluation, rrd=rrd, serve_seconds=serve_seconds,
                          application_id=application_id, on_ready=on_ready)
-    return open_native(log, report, rrd=rrd, application_id=application_id)
+    return open_native(log, evaluation, rrd=rrd, application_id=application_id)
