@@ -38,6 +38,7 @@ import numpy as np
 
 from .dataflash_ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
 from .dataflash_io import DataFlash, Table, text
+from .intervals import time_intervals
 from .model import Event, FlightLog, LogError, Motion, StateHistory, Truth, hold_onto
 
 LOCATION_SCALING_FACTOR = 0.011131884502145034  # m per 1e-7 deg of latitude (AP_Common)
@@ -583,35 +584,17 @@ def _truth(df: DataFlash, log: FlightLog, warnings: list[str]) -> Truth | None:
                             "Location::get_distance_NE; SIM is the simulated vehicle's position")
 
 
-def _intervals(t: np.ndarray, mask: np.ndarray, merge_us: int = 0, min_us: int = 0):
-    """[(start, end)] of runs where mask is true; gaps < merge_us merged, runs < min_us dropped."""
-    if not len(t) or not mask.any():
-        return []
-    m = mask.astype(np.int8)
-    d = np.diff(np.concatenate([[0], m, [0]]))
-    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
-    runs = [[int(t[a]), int(t[b])] for a, b in zip(starts, ends)]
-    merged = [runs[0]]
-    for a, b in runs[1:]:
-        if a - merged[-1][1] < merge_us:
-            merged[-1][1] = b
-        else:
-            merged.append([a, b])
-    return [(a, b) for a, b in merged if b - a >= min_us]
-
-
 def _event_intervals(ev, starts, ends, end: int) -> list[tuple[int, int]]:
     """[(t_start, t_end)] from EV ids: open at a ``starts`` id, close at an ``ends`` id."""
-    iv, start = [], None
-    for t, i in ev:
-        if i in starts and start is None:
-            start = t
-        elif i in ends and start is not None:
-            iv.append((start, t))
-            start = None
-    if start is not None:
-        iv.append((start, end))  # still in the air when the log ends
-    return iv
+    state, is_open = [], False
+    for _, i in ev:
+        if i in starts:
+            is_open = True
+        elif i in ends:
+            is_open = False
+        state.append(is_open)
+    # still in the air when the log ends: the interval closes at ``end``
+    return time_intervals([t for t, _ in ev], state, end=end)
 
 
 def _in_air(df: DataFlash, end: int, vehicle: str, motion: Motion | None):
@@ -619,7 +602,9 @@ def _in_air(df: DataFlash, end: int, vehicle: str, motion: Motion | None):
     stat = df.decode("STAT")
     if stat is not None and "isFlying" in stat and len(stat):
         t = stat["TimeUS"].astype(np.int64)
-        return _intervals(t, stat["isFlying"] > 0), "STAT.isFlying (vehicle's own flying state)"
+        # runs that overlap (time going backwards) are merged, reversed ones dropped
+        return (time_intervals(t, stat["isFlying"] > 0, max_gap=-1, min_duration=0),
+                "STAT.isFlying (vehicle's own flying state)")
     ev = [(int(t), int(i)) for t, i in _rows(df, "EV", "Id")]
     if vehicle in ("rover", "boat"):
         iv = _event_intervals(ev, (10, 15), (11,), end)
@@ -635,7 +620,8 @@ def _in_air(df: DataFlash, end: int, vehicle: str, motion: Motion | None):
         hs = np.hypot(v[:, 0], v[:, 1])
         # moving: horizontal speed > 1 m/s or climb/sink > 0.5 m/s
         moving = (hs > 1.0) | (np.abs(v[:, 2]) > 0.5)
-        iv = _intervals(motion.time_us, moving, merge_us=3_000_000, min_us=2_000_000)
+        # gap strictly under 3 s (integer µs)
+        iv = time_intervals(motion.time_us, moving, max_gap=3_000_000 - 1, min_duration=2_000_000)
         if vehicle in ("rover", "boat"):
             return iv, "rover/boat, no arming events: in_air = moving (XKF1 speed > 1 m/s) fallback"
         return iv, ("fallback from motion: primary-core XKF1 horizontal speed > 1 m/s or "

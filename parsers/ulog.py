@@ -22,6 +22,7 @@ import os
 
 import numpy as np
 
+from .intervals import time_intervals
 from .model import (
     Event, FlightLog, InnovationStream, LogError, Motion, Provenance, StateHistory, Truth, hold_onto,
 )
@@ -542,34 +543,18 @@ def _streams(topics, params) -> tuple[list[InnovationStream], list[str]]:
 # Context: in-air, primary, motion, states, truth, events
 
 
-def _edges_to_intervals(t: np.ndarray, flying: np.ndarray, start_us: int, end_us: int):
-    intervals = []
-    if len(t) == 0:
-        return intervals
-    current = None
-    for ti, f in zip(t, flying):
-        if f and current is None:
-            current = int(ti)
-        elif not f and current is not None:
-            intervals.append((current, int(ti)))
-            current = None
-    if current is not None:
-        intervals.append((current, int(end_us)))
-    return intervals
-
-
 def _in_air(topics, start_us, end_us) -> tuple[list[tuple[int, int]], str]:
     """In-air intervals from ``vehicle_land_detected.landed``; fallbacks documented in the source."""
     land = topics.get(("vehicle_land_detected", 0))
     if land is not None and "landed" in land and len(land["landed"]):
         t = np.asarray(land["timestamp"], dtype=np.int64)
         flying = ~np.asarray(land["landed"], dtype=bool)
-        return _edges_to_intervals(t, flying, start_us, end_us), "vehicle_land_detected.landed"
+        return time_intervals(t, flying, end=end_us), "vehicle_land_detected.landed"
     # Fallback 1: the estimator's own in-air flag.
     flags = topics.get(("estimator_status_flags", 0))
     if flags is not None and "cs_in_air" in flags:
         t = np.asarray(flags["timestamp"], dtype=np.int64)
-        return (_edges_to_intervals(t, np.asarray(flags["cs_in_air"], bool), start_us, end_us),
+        return (time_intervals(t, np.asarray(flags["cs_in_air"], bool), end=end_us),
                 "estimator_status_flags.cs_in_air (no vehicle_land_detected)")
     # Fallback 2: control_mode_flags bit 7 (CS_IN_AIR) of estimator_status.
     status = topics.get(("estimator_status", 0))
@@ -577,7 +562,7 @@ def _in_air(topics, start_us, end_us) -> tuple[list[tuple[int, int]], str]:
         t = np.asarray(status["timestamp"], dtype=np.int64)
         bits = np.asarray(status["control_mode_flags"]).astype(np.uint64)
         flying = (bits >> np.uint64(7)) & np.uint64(1) == 1
-        return (_edges_to_intervals(t, flying, start_us, end_us),
+        return (time_intervals(t, flying, end=end_us),
                 "estimator_status.control_mode_flags bit 7 (no vehicle_land_detected)")
     return [], "unknown: no vehicle_land_detected, estimator_status_flags or control_mode_flags"
 
