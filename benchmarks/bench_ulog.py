@@ -11,11 +11,11 @@
      audit            ``python -m auditor check FILE --json /dev/null`` as the project ships it (run
                       through runpy.run_module in the child, which is what ``-m`` does)
      audit+lean       the same, with pyulog.ULog(path, message_name_filter_list=...) answered by
-                      parsers.ulog_reader (what parsers/ulog.py does once it switches; skipped if it
+                      parsers.ulog.reader (what parsers/ulog/build.py does once it switches; skipped if it
                       already uses the lean reader)
      pyulog full      ``pyulog.ULog(path)``
      pyulog filtered  ``pyulog.ULog(path, message_name_filter_list=TOPICS)``  (TOPICS of parsers.ulog)
-     lean reader      ``parsers.ulog_reader.read_ulog_topics(path, TOPICS)``
+     lean reader      ``parsers.ulog.reader.read_ulog_topics(path, TOPICS)``
      plain read       reading the file in 8 MiB chunks (the I/O floor; RSS stays small)
    and prints seconds, MB/s, the ratio to pyulog's full parse and peak RSS, best of --repeat runs.
    CPU seconds (the child's user+sys from wait4) are printed too: on a shared machine they are a steadier
@@ -122,7 +122,7 @@ sys.path.insert(0, {root!r})
 path = {path!r}
 def topics():
     try:
-        from parsers.ulog import TOPICS
+        from parsers.ulog.build import TOPICS
         return list(TOPICS)
     except Exception:
         return ["estimator_innovations", "estimator_innovation_variances", "estimator_innovation_test_ratios",
@@ -149,7 +149,7 @@ work = time.perf_counter() - t
 rows = sum(len(d.data['timestamp']) for d in u.data_list)
 """,
     "lean reader": """
-from parsers.ulog_reader import read_ulog_topics
+from parsers.ulog.reader import read_ulog_topics
 T = topics()
 t = time.perf_counter()
 u = read_ulog_topics(path, T)
@@ -185,7 +185,7 @@ rows = None
 
 _PATCH_LEAN = """
 import pyulog
-from parsers.ulog_reader import read_ulog_topics, ULogReaderError
+from parsers.ulog.reader import read_ulog_topics, ULogReaderError
 _orig = pyulog.ULog
 def _lean_or_pyulog(log_file, message_name_filter_list=None, *a, **k):
     if message_name_filter_list is not None and isinstance(log_file, str):
@@ -239,7 +239,7 @@ def run_case(code: str) -> dict:
 _REAL_LOGS_CHILD = r"""
 import glob, os
 from pyulog import ULog
-from parsers.ulog_reader import read_ulog_topics
+from parsers.ulog.reader import read_ulog_topics
 T = topics()
 def best(f, k=3):
     b = 1e9
@@ -305,8 +305,8 @@ def main(argv=None) -> int:
 
     cases: dict[str, str] = {}
     has_cli = (ROOT / "auditor" / "__main__.py").exists()
-    ulog_src = (ROOT / "parsers" / "ulog.py").read_text() if (ROOT / "parsers" / "ulog.py").exists() else ""
-    uses_lean = "ulog_reader" in ulog_src
+    build = ROOT / "parsers" / "ulog" / "build.py"
+    uses_lean = build.exists() and "read_ulog_topics" in build.read_text()
     if has_cli:
         cases["audit (as shipped)"] = prelude + _AUDIT
         if not uses_lean:

@@ -5,12 +5,11 @@ from __future__ import annotations
 import hashlib
 import os
 
+from .dataflash import MAGIC as DATAFLASH_MAGIC
 from .model import (  # noqa: F401  (re-exported vocabulary)
     SENSORS, Event, FlightLog, InnovationStream, LogError, Motion, Provenance, StateHistory, Truth,
 )
-
-ULOG_MAGIC = b"ULog\x01\x12\x35"
-DATAFLASH_MAGIC = b"\xa3\x95"
+from .ulog import MAGIC as ULOG_MAGIC
 
 
 def detect_format(path: str) -> str:
@@ -46,12 +45,12 @@ def open_log(path: str | os.PathLike) -> FlightLog:
     """
     path = os.fspath(path)
     fmt = detect_format(path)
+    from .dataflash import read_dataflash
+    from .ulog import read_ulog
+
+    read = {"ulog": read_ulog, "dataflash": read_dataflash}[fmt]
     try:
-        if fmt == "ulog":
-            from .ulog import read_ulog
-            return read_ulog(path)
-        from .dataflash import read_dataflash
-        return read_dataflash(path)
+        return read(path)
     except LogError:
         raise
     except MemoryError:

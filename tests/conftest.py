@@ -24,3 +24,16 @@ def real_logs(suffixes: tuple[str, ...]) -> list[str]:
     if not REAL_LOGS.is_dir():
         return []
     return sorted(p.name for p in REAL_LOGS.iterdir() if p.suffix.lower() in suffixes)
+
+
+@pytest.fixture(scope="session")
+def logs():
+    """``logs(name)``: the shared real log ``name`` through ``open_log``, opened once per session."""
+    from parsers import open_log
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = open_log(real_log_path(name))
+        return cache[name]
+    return get

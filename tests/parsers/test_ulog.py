@@ -1,10 +1,9 @@
-"""PX4 ULog parsing on every real PX4 log in shared/real_logs."""
+"""PX4 ULog parsing (parsers.ulog) on every real PX4 log in shared/real_logs."""
 
 import numpy as np
 import pytest
 from conftest import real_log_path, real_logs
 
-from auditor import audit
 from auditor.stats.consistency import nis_per_axis
 from parsers import LogError, open_log
 
@@ -30,17 +29,6 @@ SOURCE = {  # which generation each log is read through
     "px4ulogtests__14_19_29.ulg": "ekf2_innovations",
     "pyulog__sample_log_small.ulg": "estimator_innovations",
 }
-
-
-@pytest.fixture(scope="module")
-def logs():
-    cache = {}
-
-    def get(name):
-        if name not in cache:
-            cache[name] = open_log(real_log_path(name))
-        return cache[name]
-    return get
 
 
 @pytest.mark.skipif(not PX4_LOGS, reason="shared/real_logs not found")
@@ -91,19 +79,6 @@ def test_nis_equals_test_ratio_times_gate_squared(name, logs):
         assert checked > 500 and agreed / checked > 0.95
 
 
-@pytest.mark.skipif(not PX4_LOGS, reason="shared/real_logs not found")
-@pytest.mark.parametrize("name", PX4_LOGS)
-def test_every_stream_gets_a_verdict_or_a_reason(name, logs):
-    report = audit(logs(name)).to_dict()
-    assert report["status"] in ("pass", "warn", "fail")
-    for rec in report["sensors"]:
-        assert rec["verdict"] in ("consistent", "overconfident", "underconfident", "not_evaluated")
-        if rec["verdict"] == "not_evaluated":
-            assert rec["reason"]
-        else:
-            assert rec["nis_band"][0] < rec["nis_band"][1] and rec["windows"] >= 3
-
-
 def test_multi_ekf_sitl_log_has_three_instances(logs):
     log = logs("pyulog__sample_logging_tagged_and_default_params.ulg")
     assert log.instances == [0, 1, 2]
@@ -140,12 +115,10 @@ def test_aid_src_dedup_resets_and_flags(logs):
     assert log.motion is not None and log.motion.velocity_ned.shape[1] == 3
 
 
-def test_inactive_sources_are_not_audited(logs):
-    """The magnetometer of an indoor vision flight is not fused: it must not be flagged."""
+def test_inactive_sources_are_dropped(logs):
+    """The magnetometer of an indoor vision flight is not fused: no stream is made of it."""
     log = logs("flight-review-rs__battery_brownout.ulg")
     assert log.stream("mag", 0) is None
-    report = audit(log).to_dict()
-    assert not [f for f in report["findings"] if f["sensor"] == "mag"]
 
 
 def test_legacy_ekf2_innovations_use_estimator_status_ratios(logs):

@@ -22,8 +22,8 @@ import os
 
 import numpy as np
 
-from .intervals import time_intervals
-from .model import (
+from ..intervals import time_intervals
+from ..model import (
     Event, FlightLog, InnovationStream, LogError, Motion, Provenance, StateHistory, Truth, hold_onto,
 )
 
@@ -158,11 +158,11 @@ MAV_TYPES = {1: "fixed wing", 2: "quadrotor", 3: "coaxial", 4: "helicopter", 10:
 def _load(path: str):
     """Read only the needed topics: the lean numpy reader, or pyulog where the reader declines.
 
-    The lean reader (parsers/ulog_reader.py) gives pyulog's exact fields and rows several times
+    The lean reader (parsers/ulog/reader.py) gives pyulog's exact fields and rows several times
     faster; pyulog stays the fallback for layouts it refuses (appended data, duplicate subscriptions).
     pyulog prints its warnings to stdout, so they are captured (``--json -`` must stay clean).
     """
-    from .ulog_reader import ULogReaderError, ULogReaderUnsupported, read_ulog_topics
+    from .reader import ULogReaderError, ULogReaderUnsupported, read_ulog_topics
 
     try:
         ulog = read_ulog_topics(path, TOPICS)
@@ -192,7 +192,7 @@ def read_ulog(path: str) -> FlightLog:
     """Read a PX4 ULog into the normalised model (see module docstring for the source ladder)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from . import file_sha256
+    from .. import file_sha256
 
     # hashlib releases the GIL: hash the file on the second core while the reader parses it
     with ThreadPoolExecutor(max_workers=1) as pool:

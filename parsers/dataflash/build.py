@@ -2,11 +2,11 @@
 
 Public entry point: :func:`read_dataflash` (called by :func:`parsers.open_log`).
 
-Reading (:mod:`parsers.dataflash_io`): one chunked pass with pymavlink's Cython offset indexer;
+Reading (:mod:`parsers.dataflash.records`): one chunked pass with pymavlink's Cython offset indexer;
 every wanted type (EKF, IMU, SIM, PARM, MSG, EV, ...) is decoded with numpy from the log's own
 FMT/FMTU/MULT records.  pymavlink's ``DFReader`` is not used at run time (it builds Python
 objects per message and keeps its index as Python lists, ~2.4x the file in RAM); the tests
-check every decoded field against it.  EKF streams are rebuilt in :mod:`parsers.dataflash_ekf`
+check every decoded field against it.  EKF streams are rebuilt in :mod:`parsers.dataflash.ekf`
 (NIS formulas, de-duplication and rejection rules are documented there).
 
 Choices documented here because checks depend on them:
@@ -36,10 +36,10 @@ import re
 
 import numpy as np
 
-from .dataflash_ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
-from .dataflash_io import DataFlash, Table, text
-from .intervals import time_intervals
-from .model import Event, FlightLog, LogError, Motion, StateHistory, Truth, hold_onto
+from .ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
+from .records import DataFlash, Table, text
+from ..intervals import time_intervals
+from ..model import Event, FlightLog, LogError, Motion, StateHistory, Truth, hold_onto
 
 LOCATION_SCALING_FACTOR = 0.011131884502145034  # m per 1e-7 deg of latitude (AP_Common)
 
@@ -73,7 +73,7 @@ def read_dataflash(path: str) -> FlightLog:
     Raises :class:`LogError` for a file pymavlink cannot index or that has no FMT records.
     A truncated tail, garbage between records and missing EKF messages become ``warnings``.
     """
-    from . import file_sha256
+    from .. import file_sha256
 
     df = DataFlash(path, WANTED, near=NEAR)
     try:

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .model import LogError
+from ..model import LogError
 
 FMT_ID, FMT_LEN = 0x80, 89
 FMT_DTYPE = np.dtype([("h", "S3"), ("Type", "u1"), ("Length", "u1"), ("Name", "S4"),

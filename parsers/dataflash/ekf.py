@@ -48,8 +48,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .dataflash_io import Table
-from .model import InnovationStream, Provenance
+from .records import Table
+from ..model import InnovationStream, Provenance
 
 # (sensor) -> (gate param suffix, default gate in hundredths of sigma, noise suffix, delay param)
 # EKF3 and EKF2 share suffixes; the prefix is EK3_ or EK2_.

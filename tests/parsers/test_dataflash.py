@@ -10,12 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import REAL_LOGS
 from parsers import LogError, open_log
-from parsers.dataflash_ekf import implied_variance
-from parsers.dataflash_io import DataFlash
+from parsers.dataflash.ekf import implied_variance
+from parsers.dataflash.records import DataFlash
 
-REAL_LOGS = Path(os.environ.get("EKF_AUDITOR_REAL_LOGS") or
-                 Path(__file__).resolve().parents[1].parent / "shared" / "real_logs")
 
 EKF3_LOGS = {"GCS_USV__00000001.BIN": 2,
              "masterthesis-target-system__baseline_20260406_010254__00000001.BIN": 2}
@@ -387,7 +386,7 @@ def test_deduplicated_rows_are_new_fusions(path):
 
 
 def test_changed_rows_rule():
-    from parsers.dataflash_ekf import changed_rows
+    from parsers.dataflash.ekf import changed_rows
     nu = np.array([[1.0, 2.0], [1.0, 2.0], [1.0, 2.5], [1.0, 2.5], [1.0, 2.5]])
     ratio = np.array([0.1, 0.1, 0.1, 0.1, 0.3])   # frozen innovation, new ratio: a new test
     assert changed_rows(nu, ratio).tolist() == [True, False, True, False, True]
@@ -419,7 +418,7 @@ def test_sitl_truth_is_in_the_ekf_frame(name, limit):
 def test_sim2_decoded_only_around_sim_gives_the_same_truth(name):
     """SIM2 (~400 Hz) is decoded only next to SIM records; every record is still counted and the
     truth velocity is the one the full decode gives."""
-    from parsers.dataflash import NEAR, WANTED, _build
+    from parsers.dataflash.build import NEAR, WANTED, _build
 
     path = str(need(name))
     full = DataFlash(path, WANTED)
@@ -594,7 +593,7 @@ def test_sha256_computed_during_the_pass():
 
 
 def test_gps_fix_crediting_counts_each_fix_at_most_once():
-    from parsers.dataflash_ekf import credit_fixes
+    from parsers.dataflash.ekf import credit_fixes
     t = np.arange(0, 1000, 100)                     # 10 Hz log rows
     changed = np.zeros(10, bool)
     changed[[0, 3]] = True                          # fusions visible as value changes

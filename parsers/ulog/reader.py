@@ -66,9 +66,10 @@ from typing import Iterable
 
 import numpy as np
 
+from . import MAGIC as HEADER_BYTES
+
 __all__ = ["read_ulog_topics", "LeanULog", "ULogReaderError", "ULogReaderUnsupported"]
 
-HEADER_BYTES = b"\x55\x4c\x6f\x67\x01\x12\x35"
 SYNC_BYTES = b"\x2F\x73\x13\x20\x25\x0C\xBB\x12"
 
 # type name -> (struct code, size, numpy dtype), exactly as pyulog's ULog._UNPACK_TYPES
