@@ -157,3 +157,9 @@ def test_truncated_and_broken_ulogs(tmp_path):
         p.write_bytes(content)
         with pytest.raises(LogError, match=problem):
             open_log(p)
+
+
+def test_is_px4(logs):
+    assert logs("flight-review-rs__ekf_failure.ulg").is_px4
+    from parsers import open_log
+    assert not open_log(real_log_path("pymavlink__test.BIN")).is_px4
