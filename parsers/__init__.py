@@ -18,8 +18,11 @@ def detect_format(path: str) -> str:
         raise LogError(path, "no such file")
     if os.path.isdir(path):
         raise LogError(path, "is a directory, not a log file")
-    with open(path, "rb") as fh:
-        head = fh.read(16)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(16)
+    except OSError as exc:
+        raise LogError(path, f"cannot be read ({exc.strerror or type(exc).__name__})") from exc
     if not head:
         raise LogError(path, "empty file")
     if head.startswith(ULOG_MAGIC):
@@ -55,5 +58,6 @@ def open_log(path: str | os.PathLike) -> FlightLog:
         raise
     except MemoryError:
         raise LogError(path, "out of memory while reading the log")
-    except Exception as exc:  # a parser bug or an unforeseen corruption: still one line, no traceback
-        raise LogError(path, f"unreadable {fmt} log ({type(exc).__name__}: {exc})") from exc
+    except Exception as exc:  # a parser bug: still one line, no traceback, and named as a bug
+        raise LogError(path, f"internal error in the {fmt} parser ({type(exc).__name__}: {exc}); "
+                             "please report it with this log") from exc

@@ -253,10 +253,21 @@ def hold_onto(t_from: np.ndarray, values: np.ndarray, t_to: np.ndarray, max_age_
     return out
 
 
+def printable(text, limit: int = 300) -> str:
+    """``text`` as one printable line: control and other non-printable characters escaped
+    (``\\n``, ``\\x1b``, ``\\u200b``), bytes decoded as latin-1 first, cut to ``limit`` characters."""
+    if isinstance(text, (bytes, bytearray, memoryview)):
+        text = bytes(text).decode("latin-1")
+    text = str(text)
+    if not text.isprintable():
+        text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 class LogError(Exception):
-    """A log that cannot be read; the message is one line naming the file and the problem."""
+    """A log that cannot be read; the message is one printable line naming the file and the problem."""
 
     def __init__(self, path: str, problem: str):
-        super().__init__(f"{path}: {problem}")
-        self.path = path
-        self.problem = problem
+        self.path = printable(path, 500)
+        self.problem = printable(problem)
+        super().__init__(f"{self.path}: {self.problem}")

@@ -173,12 +173,10 @@ def _integrity_warnings(df: DataFlash) -> list[str]:
                    "and were dropped")
     covered, left = df.coverage()
     if left > 0 and not (cut and left < 256):
+        first = f", the first at byte {df.first_gap}" if df.first_gap is not None else ""
         out.append(f"{left} bytes ({100.0 * left / max(df.size, 1):.2g} % of the file) are not "
                    "part of any complete record (garbage between messages, unknown message "
-                   "types or a cut tail); skipped")
-    bad = [m for m in df.indexer_messages if m.strip()]
-    if bad:
-        out.append(f"the indexer reported {len(bad)} problem(s), first: {bad[0].strip()[:120]}")
+                   f"types or a cut tail){first}; skipped")
     for c in df.fmt_conflicts[:3]:
         out.append(f"FMT conflict: {c}; the first definition is used")
     return out

@@ -162,7 +162,7 @@ class DataFlash:
         self.cut: dict[str, int] = {}          # records cut by the end of the file
         self.unframed: dict[str, int] = {}     # false syncs inside garbage, dropped
         self.fmt_conflicts: list[str] = []
-        self.indexer_messages: list[str] = []
+        self.first_gap: int | None = None      # file offset of the first byte in no complete record
         self.sha256: str | None = None
         self.notes: list[str] = []
         self.start_us: int | None = None
@@ -190,8 +190,10 @@ class DataFlash:
         sha = hashlib.sha256()
         # the file is read once: its SHA-256 is computed here, in a thread (hashlib releases the
         # GIL), over each chunk's new bytes while the indexer works on the chunk
-        with open(self.path, "rb") as fh, capture_output(self.indexer_messages):
-            # the Cython indexer prints bad-header notes with C stdio: fds 1 and 2 are captured
+        with open(self.path, "rb") as fh, silenced_output():
+            # the Cython indexer prints a "bad header" line per garbage byte with C stdio: fds 1
+            # and 2 go to /dev/null (kept, they cost ~100 bytes of memory per garbage byte); the
+            # garbage is accounted for by coverage() and first_gap instead
             # one reused buffer: [FMT prefix | chunk]; fresh buffers per chunk cost page faults
             room = 256 * FMT_LEN
             chunk_bytes = max(1024, min(chunk_bytes, self.size))
@@ -214,13 +216,15 @@ class DataFlash:
                 chunk = view[npre:npre + n]
                 at_eof = pos + n >= self.size
                 buf = view[:npre + n]
-                offs = build_offsets(buf, FMT_ID, FMT_LEN, 3, 4, 0xA3, 0x95)
+                offs = index_records(build_offsets, store, npre + n, npre)
                 arr = np.frombuffer(store, dtype=np.uint8, count=npre + n)
                 new_fmts = self._read_fmts(offs[FMT_ID], arr, npre)
                 # the chunk's last record may be cut by the chunk end: stop before it and
                 # start the next chunk there (at the end of the file a cut record is dropped)
                 last = max((lst[-1] for lst in offs if lst and lst[-1] >= npre), default=None)
                 limit = len(buf) if (at_eof or last is None or last == npre) else last
+                if self.first_gap is None:
+                    self.first_gap = self._first_gap(offs, npre, limit, pos)
                 for tid, lst in enumerate(offs):
                     if not lst:
                         continue
@@ -272,6 +276,29 @@ class DataFlash:
                 self.by_id[f.type_id] = f
                 self.formats[f.name] = f
         return raw.tobytes()
+
+    def _first_gap(self, offs, npre: int, limit: int, pos: int) -> int | None:
+        """File offset of the first byte of ``buf[npre:limit]`` outside every record the indexer
+        found (None when the records cover it).  The byte count decides first (a few bisects per
+        type); the records are sorted only for a chunk that has a gap."""
+        lengths = {t: f.length for t, f in self.by_id.items()}
+        lengths.setdefault(FMT_ID, FMT_LEN)
+        covered = sum((_bisect(lst, limit) - _bisect(lst, npre)) * lengths[t]
+                      for t, lst in enumerate(offs) if lst and t in lengths)
+        if covered >= limit - npre:
+            return None
+        parts = [(np.asarray(lst, np.int64), lengths[t]) for t, lst in enumerate(offs) if lst and t in lengths]
+        if not parts:
+            return pos
+        starts = np.concatenate([p for p, _ in parts])
+        ends = np.concatenate([p + n for p, n in parts])
+        keep = (starts >= npre) & (starts < limit)
+        order = np.argsort(starts[keep], kind="stable")
+        starts, ends = starts[keep][order], ends[keep][order]
+        reach = np.maximum.accumulate(np.concatenate([[npre], ends]))   # covered up to, before each
+        gap = np.flatnonzero(starts > reach[:-1])
+        at = int(reach[gap[0]]) if len(gap) else int(reach[-1])
+        return at - npre + pos if at < limit else None
 
     def _want(self, name: str) -> bool:
         return self.wanted is None or name in self.wanted
@@ -351,8 +378,7 @@ class DataFlash:
 
     def _chunk_ends(self, arr) -> np.ndarray:
         # rebuilt lazily per chunk only when an unframed record shows up (garbage logs)
-        from pymavlink.dfindexer import build_offsets
-        offs = build_offsets(memoryview(arr.tobytes()), FMT_ID, FMT_LEN, 3, 4, 0xA3, 0x95)
+        offs = index_records(_load_indexer(), arr.tobytes(), len(arr), 0)
         parts = [np.asarray(lst, np.int64) + self.by_id[t].length
                  for t, lst in enumerate(offs) if lst and t in self.by_id]
         return np.concatenate(parts) if parts else np.zeros(0, np.int64)
@@ -461,6 +487,59 @@ class DataFlash:
         self._cache.clear()
 
 
+GARBAGE_BLOCK = 4096     # bytes; a block with no header pair is skipped whole
+MAX_RECORD = 256         # a record is at most 255 bytes (FMT Length is one byte)
+
+
+def index_records(build_offsets, raw: bytes | bytearray, n: int, start: int) -> list[list[int]]:
+    """pymavlink's ``build_offsets`` over ``raw[:n]`` (record offsets per type), without feeding
+    it long stretches of garbage from ``start`` on.
+
+    The indexer steps through garbage one byte at a time and prints a line per byte (~0.6 µs
+    each: 5 s for 8 MB of garbage behind a valid head).  No record can start in a block of
+    ``GARBAGE_BLOCK`` bytes without the header pair ``A3 95``, nor contain a byte more than 255
+    bytes after the last header pair, so such stretches are cut out before indexing and the
+    offsets mapped back.  A clean log has a header pair in every block: one ``bytes.find`` per
+    block, and the buffer goes to the indexer unchanged.
+    """
+    def idx(b):
+        return build_offsets(b, FMT_ID, FMT_LEN, 3, 4, 0xA3, 0x95)
+
+    skips = []            # [(a, b)]: bytes a..b-1 can hold no record
+    pos = start
+    while pos < n:
+        end = min(pos + GARBAGE_BLOCK, n)
+        if raw.find(b"\xa3\x95", pos, min(end + 1, n)) >= 0:
+            pos = end
+            continue
+        run_end = end     # extend the header-free run block by block
+        while run_end < n and raw.find(b"\xa3\x95", run_end, min(run_end + GARBAGE_BLOCK + 1, n)) < 0:
+            run_end = min(run_end + GARBAGE_BLOCK, n)
+        last = raw.rfind(b"\xa3\x95", start, pos + 1)
+        a = max(pos, last + MAX_RECORD) if last >= 0 else pos
+        if a < run_end and raw[a - 1] == 0xA3:
+            a += 1        # no header pair may form across the cut
+        if run_end - a >= GARBAGE_BLOCK:
+            skips.append((a, run_end))
+        pos = run_end
+    if not skips:
+        return idx(memoryview(raw)[:n])
+    # keep [0, a0) + [b0, a1) + ... and map the compacted offsets back to ``buf``
+    keep_from = [0] + [b for _, b in skips]
+    keep_to = [a for a, _ in skips] + [n]
+    compact = b"".join(raw[x:y] for x, y in zip(keep_from, keep_to))
+    shift_at = np.cumsum([0] + [y - x for x, y in zip(keep_from, keep_to)])[:-1]   # compacted starts
+    shift = np.asarray(keep_from, np.int64) - shift_at
+    out = []
+    for lst in idx(compact):
+        if not lst:
+            out.append(lst)
+            continue
+        o = np.asarray(lst, np.int64)
+        out.append((o + shift[np.searchsorted(shift_at, o, side="right") - 1]).tolist())
+    return out
+
+
 def _hash_after(previous, sha, data) -> None:
     """Feed ``data`` to ``sha`` once the thread hashing the previous chunk is done (in order)."""
     if previous is not None:
@@ -501,40 +580,33 @@ def _scale_columns(raw: np.ndarray, f: Format, mult_lookup: dict[str, float]):
 
 
 @contextlib.contextmanager
-def capture_output(lines: list[str]):
-    """Redirect fds 1 and 2 (and sys.stdout/stderr) to a temp file; append its lines.
+def silenced_output():
+    """fds 1 and 2 (and sys.stdout/stderr) to /dev/null for the block.
 
     pymavlink prints diagnostics both from Python and from its Cython indexer (C stdio), which
     would otherwise corrupt ``ekf-audit check --json -`` output.
     """
     import sys
-    import tempfile
 
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(Exception):
             stream.flush()
     saved = []
-    with tempfile.TemporaryFile(mode="w+b") as tmp:
+    with open(os.devnull, "wb") as null:
         try:
             for fd in (1, 2):
                 try:
                     saved.append((fd, os.dup(fd)))
-                    os.dup2(tmp.fileno(), fd)
+                    os.dup2(null.fileno(), fd)
                 except OSError:
                     pass
-            with contextlib.redirect_stdout(io.StringIO()) as o, \
-                    contextlib.redirect_stderr(io.StringIO()) as e:
-                try:
-                    yield
-                finally:
-                    lines.extend((o.getvalue() + e.getvalue()).splitlines())
+            with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                yield
         finally:
             _flush_c_stdio()
             for fd, dup in saved:
                 os.dup2(dup, fd)
                 os.close(dup)
-            tmp.seek(0)
-            lines.extend(tmp.read().decode("utf-8", "replace").splitlines())
 
 
 def _flush_c_stdio() -> None:
@@ -554,4 +626,4 @@ def text(b) -> str:
     return str(b)
 
 
-__all__ = ["DataFlash", "Table", "Format", "text", "capture_output", "LETTER_SCALE"]
+__all__ = ["DataFlash", "Table", "Format", "text", "silenced_output", "LETTER_SCALE"]

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import struct
 
 import numpy as np
 
@@ -159,8 +160,11 @@ def _load(path: str):
     """Read only the needed topics: the lean numpy reader, or pyulog where the reader declines.
 
     The lean reader (parsers/ulog/reader.py) gives pyulog's exact fields and rows several times
-    faster; pyulog stays the fallback for layouts it refuses (appended data, duplicate subscriptions).
-    pyulog prints its warnings to stdout, so they are captured (``--json -`` must stay clean).
+    faster.  pyulog is used only where the reader declares a layout unsupported
+    (:class:`ULogReaderUnsupported`: appended data, a message id subscribed twice), and a note says
+    so.  Any other exception from the reader is a reader bug: it is reported as one, not hidden
+    behind a silent (and slow) fallback.  pyulog prints its warnings to stdout, so they are
+    captured (``--json -`` must stay clean).
     """
     from .reader import ULogReaderError, ULogReaderUnsupported, read_ulog_topics
 
@@ -170,21 +174,30 @@ def _load(path: str):
         notes = [f"data messages with unsubscribed message id(s) {', '.join(map(str, missing[:5]))} were skipped"] \
             if missing else []
         return ulog, notes
-    except ULogReaderUnsupported:
-        pass
+    except ULogReaderUnsupported as exc:
+        unsupported = str(exc)
     except ULogReaderError as exc:
-        raise LogError(path, f"corrupt ULog ({exc})")
-    except Exception:  # noqa: BLE001 - safety net: a reader bug must not lose a log pyulog can read
-        pass
+        raise LogError(path, f"corrupt ULog ({exc})") from exc
+    except MemoryError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a reader bug: say so, in one line
+        raise LogError(path, f"internal error in the ULog reader ({type(exc).__name__}: {exc}); "
+                             "please report it with this log") from exc
+    return _load_pyulog(path, unsupported)
+
+
+def _load_pyulog(path: str, why: str):
+    """pyulog's filtered parse, for the layouts the lean reader declines (``why``)."""
     from pyulog import ULog
 
     captured = io.StringIO()
     with contextlib.redirect_stdout(captured):
         try:
             ulog = ULog(path, message_name_filter_list=TOPICS, disable_str_exceptions=True)
-        except (IndexError, ValueError, KeyError, TypeError, AssertionError, EOFError) as exc:
-            raise LogError(path, f"corrupt ULog header or definitions ({type(exc).__name__}: {exc})")
-    notes = [line.strip() for line in captured.getvalue().splitlines() if line.strip()]
+        except (IndexError, ValueError, KeyError, TypeError, AssertionError, EOFError, struct.error) as exc:
+            raise LogError(path, f"corrupt ULog header or definitions ({type(exc).__name__}: {exc})") from exc
+    notes = [f"read with pyulog: the fast reader does not reproduce this layout ({why})"]
+    notes += [line.strip() for line in captured.getvalue().splitlines() if line.strip()]
     return ulog, notes
 
 
