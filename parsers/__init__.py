@@ -52,8 +52,10 @@ def open_log(path: str | os.PathLike) -> FlightLog:
     from .ulog import read_ulog
 
     read = {"ulog": read_ulog, "dataflash": read_dataflash}[fmt]
+    from .timebase import enforce_increasing
+
     try:
-        return read(path)
+        return enforce_increasing(read(path))
     except LogError:
         raise
     except MemoryError:

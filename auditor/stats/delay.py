@@ -254,6 +254,10 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
     t_ref, ref = t_ref[okr], ref[okr]
     if len(t_ref) < 10 or len(t_obs) < 20:
         return fail
+    if not (np.all(np.diff(t_obs) > 0) and np.all(np.diff(t_ref) > 0)):
+        # time that repeats or runs backwards has no delay (parsers.timebase keeps log series
+        # strictly increasing; this guards every other caller)
+        return fail
     seg = np.zeros(len(t_obs), int) if segment is None else np.asarray(segment)
     hp = _Highpass(t_obs, highpass_s, seg) if highpass_s else (lambda x: x)
     hz = hp(z)

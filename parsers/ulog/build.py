@@ -26,6 +26,7 @@ import numpy as np
 from ..intervals import time_intervals
 from ..model import (
     Event, FlightLog, InnovationStream, LogError, Motion, Provenance, StateHistory, Truth, hold_onto,
+    printable,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -215,10 +216,18 @@ def read_ulog(path: str) -> FlightLog:
     topics: dict[tuple[str, int], dict[str, np.ndarray]] = {}
     for d in ulog.data_list:
         topics[(d.name, d.multi_id)] = d.data
-    params = {k: float(v) for k, v in ulog.initial_parameters.items()}
+    params, bad_params = _parameters(ulog.initial_parameters)
     warnings: list[str] = []
     if ulog.file_corruption:
         warnings.append("the ULog is corrupt (bad message sizes or ids); data in corrupted sections is missing")
+    damaged = getattr(ulog, "damaged_records", [])
+    if damaged:
+        at, typ, problem = damaged[0]
+        warnings.append(printable(f"{ulog.n_damaged} damaged record(s) skipped, the first at byte {at} "
+                                  f"(message type {typ!r}: {problem})"))
+    if bad_params:
+        warnings.append(printable(f"{len(bad_params)} parameter(s) with a value that is not a number skipped "
+                                  f"({', '.join(bad_params[:3])})"))
     for n in parser_notes[:3]:
         warnings.append(f"ULog reader: {n}")
     changed = [(t, n, v) for t, n, v in ulog.changed_parameters if n.startswith("EKF2_")]
@@ -256,9 +265,20 @@ def read_ulog(path: str) -> FlightLog:
     )
 
 
+def _parameters(raw: dict) -> tuple[dict[str, float], list[str]]:
+    """Numeric parameters, and the names of those whose (damaged) value is no number."""
+    params, bad = {}, []
+    for k, v in raw.items():
+        try:
+            params[k] = float(v)
+        except (TypeError, ValueError):
+            bad.append(str(k))
+    return params, bad
+
+
 def _firmware(info: dict) -> str:
     release = info.get("ver_sw_release")
-    if release:
+    if isinstance(release, (int, np.integer)) and release:
         r = int(release)
         major, minor, patch, kind = (r >> 24) & 0xFF, (r >> 16) & 0xFF, (r >> 8) & 0xFF, r & 0xFF
         suffix = {255: "", 192: "-rc", 128: "-beta", 64: "-alpha", 0: "-dev"}.get(kind, f"-{kind}")
@@ -266,7 +286,7 @@ def _firmware(info: dict) -> str:
     else:
         text = "PX4 (version unknown)"
     if info.get("ver_sw"):
-        text += f" ({str(info['ver_sw'])[:8]})"
+        text += f" ({printable(str(info['ver_sw'])[:8])})"
     return text
 
 

@@ -292,7 +292,16 @@ class LeanULog:
         self.appended_offsets: list = []
         self.sync_count = 0
         self.missing_message_ids: set = set()   # msg_ids of data messages without a subscription
+        self.damaged_records: list = []         # (byte offset, message type, problem), first 100
+        self.n_damaged = 0
         self.stats: dict = {}                   # walk statistics (runs, python steps, rows)
+
+    def damaged(self, offset: int, typ, problem: str) -> None:
+        """Count a record that could not be decoded (skipped); keep the first 100 details."""
+        self.n_damaged += 1
+        if len(self.damaged_records) < 100:
+            kind = chr(typ) if isinstance(typ, int) and 32 <= typ < 127 else typ
+            self.damaged_records.append((int(offset), kind, problem))
 
     @property
     def has_data_appended(self):
@@ -370,8 +379,12 @@ class _Reader:
         u.last_timestamp = u.start_timestamp
         self.running_max = u.start_timestamp
         while True:
+            start = fh.tell()
             hdr = fh.read(3)
-            if not hdr:
+            if len(hdr) < 3:
+                if hdr:
+                    u.file_corruption = True    # pyulog: struct.error on the short header
+                    u.damaged(start, None, "file ends inside a message header")
                 break
             try:
                 size, typ = _HDR.unpack(hdr)
@@ -385,7 +398,7 @@ class _Reader:
                     _, k, v, _ = _info(data)
                     u.initial_parameters[k] = v
                 elif typ in (_T_ADD, _T_LOG, _T_LOG_TAGGED):
-                    fh.seek(-(3 + size), 1)
+                    fh.seek(start)
                     break
                 elif typ == _T_FLAGS:
                     compat = list(struct.unpack("<8B", data[0:8]))
@@ -398,12 +411,15 @@ class _Reader:
                         raise ULogReaderError("Unknown incompatible flag set: cannot parse the log")
                 else:
                     if typ == 0 or size == 0 or size > 10000:
+                        # garbage header: step one byte (pyulog's relative seek(-2 - size) goes
+                        # back before the header after a short read at the end: an endless loop)
                         u.file_corruption = True
-                        fh.seek(-2 - size, 1)
+                        fh.seek(start + 1)
             except ULogReaderError:
                 raise
-            except (IndexError, ValueError, KeyError, OverflowError, struct.error):
+            except (IndexError, ValueError, KeyError, OverflowError, struct.error) as exc:
                 u.file_corruption = True
+                u.damaged(start, typ, f"{type(exc).__name__}: {exc}")
         return fh.tell()
 
     def _info_or_default(self, typ, data) -> bool:
@@ -679,11 +695,13 @@ class _Reader:
                             nextp = p + 3 + i + len(SYNC_BYTES)
             except ULogReaderError:
                 raise
-            except struct.error:
+            except struct.error as exc:
+                u.damaged(base + p, typ, f"struct.error: {exc}; the rest of the file is not read")
                 stop = True           # pyulog: struct.error ends the data section
                 break
-            except (IndexError, KeyError, ValueError, OverflowError):
+            except (IndexError, KeyError, ValueError, OverflowError) as exc:
                 u.file_corruption = True
+                u.damaged(base + p, typ, f"{type(exc).__name__}: {exc}")
             p = nextp
             if p >= n:
                 # may have jumped beyond this chunk (sync search)
