@@ -6,13 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from parsers.intervals import runs
+
 from ..engine import air_samples, within_effect
 from ..stats.bias import median
 from ..stats.consistency import nis_per_axis, windowed_means
 from ..stats.whiteness import dist
 from .base import Check, Fix, evidence, register
 from .common import diagnose, family_alpha
-from .rows import runs
 from .thresholds import (
     BURST_MERGE_S, MAX_GLITCH_FRACTION, MAX_LISTED_REJECTIONS, MIN_REJECTION_EXCESS, MIN_REJECTION_FRACTION,
     REJECTION_MERGE_S,
@@ -71,7 +72,7 @@ def rejections(ctx) -> dict:
     phases = _phases(ctx.log, t_us)
     intervals = []
     would_pass = 0
-    for a, b in runs(rej, t, max(REJECTION_MERGE_S, 3 * dt)):
+    for a, b in runs(rej, t, max(REJECTION_MERGE_S, 3 * dt), split_at_gaps=True):
         sel = np.arange(a, b + 1)[rej[a:b + 1]]
         tr = ratio_logged[sel]
         rederived = worst[sel] / gate**2 if gate else np.full(len(sel), np.nan)
@@ -133,7 +134,7 @@ def glitch_bursts(ctx) -> GlitchBursts | None:
         return None
     if ctx.evidence("whiteness").non_white or rec.verdict == "overconfident":
         return None   # the outliers belong to a stream that is inconsistent outside them too
-    bursts = runs(out, t, BURST_MERGE_S)
+    bursts = runs(out, t, BURST_MERGE_S, split_at_gaps=True)
     # NIS outside the bursts (with a 1 s guard) must be consistent
     guard = np.zeros(n, bool)
     for a, b in bursts:

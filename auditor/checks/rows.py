@@ -12,6 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from parsers.intervals import runs
+
 from ..stats.whiteness import dist, normalised_innovations
 from .base import evidence
 from .thresholds import BURST_MERGE_S, FAMILIES, MAX_GLITCH_FRACTION
@@ -25,20 +27,6 @@ class Rows(NamedTuple):
     S: np.ndarray
     y: np.ndarray
     seg: np.ndarray
-
-
-def runs(flag: np.ndarray, t_s: np.ndarray, merge_s: float) -> list[tuple[int, int]]:
-    """Index runs [i, j] (inclusive) of True in flag, merging runs separated by <= merge_s."""
-    idx = np.flatnonzero(flag)
-    if not len(idx):
-        return []
-    out = [[int(idx[0]), int(idx[0])]]
-    for i in idx[1:]:
-        if t_s[i] - t_s[out[-1][1]] <= merge_s:
-            out[-1][1] = int(i)
-        else:
-            out.append([int(i), int(i)])
-    return [(a, b) for a, b in out]
 
 
 @evidence("rows")
@@ -72,7 +60,7 @@ def rows_outside_bursts(ctx) -> Rows:
         return r     # none, or so many that they are the stream, not glitches
     t = r.t
     drop = np.zeros(len(t), bool)
-    for a, b in runs(out, t, BURST_MERGE_S):
+    for a, b in runs(out, t, BURST_MERGE_S, split_at_gaps=True):
         drop |= (t >= t[a] - BURST_MERGE_S) & (t <= t[b] + BURST_MERGE_S)
     keep = ~drop
     seg2 = np.cumsum(np.concatenate([[0], (np.diff(r.seg) != 0) | (np.diff(drop.astype(int)) != 0)]))
