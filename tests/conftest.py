@@ -37,3 +37,31 @@ def logs():
             cache[name] = open_log(real_log_path(name))
         return cache[name]
     return get
+
+
+# known-fault logs for the rule tests (tests/checks/): the simulator's scenarios, simulated once per session
+SIM_DURATION = 150.0
+
+
+@pytest.fixture(scope="session")
+def audited(tmp_path_factory):
+    """``audited(scenario, fmt="ulog", rate="full", seed=21, duration=150, **knobs)`` ->
+    ``(report dict, truth label, FlightLog)`` of a simulated flight with that injected fault."""
+    from auditor import audit
+    from auditor.sim import simulate
+    from parsers import open_log
+
+    folder = tmp_path_factory.mktemp("rules")
+    cache: dict = {}
+
+    def get(scenario, fmt="ulog", rate="full", seed=21, duration=SIM_DURATION, **knobs):
+        key = (scenario, fmt, rate, seed, duration, tuple(sorted(knobs.items())))
+        if key not in cache:
+            ext = "ulg" if fmt == "ulog" else "bin"
+            name = f"{scenario}_{fmt}_{rate}_{seed}_{duration:g}_" + "_".join(f"{k}{v}" for k, v in sorted(knobs.items()))
+            path = folder / f"{name}.{ext}"
+            label = simulate(scenario, str(path), fmt=fmt, rate=rate, duration=duration, seed=seed, **knobs)
+            log = open_log(path)
+            cache[key] = (audit(log).to_dict(), label, log)
+        return cache[key]
+    return get
