@@ -26,11 +26,11 @@ def main(argv: list[str] | None = None) -> int:
     if check:
         same = path.exists() and path.read_text(encoding="utf-8") == text
         if not same:
-            print(f"{path} is out of date: run `python -m auditor.checks`", file=sys.stderr)
+            sys.stderr.write(f"{path} is out of date: run `python -m auditor.checks`\n")
         return 0 if same else 1
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text, encoding="utf-8")
-    print(f"wrote {path} ({text.count(chr(10))} lines)")
+    sys.stdout.write(f"wrote {path} ({text.count(chr(10))} lines)\n")
     return 0
 
 

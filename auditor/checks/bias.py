@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 from parsers.model import FlightLog, InnovationStream
 
+from ..engine import StreamContext
 from ..stats.bias import BiasTest, trend_test, zero_mean_test
 from .base import Check, Fix, evidence, register
 from .common import ANGLE_SENSORS, HEIGHT_SOURCES, axis_alpha, diagnose, fmt_axes, param
@@ -24,9 +26,16 @@ def bias_tests(ctx) -> list[BiasTest] | None:
     return [zero_mean_test(r.nu[:, a], r.S[:, a], r.seg, alpha=alpha) for a in range(ctx.stream.dim)]
 
 
+class HeadingBias(NamedTuple):
+    """A biased heading stream of the instance: its context and its zero-mean test."""
+
+    heading: StreamContext
+    test: BiasTest
+
+
 @evidence("heading_bias", needs=("bias",))
-def heading_bias(ctx):
-    """(heading StreamContext, BiasTest) when a heading stream of this instance is biased, else None."""
+def heading_bias(ctx) -> HeadingBias | None:
+    """The biased heading stream of this instance (heading, ev_yaw, gnss_yaw, in that order), else None."""
     for name in ANGLE_SENSORS:
         heading = ctx.peer(name)
         if heading is None or heading.record.reason:
@@ -35,7 +44,7 @@ def heading_bias(ctx):
         if tests is None:
             continue
         if tests[0].biased(axis_alpha(heading), MIN_BIAS_SIGMA):
-            return heading, tests[0]
+            return HeadingBias(heading, tests[0])
     return None
 
 

@@ -19,14 +19,14 @@ from __future__ import annotations
 from .config import AuditConfig
 from .context import AuditContext, Evidence, EvidenceError, LogContext, StreamContext
 from .evaluation import StreamEvaluation
-from .nees import NEES_GROUPS, nees_series, nees_summary
+from .nees import NEES_GROUPS, NeesSeries, nees_series, nees_summary
 from .run import Evaluation, Rule, recommendations, run
 from .selection import PSEUDO_MEASUREMENTS, air_samples, interp_columns, segments, stream_nis, window_length
 from .verdict import verdict, within_effect
 
 __all__ = [
     "AuditConfig", "AuditContext", "Evaluation", "Evidence", "EvidenceError", "LogContext", "NEES_GROUPS",
-    "PSEUDO_MEASUREMENTS", "Rule", "StreamContext", "StreamEvaluation", "air_samples", "interp_columns",
+    "NeesSeries", "PSEUDO_MEASUREMENTS", "Rule", "StreamContext", "StreamEvaluation", "air_samples", "interp_columns",
     "nees_series", "nees_summary", "recommendations", "run", "segments", "stream_nis", "verdict",
     "window_length", "within_effect",
 ]

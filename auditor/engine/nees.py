@@ -7,6 +7,8 @@ report's top-level ``nees`` block is it. ``ekf-audit nees`` (Monte-Carlo over ru
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from parsers.model import FlightLog
@@ -24,8 +26,18 @@ NEES_GROUPS = {"position": ("position_ned", "position_var", "gnss_pos"),
                "velocity": ("velocity_ned", "velocity_var", "gnss_vel")}
 
 
-def nees_series(log: FlightLog, instance: int | None = None, in_air_only: bool = True):
-    """Per state group: (t_s, NEES per sample, dim, note, instance) of one instance against truth.
+class NeesSeries(NamedTuple):
+    """The NEES of one state group of one EKF instance against truth, per state sample."""
+
+    time_s: np.ndarray
+    nees: np.ndarray
+    dim: int            # states with a logged variance (of 3)
+    note: str           # what the covariance is and the truth-frame offset removed
+    instance: int
+
+
+def nees_series(log: FlightLog, instance: int | None = None, in_air_only: bool = True) -> dict[str, NeesSeries]:
+    """Per state group (``position``, ``velocity``): the :class:`NeesSeries` of one instance.
 
     Only the covariance diagonal is logged, so this is sum_i e_i^2 / P_ii (cross terms ignored).
     Axes with no finite variance are left out (ArduPilot logs XKV1 for the primary core only).
@@ -63,7 +75,7 @@ def nees_series(log: FlightLog, instance: int | None = None, in_air_only: bool =
         ok = np.all(np.isfinite(e), axis=1) & np.all(np.isfinite(v) & (v > 0), axis=1)
         if ok.sum() < 10:
             continue
-        out[group] = (t[keep][ok] * 1e-6, nees(e[ok], v[ok]), len(axes), note, inst)
+        out[group] = NeesSeries(t[keep][ok] * 1e-6, nees(e[ok], v[ok]), len(axes), note, inst)
     return out
 
 
