@@ -10,7 +10,7 @@ from parsers.model import FlightLog, InnovationStream
 from ..engine import StreamContext
 from ..stats.bias import BiasTest, trend_test, zero_mean_test
 from .base import Check, Fix, evidence, register
-from .common import ANGLE_SENSORS, HEIGHT_SOURCES, axis_alpha, diagnose, fmt_axes, param
+from .common import ANGLE_SENSORS, HEIGHT_SOURCES, axis_alpha, diagnose, fmt_axes, is_px4, param
 from .thresholds import MIN_BIAS_ROWS, MIN_BIAS_SIGMA, MIN_DRIFT_SIGMA
 
 
@@ -52,7 +52,7 @@ def bias_fix(log: FlightLog, s: InnovationStream, means, axes_idx) -> Fix:
     """The repair of a bias: the declination for a heading, the calibration otherwise."""
     if s.sensor in ANGLE_SENSORS:
         mu = float(means[0])
-        if log.is_px4:
+        if is_px4(log):
             name, unit = "EKF2_MAG_DECL", math.degrees(1)
         else:
             name, unit = "COMPASS_DEC", 1.0
@@ -213,7 +213,7 @@ class InnovationDrift(Check):
         diagnose(rec, "drifting")
         parts = [f"{s.axes[a]} {tests[a].slope * 60:+.3g} {s.units}/min ({tests[a].change_sigma:+.1f} sigma over "
                  f"{tests[a].span_s:.0f} s, p = {tests[a].p_value:.1e})" for a in bad]
-        name = "EKF2_HGT_REF" if ctx.log.is_px4 else "EK3_SRC1_POSZ"
+        name = "EKF2_HGT_REF" if is_px4(ctx.log) else "EK3_SRC1_POSZ"
         height = s.sensor.endswith("_hgt")
         repair = Fix(name if height else None, param(ctx.log, name) if height else None, None,
                      "the innovation mean drifts during the flight: the sensor drifts (thermal, heating); "
@@ -246,7 +246,7 @@ class InnovationDrift(Check):
                f"(a lower bound): it is the only height sensor, the filter follows it, and its vertical "
                f"velocity disagrees with GNSS vertical velocity by {b.mean:+.3f} m/s "
                f"([{b.interval[0]:+.3f}, {b.interval[1]:+.3f}], p = {b.p_value:.1e})")
-        name = "EKF2_HGT_REF" if ctx.log.is_px4 else "EK3_SRC1_POSZ"
+        name = "EKF2_HGT_REF" if is_px4(ctx.log) else "EK3_SRC1_POSZ"
         repair = Fix(name, param(ctx.log, name), None,
                      "the height sensor drifts (thermal drift of a barometer): stabilise it, or make GNSS height "
                      "the reference / fuse it too so the filter's height-bias estimator tracks the drift")

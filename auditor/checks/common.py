@@ -39,11 +39,16 @@ def param(log: FlightLog, name: str | None) -> float | None:
     return log.parameters.get(name) if name else None
 
 
+def is_px4(log: FlightLog) -> bool:
+    """PX4 by the autopilot field or by its parameters (a simulated log names no autopilot)."""
+    return log.autopilot == "PX4" or any(k.startswith("EKF2_") for k in log.parameters)
+
+
 def process_noise_param(log: FlightLog, sensor: str) -> str:
     """The process-noise parameter that drives the states ``sensor`` observes (gyro noise for
     heading and magnetometer, accelerometer noise for the rest)."""
     rot = sensor in ANGLE_SENSORS or sensor == "mag"
-    if log.is_px4:
+    if is_px4(log):
         return "EKF2_GYR_NOISE" if rot else "EKF2_ACC_NOISE"
     prefix = "EK2_" if log.estimator == "EKF2" else "EK3_"
     return prefix + ("GYRO_P_NSE" if rot else "ACC_P_NSE")

@@ -10,7 +10,7 @@ from ..engine import interp_columns
 from ..stats.delay import DelayEstimate, estimate_delay, integrate, motion_regression, unwrap_angle
 from ..stats.whiteness import dist
 from .base import Check, Fix, evidence, register
-from .common import ANGLE_SENSORS, diagnose, family_alpha, param, rounded
+from .common import ANGLE_SENSORS, diagnose, family_alpha, is_px4, param, rounded
 from .thresholds import (
     DELAY_BOOTSTRAP, DELAY_STEP_S, HIGHPASS_S, MAX_DELAY_SHIFT_S, MIN_DELAY_S, MIN_LEVER_M,
 )
@@ -386,7 +386,7 @@ class LeverArm(Check):
             return []
         motion["correlated"] = True
         diagnose(rec, "non_white")   # motion-correlated innovations in turns
-        if ctx.log.is_px4:
+        if is_px4(ctx.log):
             names = ("EKF2_GPS_POS_X", "EKF2_GPS_POS_Y")
         else:
             prm = ctx.log.parameters
