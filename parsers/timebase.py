@@ -30,25 +30,25 @@ JUMP_S = 60.0      # a forward step longer than this is reported as a time jump
 __all__ = ["increasing", "enforce_increasing", "RESET_S", "JUMP_S"]
 
 
-def increasing(t: np.ndarray) -> np.ndarray:
-    """Mask of the samples of ``t`` to keep so that ``t[mask]`` increases strictly (see module)."""
+def increasing(t: np.ndarray, strict: bool = True) -> np.ndarray:
+    """Mask of the samples of ``t`` to keep so that ``t[mask]`` increases strictly (``strict``)
+    or never decreases (see the module docstring for the rule)."""
     t = np.asarray(t, dtype=np.int64)
     n = len(t)
     keep = np.ones(n, dtype=bool)
     if n < 2:
         return keep
-    d = np.diff(t)
-    if (d > 0).all():
+    after = np.greater if strict else np.greater_equal
+    if after(t[1:], t[:-1]).all():
         return keep
     # one-sample spikes: later than the next sample, while the next one follows the previous
     spike = np.zeros(n, dtype=bool)
-    spike[0] = t[0] > t[1] and (n < 3 or t[1] < t[2])
+    spike[0] = t[0] > t[1] and (n < 3 or bool(after(t[2], t[1])))
     if n >= 3:
-        spike[1:-1] = (t[1:-1] > t[2:]) & (t[:-2] < t[2:])
+        spike[1:-1] = (t[1:-1] > t[2:]) & after(t[2:], t[:-2])
     keep &= ~spike
-    tk = np.where(spike, np.iinfo(np.int64).min, t)
-    run_max = np.maximum.accumulate(tk)
-    keep[1:] &= t[1:] > run_max[:-1]
+    run_max = np.maximum.accumulate(np.where(spike, np.iinfo(np.int64).min, t))
+    keep[1:] &= after(t[1:], run_max[:-1])
     return keep
 
 

@@ -37,7 +37,7 @@ import re
 import numpy as np
 
 from .ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
-from .records import DataFlash, Table, text
+from .records import DataFlash, MissingColumn, Table, text
 from ..intervals import time_intervals
 from ..model import Event, FlightLog, LogError, Motion, StateHistory, Truth, hold_onto
 
@@ -77,7 +77,9 @@ def read_dataflash(path: str) -> FlightLog:
 
     df = DataFlash(path, WANTED, near=NEAR)
     try:
-        return _build(df, path, df.sha256 or file_sha256(path))
+        log = _build(df, path, df.sha256 or file_sha256(path))
+        log.warnings += _time_back_warning(df)
+        return log
     finally:
         df.close()
 
@@ -89,9 +91,10 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
                              "(not a log, or cut in its header)")
     warnings += _integrity_warnings(df)
 
-    params, param_changes = _parameters(df.decode("PARM"))
-    firmware, vehicle = _firmware(df, params)
-    events = _events(df)
+    params, param_changes = _part(warnings, "parameters", ({}, {}), _parameters, df.decode("PARM"))
+    firmware, vehicle = _part(warnings, "firmware", ("ArduPilot (version not logged)", "unknown"),
+                              _firmware, df, params)
+    events = _part(warnings, "events", [], _events, df)
     start_us, end_us = int(df.start_us or 0), int(df.end_us or 0)
 
     family, estimator, est_notes = _pick_family(df, params)
@@ -105,7 +108,8 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     if family is None:
         warnings.append("no EKF3 (XKF*) or EKF2 (NKF*) messages in the log: nothing to audit "
                         "(EK*_LOG_LEVEL / LOG_BITMASK may have disabled them)")
-        log.in_air, log.in_air_source = _in_air(df, end_us, vehicle, None)
+        log.in_air, log.in_air_source = _part(warnings, "in-air time", ([], "unknown: damaged records"),
+                                              _in_air, df, end_us, vehicle, None)
         return log
 
     prefix = "EK3_" if family == "XKF" else "EK2_"
@@ -113,7 +117,7 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
         if name.startswith(prefix) and ("GATE" in name or "NSE" in name or "DELAY" in name):
             warnings.append(f"{name} changed during the log ({', '.join(f'{v:g}' for v in vals)});"
                             " the last value is used for every sample")
-    cores = _split_cores(df, family)
+    cores = _part(warnings, "EKF cores", {}, _split_cores, df, family)
     metadata["ekf_cores"] = ",".join(str(c) for c in sorted(cores))
     ep = EkfParams(params, prefix, vehicle)
     hgt, hgt_note = height_sensor(params, prefix)
@@ -133,21 +137,18 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
         if x3 is None or x4 is None or not len(x3) or not len(x4):
             warnings.append(f"core {core}: no {family}3/{family}4 rows; no innovation streams")
             continue
-        x3, x4, xs = _align_core(x3, x4, t.get("S"))
-        rate = _rate_note(x4["TimeUS"], family)
-        mag_scaled = bool(x3.fmtu_scaled.get("IMX"))
-        log.streams += core_streams(core, x3, x4, t.get("5"), xs, t["names"], ep, hgt, hgt_note,
-                                    clip, vel_axes, vel_note, mag_scaled, rate, fixes)
-        events += _reset_events(core, x4)
+        log.streams += _part(warnings, f"core {core} innovations", [], _core, core, t, x3, x4, family, ep,
+                             hgt, hgt_note, clip, vel_axes, vel_note, fixes, events)
     if not log.streams:
         warnings.append("EKF messages present but every sample is empty (sensors not fused)")
     _gnss_fusion_notes(fixes, log.streams)
 
-    log.primary = _primary(df, family, cores, events)
-    log.states = _states(cores, family)
-    log.motion = _motion(df, log)
-    log.truth = _truth(df, log, warnings)
-    log.in_air, log.in_air_source = _in_air(df, end_us, vehicle, log.motion)
+    log.primary = _part(warnings, "primary core", [(0, 0)], _primary, df, family, cores, events)
+    log.states = _part(warnings, "states", {}, _states, cores, family)
+    log.motion = _part(warnings, "motion", None, _motion, df, log)
+    log.truth = _part(warnings, "truth", None, _truth, df, log, warnings)
+    log.in_air, log.in_air_source = _part(warnings, "in-air time", ([], "unknown: damaged records"),
+                                          _in_air, df, end_us, vehicle, log.motion)
     for s in log.streams:
         if s.sensor == "heading" and log.in_air:
             # the firmware blocks yaw fusion on a failed test only in flight
@@ -156,6 +157,27 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     log.events.sort(key=lambda e: e.time_us)
     warnings += _rebuild_limits(log, family)
     return log
+
+
+def _core(core, t, x3, x4, family, ep, hgt, hgt_note, clip, vel_axes, vel_note, fixes, events):
+    """The innovation streams of one EKF core (and its reset events, appended to ``events``)."""
+    x3, x4, xs = _align_core(x3, x4, t.get("S"))
+    rate = _rate_note(x4["TimeUS"], family)
+    mag_scaled = bool(x3.fmtu_scaled.get("IMX"))
+    streams = core_streams(core, x3, x4, t.get("5"), xs, t["names"], ep, hgt, hgt_note,
+                           clip, vel_axes, vel_note, mag_scaled, rate, fixes)
+    events += _reset_events(core, x4)
+    return streams
+
+
+def _part(warnings: list[str], what: str, default, fn, *args):
+    """``fn(*args)``, or ``default`` with a warning when a damaged FMT record left out a column it
+    reads: a damaged format costs only the part of the flight that needs it."""
+    try:
+        return fn(*args)
+    except MissingColumn as exc:
+        warnings.append(f"{what} not read: {exc} (a damaged format record)")
+        return default
 
 
 # -- integrity -------------------------------------------------------------------------------
@@ -180,6 +202,17 @@ def _integrity_warnings(df: DataFlash) -> list[str]:
     for c in df.fmt_conflicts[:3]:
         out.append(f"FMT conflict: {c}; the first definition is used")
     return out
+
+
+def _time_back_warning(df: DataFlash) -> list[str]:
+    """Records dropped because their TimeUS went back (known once every type was decoded)."""
+    if not df.time_back:
+        return []
+    first = min(o for _, o in df.time_back.values())
+    kinds = ", ".join(f"{k} {n}" for k, (n, _) in sorted(df.time_back.items(), key=lambda kv: kv[1][1])[:5])
+    return [f"{sum(n for n, _ in df.time_back.values())} records whose TimeUS goes back (a block "
+            f"written twice, a clock reset or a second recording) were skipped, the first at byte "
+            f"{first} ({kinds})"]
 
 
 # -- text messages -----------------------------------------------------------------------------

@@ -85,6 +85,13 @@ class Format:
         return np.dtype([(c, full.fields[c][0]) for c in columns if c in full.names])
 
 
+class MissingColumn(KeyError):
+    """A column the reader needs is not in the type's FMT record (a damaged or foreign FMT)."""
+
+    def __str__(self):
+        return f"the {self.args[0]} records have no column {self.args[1]!r} in their FMT record"
+
+
 @dataclass
 class Table:
     """Decoded columns of one message type (scaled), plus what was done to them."""
@@ -102,7 +109,10 @@ class Table:
         return col in self.columns
 
     def __getitem__(self, col: str) -> np.ndarray:
-        return self.columns[col]
+        try:
+            return self.columns[col]
+        except KeyError:
+            raise MissingColumn(self.name, col) from None
 
     def get(self, col: str, default=None):
         return self.columns.get(col, default)
@@ -163,11 +173,13 @@ class DataFlash:
         self.unframed: dict[str, int] = {}     # false syncs inside garbage, dropped
         self.fmt_conflicts: list[str] = []
         self.first_gap: int | None = None      # file offset of the first byte in no complete record
+        self.time_back: dict[str, tuple[int, int]] = {}   # type -> (records dropped, first offset)
         self.sha256: str | None = None
         self.notes: list[str] = []
         self.start_us: int | None = None
         self.end_us: int | None = None
         self._parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self._prefix_ids: set[int] = set()     # type ids whose FMT record is in the chunk prefix
         self._cache: dict[str, Table | None] = {}
         build_offsets = _load_indexer()
         if build_offsets is None:
@@ -264,6 +276,13 @@ class DataFlash:
         o = np.asarray(new, dtype=np.int64)
         raw = np.lib.stride_tricks.sliding_window_view(arr, FMT_LEN)[o]
         recs = raw.view(FMT_DTYPE).reshape(-1)
+        # the prefix holds one FMT per type id (a second recording in the file repeats them all)
+        first = np.zeros(len(recs), dtype=bool)
+        for i, tid in enumerate(recs["Type"].tolist()):
+            if tid not in self._prefix_ids:
+                self._prefix_ids.add(tid)
+                first[i] = True
+        raw = raw[first]
         for rec in recs:
             f = _parse_fmt(rec)
             if f is None:
@@ -273,6 +292,13 @@ class DataFlash:
                 self.fmt_conflicts.append(f"{old.name} redefined as {f.name} '{f.letters}'")
                 continue  # keep the first definition: records already decoded use it
             if old is None:
+                same_name = self.formats.get(f.name)
+                if same_name is not None:
+                    # a second type id under a known name (damage, or a spliced log): its records
+                    # would be decoded with the other type's layout
+                    self.fmt_conflicts.append(f"{f.name} defined for type {same_name.type_id} and again "
+                                              f"for type {f.type_id}")
+                    continue
                 self.by_id[f.type_id] = f
                 self.formats[f.name] = f
         return raw.tobytes()
@@ -465,9 +491,28 @@ class DataFlash:
                 columns, scaled = _scale_columns(raw, f, self.mult_lookup)
             else:
                 columns, scaled = {c: raw[c] for c in raw.dtype.names if c != "_hdr"}, {}
-            table = Table(name, columns, f, ofs, scaled)
+            table = self._time_ordered(Table(name, columns, f, ofs, scaled))
         self._cache[key] = table
         return table
+
+    def _time_ordered(self, table: Table) -> Table:
+        """The records whose TimeUS never goes back, per instance (core ``C``, sensor ``I`` or the
+        FMTU instance column): a block written twice, or a second recording after a reboot, is
+        dropped and counted (``time_back``).  Equal times stay (PARM rows share one)."""
+        t = table.get("TimeUS")
+        if t is None or len(t) < 2 or bool(np.all(t[1:] >= t[:-1])):
+            return table
+        from ..timebase import increasing
+        inst = next((c for c in (table.fmt.instance_field, "C", "I") if c and c in table), None)
+        keep = np.ones(len(t), dtype=bool)
+        groups = [np.arange(len(t))] if inst is None else \
+            [np.flatnonzero(table[inst] == v) for v in np.unique(table[inst])]
+        for rows in groups:
+            keep[rows] = increasing(t[rows].astype(np.int64), strict=False)
+        if keep.all():
+            return table
+        self.time_back[table.name] = (int((~keep).sum()), int(table.offsets[~keep][0]))
+        return table.select(keep)
 
     def take(self, name: str) -> Table | None:
         """:meth:`decode`, then release the raw records (peak memory: each type once)."""
@@ -626,4 +671,4 @@ def text(b) -> str:
     return str(b)
 
 
-__all__ = ["DataFlash", "Table", "Format", "text", "silenced_output", "LETTER_SCALE"]
+__all__ = ["DataFlash", "MissingColumn", "Table", "Format", "text", "silenced_output", "LETTER_SCALE"]

@@ -378,6 +378,7 @@ class _Reader:
         u.start_timestamp, = _U64.unpack(head[8:])
         u.last_timestamp = u.start_timestamp
         self.running_max = u.start_timestamp
+        stepping = False      # inside a run of garbage headers (counted once)
         while True:
             start = fh.tell()
             hdr = fh.read(3)
@@ -414,12 +415,18 @@ class _Reader:
                         # garbage header: step one byte (pyulog's relative seek(-2 - size) goes
                         # back before the header after a short read at the end: an endless loop)
                         u.file_corruption = True
+                        if not stepping:
+                            u.damaged(start, typ, f"message of type {typ} and size {size}: garbage "
+                                                  "header, searched byte by byte")
+                        stepping = True
                         fh.seek(start + 1)
+                        continue
             except ULogReaderError:
                 raise
             except (IndexError, ValueError, KeyError, OverflowError, struct.error) as exc:
                 u.file_corruption = True
                 u.damaged(start, typ, f"{type(exc).__name__}: {exc}")
+            stepping = False
         return fh.tell()
 
     def _info_or_default(self, typ, data) -> bool:

@@ -616,3 +616,64 @@ def test_imu_acceleration_in_ned_matches_the_ekf_velocity(name):
     for axis in range(3):
         assert np.corrcoef(m.acceleration_ned[ok, axis], dv[ok, axis])[0, 1] > 0.95
     assert np.all(np.abs(np.nanmean(m.acceleration_ned, axis=0)) < 0.2)  # gravity removed
+
+
+def _fmt(type_id: int, length: int, name: bytes, fmt: bytes, cols: bytes) -> bytes:
+    return (b"\xa3\x95\x80" + bytes([type_id, length]) + name.ljust(4, b"\0") + fmt.ljust(16, b"\0")
+            + cols.ljust(64, b"\0"))
+
+
+def _hand_built_log():
+    """FMT of FMT, FMT of a 12-byte 'TST' (TimeUS, B), then TST records at known offsets."""
+    head = _fmt(0x80, 89, b"FMT", b"BBnNZ", b"Type,Length,Name,Format,Columns") + \
+        _fmt(0x81, 12, b"TST", b"QB", b"TimeUS,V")
+    recs = [b"\xa3\x95\x81" + (1000 * (i + 1)).to_bytes(8, "little") + bytes([i]) for i in range(50)]
+    return head, recs
+
+
+def test_pymavlink_build_offsets_on_a_hand_built_buffer():
+    """pymavlink.dfindexer.build_offsets (not public API, pinned in pyproject.toml): the offsets of
+    every record by type, for a buffer whose layout is known by construction."""
+    from pymavlink.dfindexer import build_offsets
+    head, recs = _hand_built_log()
+    buf = head + b"".join(recs)
+    offs = build_offsets(memoryview(bytearray(buf)), 0x80, 89, 3, 4, 0xA3, 0x95)
+    assert list(offs[0x80]) == [0, 89]
+    assert list(offs[0x81]) == [178 + 12 * i for i in range(50)]
+    assert sum(len(x) for x in offs) == 52
+
+
+def test_garbage_stretches_are_cut_out_before_indexing():
+    """index_records gives build_offsets' offsets, mapped back, with long garbage cut out: the
+    records after 30 kB of zeros and of random bytes without a header pair are where they were put."""
+    from pymavlink.dfindexer import build_offsets
+    from parsers.dataflash.records import index_records
+    head, recs = _hand_built_log()
+    rng = np.random.default_rng(3)
+    noise = rng.integers(0, 256, 30000, dtype=np.uint8).tobytes().replace(b"\xa3", b"\x00")
+    parts = [head] + recs[:20] + [bytes(30000)] + recs[20:35] + [noise] + recs[35:]
+    buf = b"".join(parts)
+    expected, pos = [], len(head)
+    for p in parts[1:]:
+        if p.startswith(b"\xa3\x95\x81") and len(p) == 12:
+            expected.append(pos)
+        pos += len(p)
+    offs = index_records(build_offsets, buf, len(buf), len(head))
+    assert list(offs[0x81]) == expected and len(expected) == 50
+
+
+def test_dataflash_head_then_random_bytes_is_bounded(tmp_path):
+    """A DataFlash head followed by 3 MB of random bytes: read (the indexer's per-byte 'bad header'
+    lines are no longer kept: ~340 bytes of memory per input byte), the garbage reported once with
+    the offset of its first byte (benchmarks/fuzz.py measures the time and memory)."""
+    src = need(SRC).read_bytes()
+    df = DataFlash(str(need(SRC)))
+    head_end = int(df.offsets("XKF1")[0])            # everything before the first EKF record
+    df.close()
+    rng = np.random.default_rng(11)
+    p = tmp_path / "head_then_garbage.bin"
+    p.write_bytes(src[:head_end] + rng.integers(0, 256, 3_000_000, dtype=np.uint8).tobytes())
+    log = open_log(p)
+    gap = [w for w in log.warnings if "not part of any complete record" in w]
+    assert gap and f"the first at byte {head_end}" in gap[0], log.warnings
+    assert log.streams == []

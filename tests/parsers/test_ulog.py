@@ -163,3 +163,111 @@ def test_is_px4(logs):
     assert logs("flight-review-rs__ekf_failure.ulg").is_px4
     from parsers import open_log
     assert not open_log(real_log_path("pymavlink__test.BIN")).is_px4
+
+
+def _streams_equal(a, b):
+    assert [s.key for s in a.streams] == [s.key for s in b.streams]
+    for x, y in zip(a.streams, b.streams):
+        np.testing.assert_array_equal(x.time_us, y.time_us)
+        np.testing.assert_array_equal(x.innovation, y.innovation)
+        np.testing.assert_array_equal(x.innovation_variance, y.innovation_variance)
+        np.testing.assert_array_equal(x.test_ratio, y.test_ratio)
+        np.testing.assert_array_equal(x.rejected, y.rejected)
+
+
+@pytest.mark.parametrize("name", ["flight-review-rs__ekf_failure.ulg", "px4ulogtests__14_19_29.ulg"])
+def test_pyulog_fallback_gives_the_same_flight(name, monkeypatch):
+    """The pyulog path (taken when the fast reader declares a layout unsupported) yields the same
+    model as the fast reader, and says that pyulog read the file."""
+    import parsers.ulog.reader as reader
+    path = real_log_path(name)
+    fast = open_log(path)
+
+    def unsupported(*args, **kwargs):
+        raise reader.ULogReaderUnsupported("forced by the test")
+    monkeypatch.setattr(reader, "read_ulog_topics", unsupported)
+    slow = open_log(path)
+    assert any("read with pyulog" in w and "forced by the test" in w for w in slow.warnings)
+    assert not any("read with pyulog" in w for w in fast.warnings)
+    _streams_equal(fast, slow)
+    assert fast.parameters == slow.parameters and fast.in_air == slow.in_air
+
+
+def test_appended_data_goes_to_pyulog(tmp_path):
+    """A real 'data appended' ULog (FLAG_BITS incompat bit 0 with an offset) is declined by the fast
+    reader and read by pyulog, end to end through open_log."""
+    raw = bytearray(real_log_path("flight-review-rs__ekf_failure.ulg").read_bytes())
+    assert raw[16 + 2] == ord("B")
+    raw[16 + 3 + 8] |= 1
+    raw[16 + 3 + 16:16 + 3 + 24] = (len(raw) - 1000).to_bytes(8, "little")
+    p = tmp_path / "appended.ulg"
+    p.write_bytes(bytes(raw))
+    log = open_log(p)
+    assert any("read with pyulog" in w and "appended" in w for w in log.warnings)
+    assert log.stream("gnss_pos", 0) is not None
+
+
+def test_a_reader_bug_is_reported_not_hidden(monkeypatch):
+    """An unexpected exception inside the fast reader is a LogError naming it as a reader bug, not a
+    silent (slow) pyulog fallback."""
+    import parsers.ulog.reader as reader
+    path = real_log_path("flight-review-rs__ekf_failure.ulg")
+
+    def bug(*args, **kwargs):
+        raise TypeError("something the reader did not expect")
+    monkeypatch.setattr(reader, "read_ulog_topics", bug)
+    with pytest.raises(LogError, match="internal error in the ULog reader .TypeError: something"):
+        open_log(path)
+
+
+def _alarm(seconds):
+    """Fail (instead of hanging the suite) if the block runs longer than ``seconds``."""
+    import contextlib
+    import signal
+
+    @contextlib.contextmanager
+    def guard():
+        def boom(*_):
+            raise AssertionError(f"still running after {seconds} s: endless loop")
+        old = signal.signal(signal.SIGALRM, boom)
+        signal.alarm(seconds)
+        try:
+            yield
+        finally:
+            signal.alarm(0)
+            signal.signal(signal.SIGALRM, old)
+    return guard()
+
+
+def test_definitions_walk_ends_on_an_oversized_message(tmp_path):
+    """Near the end of the definitions, a message of unknown type 0 declares more bytes than are
+    left: the short read then seeked back (relative seek(-2 - size)) to an earlier message, and the
+    reader walked the same chain forever (or, landing before the file start, failed with OSError 22).
+    The size here is chosen so that the old seek lands exactly on the 200th format message."""
+    head = real_log_path("flight-review-rs__ekf_failure.ulg").read_bytes()[:16]
+    msgs, starts = b"", []
+    for i in range(300):
+        body = b"topic_%03d:uint64_t timestamp;float x;" % i
+        starts.append(16 + len(msgs))
+        msgs += len(body).to_bytes(2, "little") + b"F" + body
+    at, left = 16 + len(msgs), 100
+    size = at + 1 + left - starts[200]        # at + 3 + left - 2 - size == starts[200]
+    p = tmp_path / "oversized.ulg"
+    p.write_bytes(head + msgs + size.to_bytes(2, "little") + b"\x00" + bytes(left))
+    with _alarm(30):
+        log = open_log(p)
+    assert log.streams == []
+    assert any(f"damaged record(s) skipped, the first at byte {at}" in w for w in log.warnings), log.warnings
+
+
+def test_ulog_head_then_random_bytes_terminates(tmp_path):
+    rng = np.random.default_rng(5)
+    head = real_log_path("pyulog__sample_log_small.ulg").read_bytes()[:16]
+    for i in range(20):
+        p = tmp_path / f"random{i}.ulg"
+        p.write_bytes(head + rng.integers(0, 256, 20_000, dtype=np.uint8).tobytes())
+        with _alarm(30):
+            try:
+                open_log(p)
+            except LogError as exc:
+                assert str(exc).startswith(str(p)) and str(exc).isprintable()
