@@ -202,11 +202,6 @@ class FlightLog:
         return max(0.0, (self.end_us - self.start_us) * 1e-6)
 
     @property
-    def is_px4(self) -> bool:
-        """A PX4 flight: read from a ULog, or (simulated, synthetic logs) with EKF2_* parameters."""
-        return self.autopilot == "PX4" or any(k.startswith("EKF2_") for k in self.parameters)
-
-    @property
     def instances(self) -> list[int]:
         return sorted({s.instance for s in self.streams})
 

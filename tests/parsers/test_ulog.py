@@ -159,12 +159,6 @@ def test_truncated_and_broken_ulogs(tmp_path):
             open_log(p)
 
 
-def test_is_px4(logs):
-    assert logs("flight-review-rs__ekf_failure.ulg").is_px4
-    from parsers import open_log
-    assert not open_log(real_log_path("pymavlink__test.BIN")).is_px4
-
-
 def _streams_equal(a, b):
     assert [s.key for s in a.streams] == [s.key for s in b.streams]
     for x, y in zip(a.streams, b.streams):
