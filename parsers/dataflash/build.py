@@ -55,6 +55,8 @@ ROLES = ("1", "3", "4", "5", "S", "V1", "Q", "Y0")
 #: What the parser decodes ({type: columns or None for all}); everything else is only indexed.
 WANTED: dict[str, list[str] | None] = {
     **{f"{fam}{i}": None for fam in ("XKF", "NKF") for i in (1, 3, 4, 5, 6, 8, 9)},
+    # the output predictor rows: only what _states reads (a third of XKF1's bytes at 500 MB)
+    **{name: ["TimeUS", "C", "PN", "PE", "PD", "VN", "VE", "VD", "Yaw"] for name in ("XKF1", "NKF1", "NKF6")},
     "XKFS": None, "XKV1": None, "NKFS": None, "XKQ": None, "NKQ": None,
     "XKY0": ["TimeUS", "C", "YC", "YCS"], "NKY0": ["TimeUS", "C", "YC", "YCS"],
     "IMU": ["TimeUS", "I", "GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ"], "RATE": ["TimeUS", "R", "P", "Y"],
@@ -139,12 +141,18 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
             continue
         log.streams += _part(warnings, f"core {core} innovations", [], _core, core, t, x3, x4, family, ep,
                              hgt, hgt_note, clip, vel_axes, vel_note, fixes, events)
+        # peak memory: the innovation tables are done with; _primary reads only XKF4 TimeUS and PI
+        for role in ("3", "5", "S"):
+            t.pop(role, None)
+        t["4"] = Table(x4.name, {c: x4[c] for c in ("TimeUS", "PI") if c in x4}, x4.fmt, x4.offsets)
+        del x3, x4
     if not log.streams:
         warnings.append("EKF messages present but every sample is empty (sensors not fused)")
     _gnss_fusion_notes(fixes, log.streams)
 
     log.primary = _part(warnings, "primary core", [(0, 0)], _primary, df, family, cores, events)
     log.states = _part(warnings, "states", {}, _states, cores, family)
+    cores.clear()     # peak memory: the per-core tables are copied into the model by now
     log.motion = _part(warnings, "motion", None, _motion, df, log)
     log.truth = _part(warnings, "truth", None, _truth, df, log, warnings)
     log.in_air, log.in_air_source = _part(warnings, "in-air time", ([], "unknown: damaged records"),
@@ -523,6 +531,7 @@ def _motion(df: DataFlash, log: FlightLog) -> Motion | None:
 
 
 GRAVITY = 9.80665
+ACC_BLOCK = 1 << 16   # IMU rows per block of the acceleration rotation
 
 
 def _acceleration_ned(df: DataFlash, imu, t_out: np.ndarray) -> np.ndarray | None:
@@ -540,18 +549,31 @@ def _acceleration_ned(df: DataFlash, imu, t_out: np.ndarray) -> np.ndarray | Non
     if len(ti) < 10:
         return None
     ta = att["TimeUS"].astype(np.int64)
-    roll = np.radians(np.interp(ti, ta, att["Roll"].astype(float)))
-    pitch = np.radians(np.interp(ti, ta, att["Pitch"].astype(float)))
-    yaw = np.interp(ti, ta, np.unwrap(np.radians(att["Yaw"].astype(float))))
-    f = np.column_stack([imu["AccX"], imu["AccY"], imu["AccZ"]]).astype(np.float64)
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    a = np.column_stack([
-        cy * cp * f[:, 0] + (cy * sp * sr - sy * cr) * f[:, 1] + (cy * sp * cr + sy * sr) * f[:, 2],
-        sy * cp * f[:, 0] + (sy * sp * sr + cy * cr) * f[:, 1] + (sy * sp * cr - cy * sr) * f[:, 2],
-        -sp * f[:, 0] + cp * sr * f[:, 1] + cp * cr * f[:, 2] + GRAVITY,
-    ])
+    att_roll, att_pitch = att["Roll"].astype(float), att["Pitch"].astype(float)
+    att_yaw = np.unwrap(np.radians(att["Yaw"].astype(float)))
+    acc = [imu[c] for c in ("AccX", "AccY", "AccZ")]
+    a = np.empty((len(ti), 3))
+    # in blocks of IMU rows: the same element-wise arithmetic, without a dozen full-length
+    # temporaries at the IMU rate (the peak memory of a 500 MB log)
+    for lo in range(0, len(ti), ACC_BLOCK):
+        blk = slice(lo, lo + ACC_BLOCK)
+        roll = np.radians(np.interp(ti[blk], ta, att_roll))
+        pitch = np.radians(np.interp(ti[blk], ta, att_pitch))
+        yaw = np.interp(ti[blk], ta, att_yaw)
+        f = np.column_stack([x[blk] for x in acc]).astype(np.float64)
+        cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+        a[blk, 0] = cy * cp * f[:, 0] + (cy * sp * sr - sy * cr) * f[:, 1] + (cy * sp * cr + sy * sr) * f[:, 2]
+        a[blk, 1] = sy * cp * f[:, 0] + (sy * sp * sr + cy * cr) * f[:, 1] + (sy * sp * cr - cy * sr) * f[:, 2]
+        a[blk, 2] = -sp * f[:, 0] + cp * sr * f[:, 1] + cp * cr * f[:, 2] + GRAVITY
     dt = np.diff(ti) * 1e-6
-    vel = np.vstack([np.zeros(3), np.cumsum(0.5 * (a[1:] + a[:-1]) * dt[:, None], axis=0)])
+    inc = a[1:] + a[:-1]
+    del a
+    inc *= 0.5
+    inc *= dt[:, None]
+    vel = np.empty((len(ti), 3))
+    vel[0] = 0.0
+    np.cumsum(inc, axis=0, out=vel[1:])
+    del inc
     v_out = np.column_stack([np.interp(t_out, ti, vel[:, j]) for j in range(3)])
     acc = np.gradient(v_out, t_out * 1e-6, axis=0)
     acc[(t_out < ti[0]) | (t_out > ti[-1])] = np.nan
