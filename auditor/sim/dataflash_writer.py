@@ -33,7 +33,7 @@ _NP_RANGE = {"i1": (-128, 127), "u1": (0, 255), "<i2": (-32768, 32767), "<u2": (
 #: ArduCopter defaults of the parameters written (the PARM ``Default`` column).
 _DEFAULTS = {"EK3_VEL_I_GATE": 500, "EK3_POS_I_GATE": 500, "EK3_HGT_I_GATE": 500, "EK3_YAW_I_GATE": 300,
              "EK3_MAG_I_GATE": 300, "EK3_VELNE_M_NSE": 0.3, "EK3_VELD_M_NSE": 0.5, "EK3_POSNE_M_NSE": 0.5,
-             "EK3_ALT_M_NSE": 2.0, "EK3_YAW_M_NSE": 0.5, "EK3_MAG_M_NSE": 0.05, "EK3_ACC_P_NSE": 0.35,
+             "EK3_ALT_M_NSE": 2.0, "EK3_YAW_M_NSE": 0.5, "EK3_MAG_M_NSE": 0.05, "COMPASS_AUTODEC": 1, "EK3_ACC_P_NSE": 0.35,
              "EK3_GYRO_P_NSE": 0.015, "EK3_ABIAS_P_NSE": 0.02, "EK3_GBIAS_P_NSE": 0.001, "EK3_HGT_DELAY": 60,
              "GPS_DELAY_MS": 0, "EK3_MAG_CAL": 3, "LOG_BITMASK": 176126, "GPS_RATE_MS": 200}
 
@@ -129,7 +129,7 @@ def ardupilot_parameters(res, rate: str) -> dict[str, float]:
         "EK3_MAG_I_GATE": 300,
         "EK3_VELNE_M_NSE": c.gnss_vel_noise, "EK3_VELD_M_NSE": c.gnss_veld_noise,
         "EK3_POSNE_M_NSE": c.gnss_pos_noise, "EK3_ALT_M_NSE": c.baro_noise, "EK3_YAW_M_NSE": c.heading_noise,
-        "EK3_MAG_M_NSE": 0.05, "EK3_ACC_P_NSE": c.acc_noise, "EK3_GYRO_P_NSE": c.gyr_noise,
+        "EK3_MAG_M_NSE": 0.05, "COMPASS_DEC": 0.0, "COMPASS_AUTODEC": 0, "EK3_ACC_P_NSE": c.acc_noise, "EK3_GYRO_P_NSE": c.gyr_noise,
         "EK3_ABIAS_P_NSE": c.acc_b_noise, "EK3_GBIAS_P_NSE": c.gyr_b_noise, "EK3_HGT_DELAY": 0,
         "GPS_TYPE": 1, "GPS_DELAY_MS": round(c.gnss_delay_s * 1000), "GPS_RATE_MS": round(1000 / m.gnss_rate_hz),
         "GPS_POS1_X": c.lever_arm[0], "GPS_POS1_Y": c.lever_arm[1], "GPS_POS1_Z": c.lever_arm[2],

@@ -130,7 +130,7 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in [
              lambda k: [dict(sensor="heading", diagnoses=["time_delay"], acceptable=["non_white"],
                              magnitude={"delay_s": k["delay"]})]),
     Scenario("heading_bias", "constant magnetometer heading bias (mis-calibration / declination error)",
-             {"bias_deg": Knob(8.0, "heading bias, degrees")}, _heading_bias,
+             {"bias_deg": Knob(5.0, "heading bias, degrees")}, _heading_bias,
              lambda k: [dict(sensor="heading", diagnoses=["biased"], acceptable=["drifting", "non_white"],
                              magnitude={"bias_deg": k["bias_deg"]})]),
     Scenario("baro_drift", "barometer height drifts linearly (thermal drift); baro is the only height "

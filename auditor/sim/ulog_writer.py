@@ -170,7 +170,7 @@ def px4_parameters(res) -> dict[str, float | int]:
         "EKF2_EN": 1, "EKF2_LOG_VERBOSE": 1, "EKF2_PREDICT_US": int(DT * 1e6), "EKF2_DELAY_MAX": 200.0,
         "EKF2_GPS_CTRL": 5, "EKF2_BARO_CTRL": 1, "EKF2_HGT_REF": 0, "EKF2_MAG_TYPE": 1, "EKF2_RNG_CTRL": 0,
         "EKF2_GPS_P_GATE": c.gnss_pos_gate, "EKF2_GPS_V_GATE": c.gnss_vel_gate, "EKF2_BARO_GATE": c.baro_gate,
-        "EKF2_HDG_GATE": c.heading_gate, "EKF2_MAG_GATE": 3.0,
+        "EKF2_HDG_GATE": c.heading_gate, "EKF2_MAG_GATE": 3.0, "EKF2_MAG_DECL": 0.0, "EKF2_DECL_TYPE": 0,
         "EKF2_GPS_P_NOISE": c.gnss_pos_noise, "EKF2_GPS_V_NOISE": c.gnss_vel_noise,
         "EKF2_BARO_NOISE": c.baro_noise, "EKF2_HEAD_NOISE": c.heading_noise, "EKF2_MAG_NOISE": 0.05,
         "EKF2_GPS_DELAY": round(c.gnss_delay_s * 1000.0, 3), "EKF2_MAG_DELAY": round(c.mag_delay_s * 1000.0, 3),
