@@ -38,7 +38,7 @@ import numpy as np
 
 from .dataflash_ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
 from .dataflash_io import DataFlash, Table, text
-from .model import Event, FlightLog, LogError, Motion, StateHistory, Truth, hold_onto
+from .model import Event, FlightLog, LogError, Motion, SensorHeight, StateHistory, Truth, hold_onto
 
 LOCATION_SCALING_FACTOR = 0.011131884502145034  # m per 1e-7 deg of latitude (AP_Common)
 
@@ -59,7 +59,8 @@ WANTED: dict[str, list[str] | None] = {
     "IMU": ["TimeUS", "I", "GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ"], "RATE": ["TimeUS", "R", "P", "Y"],
     "ATT": ["TimeUS", "Roll", "Pitch", "Yaw"],
     "SIM": ["TimeUS", "Lat", "Lng", "Alt", "Yaw"], "SIM2": ["TimeUS", "VN", "VE", "VD"],
-    "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status"],
+    "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status", "Alt"],
+    "GPA": ["TimeUS", "I", "VAcc"], "BARO": ["TimeUS", "I", "Alt"], "RFND": None,
     "PARM": None, "MSG": None, "EV": None, "ERR": None, "MODE": None, "VER": None,
 }
 #: Types decoded only around another type's records: SIM2 is read at SIM's bracketing samples.
@@ -126,6 +127,7 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     if hgt is None:
         warnings.append(f"height innovations not exported: {hgt_note}")
 
+    log.heights = _heights(df)          # before _gps_fixes, which releases the GPS records
     fixes = _gps_fixes(df)
     for core, t in sorted(cores.items()):
         x3, x4 = t.get("3"), t.get("4")
@@ -312,6 +314,42 @@ def _split_cores(df: DataFlash, fam: str) -> dict[int, dict]:
             if t is not None and len(t):
                 cores.setdefault(c, {"names": dict(names, **roles)})[role] = t
     return cores
+
+
+def _heights(df: DataFlash) -> list[SensorHeight]:
+    """Raw height sensors of instance 0: GPS ``Alt`` (3-D fixes; GPA ``VAcc`` held on), BARO
+    ``Alt`` (relative to the baro's ground calibration), RFND ``Dist`` (downward, orientation
+    25, status 4 = good, where logged)."""
+    out = []
+    gps = df.decode("GPS")              # kept for _gps_fixes
+    if gps is not None and "Alt" in gps and len(gps):
+        sel = gps["Status"] >= 3 if "Status" in gps else np.ones(len(gps), bool)
+        if "I" in gps:
+            sel &= gps["I"] == 0
+        t = gps["TimeUS"][sel].astype(np.int64)
+        var = np.full(len(t), np.nan)
+        gpa = df.take("GPA")
+        if gpa is not None and "VAcc" in gpa and len(gpa):
+            ga = gpa["I"] == 0 if "I" in gpa else np.ones(len(gpa), bool)
+            tg = gpa["TimeUS"][ga].astype(np.int64)
+            order = np.argsort(tg, kind="stable")
+            var = hold_onto(tg[order], np.asarray(gpa["VAcc"][ga], float)[order] ** 2, t, 300_000)
+        out.append(SensorHeight("gnss_hgt", t, np.asarray(gps["Alt"][sel], float), var, "GPS.Alt"))
+    baro = df.take("BARO")
+    if baro is not None and "Alt" in baro and len(baro):
+        sel = baro["I"] == 0 if "I" in baro else np.ones(len(baro), bool)
+        out.append(SensorHeight("baro_hgt", baro["TimeUS"][sel].astype(np.int64), np.asarray(baro["Alt"][sel], float),
+                                np.full(int(sel.sum()), np.nan), "BARO.Alt"))
+    rf = df.take("RFND")
+    if rf is not None and "Dist" in rf and len(rf):
+        sel = np.ones(len(rf), bool)
+        for col, want in (("Instance", 0), ("Orient", 25), ("Stat", 4)):
+            if col in rf:
+                sel &= rf[col] == want
+        if sel.any():
+            out.append(SensorHeight("rng_hgt", rf["TimeUS"][sel].astype(np.int64), np.asarray(rf["Dist"][sel], float),
+                                    np.full(int(sel.sum()), np.nan), "RFND.Dist"))
+    return out
 
 
 def _gps_fixes(df: DataFlash) -> np.ndarray | None:

@@ -165,6 +165,23 @@ class Truth:
 
 
 @dataclass
+class SensorHeight:
+    """One height sensor's own reading over time, independent of what the filter fused.
+
+    ``height_m`` is up-positive on the sensor's own datum (GNSS: above mean sea level; baro: its
+    altitude, AMSL or relative to its start; range finder: distance to the ground below, tilt
+    not corrected). Only differences over time are compared, so the datum does not matter.
+    ``variance`` is the sensor's own reported accuracy squared (GNSS ``epv``/``VAcc``), NaN if not logged.
+    """
+
+    sensor: str                 # "baro_hgt", "gnss_hgt", "rng_hgt"
+    time_us: np.ndarray         # (n,) int64
+    height_m: np.ndarray        # (n,) float64
+    variance: np.ndarray        # (n,) float64, m^2, NaN if unknown
+    source: str = ""
+
+
+@dataclass
 class Event:
     time_us: int
     kind: str        # e.g. "primary_change", "lane_switch", "reset", "message"
@@ -196,6 +213,7 @@ class FlightLog:
     warnings: list[str] = field(default_factory=list)   # data-quality notes from the parser
     estimator: str = ""                         # "EKF2", "EKF3", ...
     metadata: dict[str, str] = field(default_factory=dict)
+    heights: list[SensorHeight] = field(default_factory=list)   # raw height sensors (baro, GNSS, range)
 
     @property
     def duration_s(self) -> float:

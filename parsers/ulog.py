@@ -23,7 +23,7 @@ import os
 import numpy as np
 
 from .model import (
-    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, StateHistory, Truth, hold_onto,
+    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, SensorHeight, StateHistory, Truth, hold_onto,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -137,7 +137,7 @@ CONTEXT_TOPICS = [
     "estimator_status", "estimator_status_flags", "estimator_selector_status", "estimator_states",
     "estimator_event_flags", "vehicle_land_detected", "vehicle_local_position",
     "vehicle_angular_velocity", "vehicle_local_position_groundtruth", "vehicle_status",
-    "yaw_estimator_status",
+    "yaw_estimator_status", "vehicle_gps_position", "vehicle_air_data", "distance_sensor",
 ]
 INNOVATION_TOPICS = (["estimator_aid_src_" + s for s in AID_SRC_SENSOR]
                      + ["estimator_innovations", "estimator_innovation_variances",
@@ -239,7 +239,43 @@ def read_ulog(path: str) -> FlightLog:
         primary=_primary(topics, start_us), motion=_motion(topics), states=_states(topics),
         truth=_truth(topics), events=_events(topics, ulog), warnings=warnings, estimator="EKF2",
         metadata={k: str(v) for k, v in info.items() if k.startswith(("ver_", "sys_", "time_ref"))},
+        heights=_heights(topics),
     )
+
+
+def _heights(topics) -> list[SensorHeight]:
+    """Raw height sensors: GNSS ``vehicle_gps_position.altitude_msl_m`` (3-D fixes, ``epv``),
+    baro ``vehicle_air_data.baro_alt_meter``, downward range finders ``distance_sensor``
+    (orientation 25, valid readings: inside [min, max] distance and signal quality not 0)."""
+    out = []
+    g = topics.get(("vehicle_gps_position", 0))
+    alt = None if g is None else g.get("altitude_msl_m", g.get("alt"))
+    if alt is not None and len(alt):
+        alt = np.asarray(alt, dtype=float) * (1e-3 if "altitude_msl_m" not in g else 1.0)   # <= v1.13: mm
+        ok = np.isfinite(alt) & (np.asarray(g["fix_type"]) >= 3 if "fix_type" in g else np.isfinite(alt))
+        epv = np.asarray(g["epv"], dtype=float) if "epv" in g else np.full(len(alt), np.nan)
+        out.append(SensorHeight("gnss_hgt", np.asarray(g["timestamp"], dtype=np.int64)[ok], alt[ok], epv[ok] ** 2,
+                                "vehicle_gps_position.altitude_msl_m"))
+    a = topics.get(("vehicle_air_data", 0))
+    if a is not None and "baro_alt_meter" in a and len(a["baro_alt_meter"]):
+        h = np.asarray(a["baro_alt_meter"], dtype=float)
+        ok = np.isfinite(h)
+        out.append(SensorHeight("baro_hgt", np.asarray(a.get("timestamp_sample", a["timestamp"]), dtype=np.int64)[ok],
+                                h[ok], np.full(int(ok.sum()), np.nan), "vehicle_air_data.baro_alt_meter"))
+    d = topics.get(("distance_sensor", 0))
+    if d is not None and "current_distance" in d and len(d["current_distance"]):
+        h = np.asarray(d["current_distance"], dtype=float)
+        ok = np.isfinite(h)
+        if "orientation" in d:
+            ok &= np.asarray(d["orientation"]) == 25
+        if "min_distance" in d and "max_distance" in d:
+            ok &= (h >= np.asarray(d["min_distance"], float)) & (h <= np.asarray(d["max_distance"], float))
+        if "signal_quality" in d:
+            ok &= np.asarray(d["signal_quality"]) != 0
+        if ok.sum():
+            out.append(SensorHeight("rng_hgt", np.asarray(d["timestamp"], dtype=np.int64)[ok], h[ok],
+                                    np.full(int(ok.sum()), np.nan), "distance_sensor.current_distance"))
+    return out
 
 
 def _firmware(info: dict) -> str:

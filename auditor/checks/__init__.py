@@ -54,7 +54,7 @@ def all_checks() -> list[Check]:
 
 def _load_builtin() -> None:
     # importing the modules registers their checks
-    from . import consistency, data_quality, diagnostics, heading  # noqa: F401
+    from . import consistency, data_quality, diagnostics, heading, height  # noqa: F401
 
 
 def rules_markdown() -> str:

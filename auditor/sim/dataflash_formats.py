@@ -14,6 +14,7 @@ FORMATS: dict[str, tuple[int, int, str, str, str | None, str | None]] = {
     'MULT': (115, 20, 'Qbd', 'TimeUS,Id,Mult', 's--', 'F--'),
     'PARM': (32, 35, 'QNff', 'TimeUS,Name,Value,Default', 's---', 'F---'),
     'GPS': (89, 51, 'QBBIHBcLLeffffB', 'TimeUS,I,Status,GMS,GWk,NSats,HDop,Lat,Lng,Alt,Spd,GCrs,VZ,Yaw,U', 's#---SmDUmnhnh-', 'F----0BGGB000--'),
+    'XKY0': (57, 60, 'QBffffffffffff', 'TimeUS,C,YC,YCS,Y0,Y1,Y2,Y3,Y4,W0,W1,W2,W3,W4', 's#hdhhhhh-----', 'F-000000000000'),
     'GPA': (90, 35, 'QBCCCCfBIHf', 'TimeUS,I,VDop,HAcc,VAcc,SAcc,YAcc,VV,SMS,Delta,Und', 's#mmmnd-ssm', 'F-BBBB0-CC0'),
     'MSG': (59, 75, 'QZ', 'TimeUS,Message', 's-', 'F-'),
     'BARO': (64, 39, 'QBffcfIffB', 'TimeUS,I,Alt,Press,Temp,CRt,SMS,Offset,GndTemp,Health', 's#mPOnsmO-', 'F-00B0C?0-'),

@@ -212,6 +212,13 @@ def write_dataflash(res, path: str, rate: str, label: dict) -> None:
     w.table("XKQ", tl, C=zeros, Q1=q[:, 0], Q2=q[:, 1], Q3=q[:, 2], Q4=q[:, 3])
     w.table("ATT", tl, DesRoll=roll, Roll=roll, DesPitch=pitch, Pitch=pitch, DesYaw=yaw_deg, Yaw=yaw_deg,
             ErrRP=np.full(nr, 0.01), ErrYaw=np.full(nr, 0.01), AEKF=np.full(nr, 3))
+    # the GSF yaw (XKY0, on the XKF cadence): composite yaw and its 1-sigma in degrees, 0/0 before convergence
+    gi = np.searchsorted(sens.gsf_t, run.t[rows], side="right") - 1
+    gy = np.where(gi >= 0, sens.gsf_yaw[np.clip(gi, 0, None)], np.nan)
+    conv = np.isfinite(gy)
+    ycd = np.where(conv, np.degrees(np.nan_to_num(gy)) % 360.0, 0.0)
+    w.table("XKY0", tl, C=zeros, YC=ycd, YCS=np.where(conv, np.degrees(sens.model.gsf_sigma), 0.0),
+            **{f"Y{i}": ycd for i in range(5)}, **{f"W{i}": np.full(nr, 0.2) for i in range(5)})
     # covariance diagonal at the fusion horizon, every 500 ms; EKF3 bias states are per-dt (delta) units
     kv = rows[::max(1, 500 // (step_log * 10))]
     pv = run.p_diag[kv - h]

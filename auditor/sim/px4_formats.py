@@ -345,6 +345,30 @@ FORMATS: dict[str, list[tuple[str, int, str]]] = {
         ('uint8_t', 0, 'rtcm_msg_used'),
         ('uint8_t', 2, '_padding0'),
     ],
+    'vehicle_air_data': [
+        ('uint64_t', 0, 'timestamp'),
+        ('uint64_t', 0, 'timestamp_sample'),
+        ('uint32_t', 0, 'baro_device_id'),
+        ('float', 0, 'baro_alt_meter'),
+        ('float', 0, 'baro_temp_celcius'),
+        ('float', 0, 'baro_pressure_pa'),
+        ('float', 0, 'rho'),
+        ('float', 0, 'eas2tas'),
+        ('uint8_t', 0, 'calibration_count'),
+        ('uint8_t', 7, '_padding0'),
+    ],
+    'yaw_estimator_status': [
+        ('uint64_t', 0, 'timestamp'),
+        ('uint64_t', 0, 'timestamp_sample'),
+        ('float', 0, 'yaw_composite'),
+        ('float', 0, 'yaw_variance'),
+        ('float', 5, 'yaw'),
+        ('float', 5, 'innov_vn'),
+        ('float', 5, 'innov_ve'),
+        ('float', 5, 'weight'),
+        ('bool', 0, 'yaw_composite_valid'),
+        ('uint8_t', 7, '_padding0'),
+    ],
 }
 FORMATS["vehicle_local_position_groundtruth"] = FORMATS["vehicle_local_position"]
 FORMATS["vehicle_attitude_groundtruth"] = FORMATS["vehicle_attitude"]

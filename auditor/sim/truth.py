@@ -16,6 +16,11 @@ Sensors (``Sensors``) sample this truth:
   (body frame): ``p = p(t-lag) + R r + n_p + glitch``, ``v = v(t-lag) + R (w x r) + n_v``.
 * Barometer at 20 Hz: ``h = -p_D + n_b + drift * t``.
 * Magnetometer heading at 10 Hz: ``psi = psi(t-lag) + bias + n_psi``.
+* The autopilot's compass-free Gaussian-sum yaw estimator (GSF, ``yaw_estimator_status`` /
+  ``XKY0``), modelled by its output rather than re-implemented: ``psi_gsf = psi + e`` at 5 Hz with
+  ``e`` first-order Gauss-Markov (``gsf_sigma``, ``gsf_corr_s``: a bank of GNSS-velocity yaw filters
+  wanders slowly), valid from 5 s after the vehicle first flies faster than 3 m/s (it needs
+  horizontal acceleration to converge), its reported variance ``gsf_sigma**2``.
 """
 
 from __future__ import annotations
@@ -171,6 +176,8 @@ class SensorModel:
     mag_lag_s: float = 0.0
     heading_sigma: float = 0.05         # rad
     heading_bias: float = 0.0           # rad
+    gsf_sigma: float = 0.05             # rad, error of the compass-free GSF yaw estimate
+    gsf_corr_s: float = 10.0            # s, its correlation time
     accel_sigma: float = 0.30           # m/s^2 per 100 Hz sample (vibration included)
     gyro_sigma: float = 0.010           # rad/s per sample
     accel_bias_sigma: float = 0.05      # m/s^2, turn-on bias spread
@@ -196,6 +203,8 @@ class Sensors:
     baro_hgt: np.ndarray                # (k,) m AMSL
     mag_t: np.ndarray
     mag_heading: np.ndarray             # (j,) rad
+    gsf_t: np.ndarray = field(default_factory=lambda: np.zeros(0))      # GSF yaw output times, s
+    gsf_yaw: np.ndarray = field(default_factory=lambda: np.zeros(0))    # rad, NaN while not converged
     accel_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
     gyro_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
@@ -263,6 +272,19 @@ def make_sensors(traj: Trajectory, m: SensorModel, rng: np.random.Generator) -> 
     yaw_unwrapped = np.unwrap(traj.euler[:, 2])
     mh = _wrap(_interp(traj.t, yaw_unwrapped, mt - m.mag_lag_s) + m.heading_bias
                + rng.normal(0, m.heading_sigma, len(mt)))
+    # GSF output (drawn last: the other sensors' draws do not depend on it)
+    yt = np.arange(0.5, t_end, 0.2)
+    phi = np.exp(-0.2 / m.gsf_corr_s)
+    e = np.empty(len(yt))
+    w = rng.normal(0, m.gsf_sigma, len(yt))
+    if len(yt):
+        e[0] = w[0]
+        for j in range(1, len(yt)):
+            e[j] = phi * e[j - 1] + np.sqrt(1 - phi * phi) * w[j]
+    fast = np.flatnonzero(traj.in_air & (np.hypot(traj.vel[:, 0], traj.vel[:, 1]) > 3.0))
+    t_conv = traj.t[fast[0]] + 5.0 if len(fast) else np.inf
+    gy = np.where(yt >= t_conv, _wrap(_interp(traj.t, yaw_unwrapped, yt) + e), np.nan)
     return Sensors(model=m, imu_accel=accel, imu_gyro=gyro, gnss_t=gt, gnss_pos=p, gnss_vel=v,
                    gnss_hacc=hacc, gnss_vacc=1.5 * hacc, gnss_sacc=sacc, gnss_glitch=glitch,
-                   baro_t=bt, baro_hgt=bh, mag_t=mt, mag_heading=mh, accel_bias=ba, gyro_bias=bg)
+                   baro_t=bt, baro_hgt=bh, mag_t=mt, mag_heading=mh, accel_bias=ba, gyro_bias=bg,
+                   gsf_t=yt, gsf_yaw=gy)

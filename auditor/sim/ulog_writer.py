@@ -415,6 +415,28 @@ def write_ulog(res, path: str, rate: str, label: dict) -> None:
         "fix_type": np.full(ok.sum(), 3), "vel_ned_valid": np.ones(ok.sum()),
         "satellites_used": np.full(ok.sum(), 14)})
 
+    # barometer (vehicle_air_data; 200 ms in the default profile) and the GSF yaw (1 s there)
+    b_us = BOOT_US + np.round(sens.baro_t * 1e6).astype(np.int64)
+    b_rows = np.flatnonzero(b_us <= end_us)
+    b_rows = b_rows if full else b_rows[logger_select(b_us[b_rows], 200_000)]
+    press = 101325.0 * (1 - 2.25577e-5 * sens.baro_hgt[b_rows]) ** 5.25588
+    log.add_topic("vehicle_air_data", {
+        "timestamp": b_us[b_rows], "timestamp_sample": b_us[b_rows], "baro_device_id": np.full(len(b_rows), 6620172),
+        "baro_alt_meter": sens.baro_hgt[b_rows], "baro_temp_celcius": np.full(len(b_rows), 35.0),
+        "baro_pressure_pa": press, "rho": np.full(len(b_rows), 1.17), "eas2tas": np.ones(len(b_rows)),
+        "calibration_count": np.zeros(len(b_rows))})
+    y_us = BOOT_US + np.round(sens.gsf_t * 1e6).astype(np.int64)
+    y_rows = np.flatnonzero(y_us <= end_us)
+    y_rows = y_rows if full else y_rows[logger_select(y_us[y_rows], 1_000_000)]
+    gy = sens.gsf_yaw[y_rows]
+    valid = np.isfinite(gy)
+    d = {"timestamp": y_us[y_rows], "timestamp_sample": y_us[y_rows], "yaw_composite": np.nan_to_num(gy),
+         "yaw_variance": np.where(valid, sens.model.gsf_sigma ** 2, 1.0), "yaw_composite_valid": valid}
+    for i in range(5):
+        d[f"yaw[{i}]"] = np.nan_to_num(gy)
+        d[f"weight[{i}]"] = np.full(len(y_rows), 0.2)
+    log.add_topic("yaw_estimator_status", d)
+
     # console messages like a real flight, plus one naming the generator
     t_take = BOOT_US + int(traj.takeoff_s * 1e6)
     t_land = BOOT_US + int(traj.land_s * 1e6)
