@@ -92,6 +92,7 @@ class LogContext:
     log: FlightLog
     config: AuditConfig
     results: list[StreamResult]
+    findings: list = field(default_factory=list)    # every finding so far (read by "post" checks)
 
 
 @dataclass
@@ -298,6 +299,10 @@ def _report_dict(log: FlightLog, config: AuditConfig | None = None) -> dict:
         for check in checks:
             if check.scope == "stream":
                 findings += check.run(ctx)
+    log_ctx.findings = findings
+    for check in checks:
+        if check.scope == "post":      # across streams, after every stream check (root cause)
+            findings += check.run(log_ctx)
 
     from .checks.diagnostics import nees_summary
 

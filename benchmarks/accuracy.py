@@ -5,9 +5,14 @@ For every scenario x format x logging rate, over N seeds (default 20):
 * detection: share of (flight, faulty sensor) pairs where the auditor reports one of the injected
   diagnoses (or an acceptable secondary one) on that sensor;
 * false alarms: share of (flight, honest sensor) pairs with any verdict other than consistent or
-  any diagnosis; the healthy scenario's rows are the false-alarm rate on honest flights;
+  any diagnosis, unless the report marks that sensor's diagnoses as consequences of another
+  stream's root fault (``consequence_of``, EKF901); those are counted apart ("as consequence");
+  the healthy scenario's rows are the false-alarm rate on honest flights;
 * for delay scenarios, the mean absolute error of the delay the auditor estimates
-  (``motion.delay_s``), when it estimates one.
+  (``motion.delay_s``), when it estimates one;
+* for heading-bias and baro-drift scenarios, the error of the estimate against the injected value
+  (``heading_error.compass_error_deg``: mean absolute error in degrees; the baro's drift against
+  GNSS height in ``height_sources``: mean relative error).
 
 It uses only the library API: ``audit(open_log(path)).to_dict()``, and it degrades gracefully: when a sensor
 has no ``diagnoses`` list, only its ``verdict`` (overconfident / underconfident) counts.
@@ -56,7 +61,24 @@ def _seen(rec: dict) -> set[str]:
 
 
 def _alarm(rec: dict) -> bool:
-    return rec.get("verdict") not in OK_VERDICTS or bool(_seen(rec))
+    return (rec.get("verdict") not in OK_VERDICTS or bool(_seen(rec))) and not rec.get("consequence_of")
+
+
+def _explained(rec: dict) -> bool:
+    """Inconsistent, but marked as a consequence of another stream's root fault."""
+    return bool(rec.get("consequence_of")) and (rec.get("verdict") not in OK_VERDICTS or bool(rec.get("consequences")))
+
+
+def _estimate_error(rec: dict, magnitude: dict):
+    """(kind, error) of the auditor's estimate of an injected heading bias or baro drift, or None."""
+    if "bias_deg" in magnitude:
+        est = (rec.get("heading_error") or {}).get("compass_error_deg")
+        return None if est is None else ("deg", abs(float(est) - magnitude["bias_deg"]))
+    if "drift_m_s" in magnitude:
+        for d in (rec.get("height_sources") or {}).get("drift", []):
+            if d.get("against") == "gnss_hgt" and d.get("rate_m_s") is not None:
+                return "rel", abs(float(d["rate_m_s"]) - magnitude["drift_m_s"]) / magnitude["drift_m_s"]
+    return None
 
 
 def _delay(rec: dict):
@@ -98,12 +120,16 @@ def run_one(task: tuple) -> list[dict]:
                     seen = _seen(rec)
                     entry["seen"] = sorted(seen)
                     entry["alarm"] = _alarm(rec)
+                    entry["explained"] = _explained(rec)
                     if f is not None:
                         entry["detected"] = bool(seen & set(f["diagnoses"] + f["acceptable"]))
                         true_delay = f["magnitude"].get("delay_s")
                         est = _delay(rec)
                         if true_delay is not None and est is not None:
                             entry["delay_err"] = abs(est - true_delay)
+                        got = _estimate_error(rec, f["magnitude"])
+                        if got is not None:
+                            entry["estimate_err"] = list(got)
                 row["sensors"][sensor] = entry
             rows.append(row)
     return rows
@@ -113,7 +139,8 @@ def summarise(rows: list[dict]) -> list[dict]:
     table = {}
     for r in rows:
         key = (r["scenario"], r["format"], r["rate"])
-        t = table.setdefault(key, {"flights": 0, "errors": 0, "det": [], "fa": [], "delay": [], "missing": 0})
+        t = table.setdefault(key, {"flights": 0, "errors": 0, "det": [], "fa": [], "delay": [], "missing": 0,
+                                   "expl": [], "est": [], "est_kind": None})
         t["flights"] += 1
         if r["error"]:
             t["errors"] += 1
@@ -126,14 +153,20 @@ def summarise(rows: list[dict]) -> list[dict]:
                 t["det"].append(e["detected"])
                 if "delay_err" in e:
                     t["delay"].append(e["delay_err"])
+                if "estimate_err" in e:
+                    t["est_kind"] = e["estimate_err"][0]
+                    t["est"].append(e["estimate_err"][1])
             else:
                 t["fa"].append(e["alarm"])
+                t["expl"].append(e.get("explained", False))
     out = []
     for (sc, fmt, rate), t in table.items():
         mean = (lambda xs: sum(xs) / len(xs) if xs else None)
         out.append({"scenario": sc, "format": fmt, "rate": rate, "flights": t["flights"], "errors": t["errors"],
                     "detection": mean(t["det"]), "false_alarm": mean(t["fa"]),
-                    "delay_mae_s": mean(t["delay"]), "delay_n": len(t["delay"]), "missing_streams": t["missing"]})
+                    "delay_mae_s": mean(t["delay"]), "delay_n": len(t["delay"]), "missing_streams": t["missing"],
+                    "as_consequence": mean(t["expl"]), "estimate_mae": mean(t["est"]), "estimate_kind": t["est_kind"],
+                    "estimate_n": len(t["est"])})
     return out
 
 
@@ -143,9 +176,13 @@ def print_table(summary: list[dict], seeds: int, duration: float, elapsed: float
     print(f"\nekf-auditor accuracy on simulated flights: {seeds} seeds x {duration:.0f} s per cell "
           f"({elapsed:.0f} s wall)")
     print(f"{'scenario':20s} {'format':9s} {'rate':5s} {'flights':>7s} {'detect':>7s} {'false alarm':>11s} "
-          f"{'delay MAE':>10s} {'notes'}")
+          f"{'as conseq.':>10s} {'delay MAE':>14s} {'estimate MAE':>16s} {'notes'}")
     for s in summary:
         delay = "-" if s["delay_mae_s"] is None else f"{1000 * s['delay_mae_s']:.0f} ms (n={s['delay_n']})"
+        est = "-"
+        if s.get("estimate_mae") is not None:
+            est = (f"{s['estimate_mae']:.2f} deg" if s["estimate_kind"] == "deg" else
+                   f"{100 * s['estimate_mae']:.0f} %") + f" (n={s['estimate_n']})"
         notes = []
         if s["errors"]:
             notes.append(f"{s['errors']} audit errors")
@@ -153,9 +190,13 @@ def print_table(summary: list[dict], seeds: int, duration: float, elapsed: float
             notes.append(f"{s['missing_streams']} streams missing")
         det = "   n/a" if s["scenario"] == "healthy" else pct(s["detection"])
         print(f"{s['scenario']:20s} {s['format']:9s} {s['rate']:5s} {s['flights']:7d} {det:>7s} "
-              f"{pct(s['false_alarm']):>11s} {delay:>10s} {'; '.join(notes)}")
+              f"{pct(s['false_alarm']):>11s} {pct(s.get('as_consequence')):>10s} {delay:>14s} {est:>16s} "
+              f"{'; '.join(notes)}")
     print("detect: injected diagnosis found on the faulty sensor; false alarm: any non-consistent verdict or "
-          "diagnosis on an honest sensor (the healthy rows are flights with no fault at all).")
+          "diagnosis on an honest sensor not marked as a consequence of another stream's fault (the healthy rows "
+          "are flights with no fault at all); as conseq.: honest sensors whose inconsistency the report attributes "
+          "to the faulty one; estimate MAE: heading error (deg) or baro drift rate (relative) against the injected "
+          "value.")
 
 
 def main(argv=None) -> int:

@@ -24,7 +24,7 @@ class Check:
 
     code: ClassVar[str] = ""
     name: ClassVar[str] = ""
-    scope: ClassVar[str] = "stream"   # "stream" or "log"
+    scope: ClassVar[str] = "stream"   # "stream", "log", or "post" (a log check after the stream checks)
 
     def run(self, ctx) -> list[Finding]:  # pragma: no cover - interface
         raise NotImplementedError
@@ -54,7 +54,7 @@ def all_checks() -> list[Check]:
 
 def _load_builtin() -> None:
     # importing the modules registers their checks
-    from . import consistency, data_quality, diagnostics, heading, height  # noqa: F401
+    from . import consistency, data_quality, diagnostics, heading, height, root_cause  # noqa: F401
 
 
 def rules_markdown() -> str:

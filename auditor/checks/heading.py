@@ -23,6 +23,9 @@ ORIENTATION_DEG = 20.0
 #: the high-pass of the velocity method, s: longer than a turn (which carries the signal), short
 #: enough to remove the drift of the integrated accelerometer bias
 HIGHPASS_S = 12.0
+#: batch length of the GSF-yaw comparison, s: a GSF's error wanders over about ten seconds, and
+#: batches shorter than twice that would understate its spread
+GSF_BLOCK_S = 20.0
 FAMILIES = 5     # shares the stream's alpha like the diagnostics' families
 
 
@@ -58,7 +61,8 @@ def heading_evidence(ctx) -> dict | None:
         if air.sum() >= 30:
             seg = segments(st.time_us[air], log.in_air, ctx.config.gap_factor)
             var = st.gsf_yaw_var[air] if st.gsf_yaw_var is not None else None
-            est = angle_offset(st.yaw[air], st.gsf_yaw[air], var, seg, source="gsf_yaw")
+            est = angle_offset(st.time_us[air] * 1e-6, st.yaw[air], st.gsf_yaw[air], var, seg, block_s=GSF_BLOCK_S,
+                               source="gsf_yaw")
             if est.ok:
                 estimates.append(est)
     t, nu, S, y, seg = _clean(ctx)
@@ -83,7 +87,7 @@ class HeadingError(Check):
     filter's own NED acceleration, whose rotation by the yaw error shows as a component along the
     acceleration rotated by 90 degrees (fitted jointly with the delay and the lever arm, block
     bootstrap spread), and, where logged, the compass-free Gaussian-sum yaw (GSF) against the
-    filter's yaw (Huber mean, N_eff standard error); the two are combined by inverse variance. The
+    filter's yaw (Huber mean, 20 s batch-means standard error); the two are combined by inverse variance. The
     compass error is ``b = eps - mean(nu_psi)`` with the variances added. It is reported, as a
     ``biased`` heading, when its interval at the stream's alpha excludes zero **and** |b| >= 2.5
     deg. Math in ``auditor/stats/heading.py``.

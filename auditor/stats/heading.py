@@ -25,7 +25,7 @@ straight flight at constant speed does not (the estimate's spread then says so).
 **The Gaussian-sum yaw (GSF).** PX4 and ArduPilot run a bank of compass-free yaw filters on GNSS
 velocity and the IMU (``yaw_estimator_status``, ``XKY0``). Where it is logged, ``d_t = wrap(psi_hat_t
 - psi_gsf_t)`` estimates ``eps`` directly: :func:`angle_offset` gives a Huber mean of ``d`` weighted
-by the logged GSF variance, its standard error inflated by ``N / N_eff`` (the GSF error wanders).
+by the logged GSF variance, its standard error from 10 s batch means (the GSF error wanders).
 
 **The compass error.** ``nu_psi = psi_hat - psi_mag = eps - b`` where ``b = psi_mag - psi`` is the
 compass's own heading error, so ``b = eps - E[nu_psi]``. :func:`compass_error` combines the yaw
@@ -47,7 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from .bias import effective_sample_size, huber_location
+from .bias import huber_location
 from .delay import estimate_delay, integrate
 
 __all__ = ["YawError", "wrap", "rotated_integral", "yaw_error_from_velocity", "angle_offset", "combine",
@@ -147,29 +147,41 @@ def yaw_error_from_velocity(t_obs: np.ndarray, v_ne: np.ndarray, t_ref: np.ndarr
                     n=int(est.n), source="gnss_velocity", delay_s=float(est.delay_s))
 
 
-def angle_offset(a: np.ndarray, b: np.ndarray, variance: np.ndarray | None = None,
-                 segment: np.ndarray | None = None, source: str = "") -> YawError:
-    """Mean of ``wrap(a - b)``: Huber location with per-sample scales ``sqrt(variance)``, the
-    standard error ``sigma / sqrt(sum w / var) * sqrt(N / N_eff)`` (N_eff of the normalised,
-    de-meaned differences within segments), normal with ``N_eff - 1`` degrees of freedom.
+def angle_offset(t_s: np.ndarray, a: np.ndarray, b: np.ndarray, variance: np.ndarray | None = None,
+                 segment: np.ndarray | None = None, block_s: float = 10.0, source: str = "") -> YawError:
+    """Mean of ``d = wrap(a - b)`` with a batch-means standard error.
 
-    >>> rng = np.random.default_rng(1); x = rng.uniform(-3, 3, 2000)
-    >>> e = angle_offset(x + 0.1 + rng.normal(0, 0.03, 2000), x); round(e.value, 2), e.sd < 0.002
-    (0.1, True)
+    The location is the Huber mean of ``d`` with per-sample scales ``sqrt(variance)``. Its error
+    comes from the means ``m_j`` of ``d`` over consecutive ``block_s`` blocks (within segments):
+    ``se = sd(m_j) / sqrt(B)`` with ``B - 1`` degrees of freedom. Batch means rather than an
+    autocorrelation sum because a GSF's error wanders over tens of seconds: a short flight holds
+    only a few correlation times, too few to estimate the autocorrelation, and an N_eff from it
+    would be optimistic; held (repeated) samples add nothing either way.
+
+    >>> rng = np.random.default_rng(1); t = np.arange(0, 100, 0.1); x = rng.uniform(-3, 3, len(t))
+    >>> e = angle_offset(t, x + 0.1 + rng.normal(0, 0.03, len(t)), x); round(e.value, 2), e.sd < 0.003, e.dof
+    (0.1, True, 8.0)
     """
+    t = np.asarray(t_s, float)
     d = wrap(np.asarray(a, float) - np.asarray(b, float))
     var = np.ones_like(d) if variance is None else np.asarray(variance, float)
-    ok = np.isfinite(d) & np.isfinite(var) & (var > 0)
+    ok = np.isfinite(d) & np.isfinite(var) & (var > 0) & np.isfinite(t)
     n = int(ok.sum())
     if n < 10:
         return YawError(_NAN, _NAN, _NAN, n, source)
-    d, var = d[ok], var[ok]
-    seg = None if segment is None else np.asarray(segment)[ok]
-    sd = np.sqrt(var)
-    mu, sigma, w = huber_location(d, sd)
-    n_eff, _ = effective_sample_size((d - mu) / sd, seg)
-    se = sigma / np.sqrt(float(np.sum(w / var))) * np.sqrt(n / n_eff)
-    return YawError(float(mu), float(se), float(max(n_eff - 1.0, 1.0)), n, source)
+    t, d, var = t[ok], d[ok], var[ok]
+    seg = np.zeros(n, int) if segment is None else np.asarray(segment)[ok]
+    mu, _, _ = huber_location(d, np.sqrt(var))
+    means = []
+    for s in np.unique(seg):
+        m = seg == s
+        blk = np.floor((t[m] - t[m][0]) / block_s).astype(int)
+        full = int(blk.max())            # the last, partial block is dropped
+        means += [float(np.mean(d[m][blk == k])) for k in range(full) if np.any(blk == k)]
+    if len(means) < 3:
+        return YawError(float(mu), _NAN, _NAN, n, source)
+    se = float(np.std(means, ddof=1) / np.sqrt(len(means)))
+    return YawError(float(mu), se, float(len(means) - 1), n, source)
 
 
 def combine(estimates: list[YawError], source: str = "combined") -> YawError:

@@ -1,0 +1,155 @@
+"""EKF901 root cause: one fault that disturbs several streams is named once, the other streams'
+diagnoses are marked as its consequences.
+
+Runs after every stream check (scope ``post``) and reads what they wrote: each stream's
+``diagnoses`` and evidence. A consequence's diagnoses move from ``diagnoses`` (the stream's own
+faults) to ``consequences`` and the record gets ``consequence_of``; its findings become ``info``
+and say what they follow from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from parsers.model import hold_onto
+
+from ..stats.coupling import shared_error
+from . import Check, register
+
+#: diagnosis -> the finding codes that report it (downgraded on a consequence stream)
+CODES = {"overconfident": ("EKF101",), "non_white": ("EKF201",), "biased": ("EKF301",),
+         "drifting": ("EKF302",), "time_delay": ("EKF501",)}
+#: correlation of the baro and GNSS vertical-velocity innovations beyond which they share a state error
+MIN_SHARED_R = 0.2
+
+
+@dataclass(frozen=True)
+class Rule:
+    """``root`` showing one of ``root_diagnoses`` explains ``follows`` diagnoses on ``streams``."""
+
+    root: str
+    root_diagnoses: frozenset
+    streams: tuple
+    follows: frozenset
+    why: str
+    motion_model: bool = False     # root is the prediction model, seen through ``root``
+
+
+RULES = (
+    Rule("heading", frozenset({"biased"}), ("gnss_vel", "gnss_pos"),
+         frozenset({"non_white", "overconfident", "biased", "time_delay"}),
+         "a heading error turns the accelerometer's thrust into the wrong direction, so the GNSS innovations "
+         "follow the manoeuvres; fix the heading first"),
+    Rule("gnss_vel", frozenset({"time_delay"}), ("gnss_pos",), frozenset({"non_white", "overconfident"}),
+         "the receiver's delay shows in its position as well; fix the delay first"),
+    Rule("baro_hgt", frozenset({"drifting"}), ("gnss_vel",), frozenset({"biased"}),
+         "the filter follows the drifting barometer, so its vertical velocity disagrees with GNSS"),
+    Rule("gnss_vel", frozenset({"overconfident", "non_white"}), ("baro_hgt",), frozenset({"non_white", "overconfident"}),
+         "the prediction (IMU and process noise) misses the vehicle's motion: GNSS velocity and the barometer "
+         "both follow the accelerations; fix the process noise / motion model, not the barometer", True),
+)
+
+
+def _shares_state_error(log, baro, vel) -> tuple[bool, float | None]:
+    """Do the baro innovations carry the same vertical error as the GNSS vertical velocity's?
+    (normalised innovations, baro held onto the GNSS times, in air; Bartlett-corrected
+    correlation test at 1 %, r >= 0.2; ``auditor.stats.coupling``)."""
+    if vel is None or vel.dim < 3 or baro.n < 30:
+        return False, None
+    from ..audit import air_samples, segments
+    air = air_samples(log, vel.time_us, False)
+    t = vel.time_us[air]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        y = vel.innovation[air][:, 2] / np.sqrt(vel.innovation_variance[air][:, 2])
+        xb = baro.innovation[:, 0] / np.sqrt(baro.innovation_variance[:, 0])
+    okb = np.isfinite(xb)
+    if okb.sum() < 30:
+        return False, None
+    x = hold_onto(baro.time_us[okb], xb[okb], t, max_age_us=1_000_000)
+    c = shared_error(x, y, segments(t, log.in_air, 10.0))
+    return c.shared(0.01, MIN_SHARED_R), None if not np.isfinite(c.r) else round(c.r, 3)
+
+
+@register
+class RootCause(Check):
+    """What it detects
+    ----------------
+    One fault seen on several streams. Rules, per EKF instance: a biased heading (EKF301/EKF303)
+    explains GNSS velocity and position that are non-white, overconfident, biased or delayed (a yaw
+    error rotates the accelerometer's thrust); a GNSS-velocity delay explains the GNSS position's
+    non-whiteness; a drifting barometer explains a GNSS vertical-velocity bias; GNSS velocity that
+    is overconfident or non-white explains a non-white or overconfident barometer *when the baro
+    innovations carry the same vertical error as the GNSS vertical-velocity innovations*
+    (correlation of the normalised innovations >= 0.2, Fisher test with Bartlett's n_eff at 1 %,
+    ``auditor/stats/coupling.py``): the two sensors have independent noise, so a shared error is
+    in the filter's vertical state - the prediction misses the motion (unmodelled dynamics,
+    process noise too small) - not in the barometer. The root keeps its diagnoses and findings; each consequence's
+    diagnoses move to its record's ``consequences`` with ``consequence_of`` naming the root, and
+    its findings become info.
+
+    Why it matters
+    --------------
+    Equal findings on every stream send the user to retune the sensors that were only carrying
+    the symptom: inflating GNSS noise to hide a compass error, or baro noise to hide a motion
+    model that lags the vehicle.
+
+    Example
+    -------
+    Compass 5 deg off: heading biased (root); GNSS velocity non-white and GNSS position non-white
+    marked as its consequences.
+
+    Fix
+    ---
+    Fix the root (its own finding names the parameter), re-fly, then re-audit the consequences.
+    """
+
+    code = "EKF901"
+    name = "root-cause"
+    scope = "post"
+
+    def run(self, ctx):
+        log = ctx.log
+        by_key = {(r.record["instance"], r.record["sensor"]): r for r in ctx.results}
+        out = []
+        for inst in sorted({k[0] for k in by_key}):
+            for rule in RULES:
+                root = by_key.get((inst, rule.root))
+                if root is None or not (set(root.record["diagnoses"]) & rule.root_diagnoses):
+                    continue
+                marked = []
+                for name in rule.streams:
+                    r = by_key.get((inst, name))
+                    if r is None or r.record.get("consequence_of"):
+                        continue
+                    rec = r.record
+                    follow = set(rec["diagnoses"]) & rule.follows
+                    if rec["verdict"] == "overconfident" and "overconfident" in rule.follows:
+                        follow.add("overconfident")
+                    if not follow:
+                        continue
+                    if rule.motion_model:
+                        if set(rec["diagnoses"]) & {"biased", "drifting", "glitches", "time_delay"}:
+                            continue      # a fault of its own, not only the motion
+                        ok, rr = _shares_state_error(log, r.stream, root.stream)
+                        rec["shared_error_r"] = rr
+                        if not ok:
+                            continue
+                    rec["consequences"] = sorted(follow)
+                    rec["diagnoses"] = [d for d in rec["diagnoses"] if d not in follow]
+                    rec["consequence_of"] = {"sensor": rule.root, "instance": inst,
+                                             "diagnoses": sorted(set(root.record["diagnoses"]) & rule.root_diagnoses),
+                                             "why": rule.why}
+                    codes = {c for d in follow for c in CODES.get(d, ())}
+                    for f in ctx.findings:
+                        if f.sensor == name and f.instance == inst and f.code in codes:
+                            f.severity = "info"
+                            f.message = f"(consequence of {rule.root}) " + f.message
+                    marked.append(f"{name} ({', '.join(sorted(follow))})")
+                if marked:
+                    what = "the prediction model, seen on " + rule.root if rule.motion_model else rule.root
+                    roots = ", ".join(sorted(set(root.record["diagnoses"]) & rule.root_diagnoses))
+                    msg = (f"EKF {inst}: one root, {what} ({roots}); consequences: {'; '.join(marked)}: {rule.why}")
+                    out.append(self.finding("warn", msg, sensor=rule.root, instance=inst))
+        return out
