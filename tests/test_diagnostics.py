@@ -388,7 +388,7 @@ def test_gnss_delay_at_2hz_is_estimated_with_a_wider_interval(simdir):
 def test_heading_bias_is_biased_with_declination_fix(simdir):
     # the filter absorbs most of an 8 deg bias (yaw is only observable against GNSS in manoeuvres):
     # the innovation mean is ~1 deg; detected in 2 of 3 seeds on 150 s flights (seed 22 is one)
-    report, _, _ = _audited(simdir, "heading_bias", seed=22)
+    report, _, _ = _audited(simdir, "heading_bias", seed=22, bias_deg=8.0)
     h = _sensor(report, "heading")
     assert "biased" in h["diagnoses"]
     assert h["bias"]["biased"] and h["bias"]["mean"][0] < 0       # observation reads high: nu < 0

@@ -813,6 +813,12 @@ def _reference(ctx, kind):
             tr = mo.angular_rate_time_us * 1e-6
             order = np.argsort(tr)
             tr = tr[order]
+            if st is not None and st.attitude is not None and np.isfinite(st.attitude).all(axis=1).mean() > 0.9:
+                from ..stats.heading import euler_yaw_rate     # heading rate, not body z rate, in banked turns
+                okq = np.isfinite(st.attitude).all(axis=1)
+                q = _interp(st.time_us[okq] * 1e-6, st.attitude[okq], tr)
+                psi_dot = np.nan_to_num(euler_yaw_rate(mo.angular_rate[order], q))
+                return tr, integrate(tr, psi_dot[:, None]), "heading rate from the gyro and attitude, integrated", True
             return tr, integrate(tr, np.nan_to_num(mo.angular_rate[order, 2:3])), \
                 "body yaw rate integrated (gyro)", True
         if st is not None and st.yaw is not None:

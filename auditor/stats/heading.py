@@ -51,7 +51,7 @@ from .bias import huber_location
 from .delay import estimate_delay, integrate
 
 __all__ = ["YawError", "wrap", "rotated_integral", "yaw_error_from_velocity", "angle_offset", "combine",
-           "compass_error"]
+           "compass_error", "euler_yaw_rate"]
 
 
 def wrap(a):
@@ -228,3 +228,24 @@ def compass_error(yaw_error: YawError, innovation_mean: float, innovation_se: fl
     dof = (v1 + v2) ** 2 / denom if denom > 0 else float("inf")
     return YawError(float(yaw_error.value - innovation_mean), float(np.sqrt(v1 + v2)), float(dof),
                     int(yaw_error.n + innovation_n), f"{yaw_error.source} - heading innovation")
+
+
+def euler_yaw_rate(rate_body: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """Heading rate from body rates and attitude: ``psi_dot = (q sin(phi) + r cos(phi)) / cos(theta)``.
+
+    ``rate_body`` (n, 3) = (p, q, r) rad/s; ``quat`` (n, 4) = (w, x, y, z) body to NED, on the same
+    times. The body z rate alone is ``psi_dot cos(phi) cos(theta)`` in a coordinated turn: at a 20 deg
+    bank it reads 6 % low, 5 deg over a 90 deg turn - more than a 150 ms compass delay moves the
+    heading at 20 deg/s.
+
+    >>> phi = np.radians(20.0); q = np.array([[np.cos(phi / 2), np.sin(phi / 2), 0.0, 0.0]])
+    >>> w = 0.35; rates = np.array([[0.0, w * np.sin(phi), w * np.cos(phi)]])
+    >>> round(float(euler_yaw_rate(rates, q)[0]), 6)
+    0.35
+    """
+    w, x, y, z = (np.asarray(quat, float)[:, i] for i in range(4))
+    phi = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    theta = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    r = np.asarray(rate_body, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (r[:, 1] * np.sin(phi) + r[:, 2] * np.cos(phi)) / np.cos(theta)
