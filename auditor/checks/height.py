@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..engine import air_samples, segments
 from ..stats.height import HeightDrift, on_times, relative_drift
-from . import Check, Fix, register
-
-MIN_RATE_M_S = 0.01      # slower drifts are within what GNSS height wanders on a real receiver
-MIN_CHANGE_M = 1.0       # and the drift must move the height by this much over the flight
+from .base import Check, Fix, register
+from .common import diagnose, is_px4
+from .thresholds import MIN_HEIGHT_CHANGE_M, MIN_HEIGHT_DRIFT_M_S
 #: which sensor drifts when two disagree: the one that has a drift mechanism (a barometer's
 #: thermal drift; a range finder over sloping ground), GNSS height being the absolute reference
 SUSPECT_ORDER = ("baro_hgt", "rng_hgt", "gnss_hgt")
@@ -33,7 +33,6 @@ def _gnss_delay_s(log) -> float:
 
 
 def _air(log, h, include_ground: bool):
-    from ..audit import air_samples
     t_us = h.time_us - (int(round(_gnss_delay_s(log) * 1e6)) if h.sensor == "gnss_hgt" else 0)
     keep = air_samples(log, t_us, include_ground) & np.isfinite(h.height_m)
     return t_us[keep] * 1e-6, h.height_m[keep], h.variance[keep]
@@ -61,7 +60,6 @@ def height_drifts(log, cfg, alpha: float) -> dict[str, dict[str, HeightDrift]]:
     """Drift of every raw height sensor against every other one and against the filter's height:
     ``{sensor: {reference: HeightDrift}}`` (reference ``"ekf"`` for the filter), on the sparser
     series' times, in-air samples only."""
-    from ..audit import segments
     raw = {h.sensor: _air(log, h, cfg.include_ground) for h in log.heights}
     raw = {k: v for k, v in raw.items() if len(v[0]) >= 30}
     out: dict[str, dict[str, HeightDrift]] = {}
@@ -89,8 +87,8 @@ def height_drifts(log, cfg, alpha: float) -> dict[str, dict[str, HeightDrift]]:
 
 
 def _significant(d: HeightDrift, alpha: float) -> bool:
-    return bool(np.isfinite(d.p_value) and d.p_value < alpha and abs(d.rate) >= MIN_RATE_M_S
-                and abs(d.change_m) >= MIN_CHANGE_M)
+    return bool(np.isfinite(d.p_value) and d.p_value < alpha and abs(d.rate) >= MIN_HEIGHT_DRIFT_M_S
+                and abs(d.change_m) >= MIN_HEIGHT_CHANGE_M)
 
 
 @register
@@ -103,7 +101,7 @@ class HeightSourceDrift(Check):
     (Huber fit, N_eff-inflated interval; math in ``auditor/stats/height.py``); GNSS fixes are
     placed at their arrival time minus the configured receiver delay. A sensor is
     ``drifting`` when its drift against a reference is significant at the per-flight alpha split
-    over the pairs, **and** at least 0.01 m/s **and** 1 m over the flight. When baro and GNSS
+    over the pairs, **and** at least ${MIN_HEIGHT_DRIFT_M_S} m/s **and** ${MIN_HEIGHT_CHANGE_M} m over the flight. When baro and GNSS
     disagree the barometer is named (thermal drift; GNSS height has no drift mechanism), unless a
     range finder agrees with the barometer and not with GNSS. This finds a baro drifting where it is
     the only fused height source: the filter follows it, the baro innovations stay clean, and only
@@ -141,20 +139,20 @@ class HeightSourceDrift(Check):
         alpha = cfg.family_alpha / n_pairs
         drifts = height_drifts(log, cfg, alpha)
         recs = {}
-        for r in ctx.results:
-            recs.setdefault(r.record["sensor"], []).append(r.record)
+        for ev in ctx.evaluations:
+            recs.setdefault(ev.record.sensor, []).append(ev.record)
         for sensor, against in drifts.items():
             for rec in recs.get(sensor, []):
-                rec["height_sources"] = {"alpha": alpha, "drift": [_record(d, ref) for ref, d in against.items()]}
+                rec.evidence["height_sources"] = {"alpha": alpha,
+                                                  "drift": [_record(d, ref) for ref, d in against.items()]}
         suspect = self._suspect(drifts, alpha)
         if suspect is None:
             return []
         sensor, ref = suspect
         d = drifts[sensor][ref]
         for rec in recs.get(sensor, []):
-            rec["height_sources"]["drifting"] = True
-            if "drifting" not in rec["diagnoses"]:
-                rec["diagnoses"].append("drifting")
+            rec.evidence["height_sources"]["drifting"] = True
+            diagnose(rec, "drifting")
         ekf = drifts[sensor].get("ekf")
         follow = ""
         if ekf is not None and np.isfinite(ekf.rate):
@@ -185,7 +183,7 @@ class HeightSourceDrift(Check):
     @staticmethod
     def _fix(log, sensor):
         p = log.parameters
-        px4 = log.autopilot == "PX4" or any(k.startswith("EKF2_") for k in p)
+        px4 = is_px4(log)
         if sensor != "baro_hgt":
             return Fix(None, None, None, f"the {sensor} height drifts against the other height sensors: check its "
                                          "mounting and, for a range finder, the terrain under the flight")

@@ -15,14 +15,14 @@ import numpy as np
 
 from parsers.model import hold_onto
 
+from ..engine import air_samples, segments
 from ..stats.coupling import shared_error
-from . import Check, register
+from .base import Check, register
+from .thresholds import MIN_SHARED_R
 
 #: diagnosis -> the finding codes that report it (downgraded on a consequence stream)
 CODES = {"overconfident": ("EKF101",), "non_white": ("EKF201",), "biased": ("EKF301",),
          "drifting": ("EKF302",), "time_delay": ("EKF501",)}
-#: correlation of the baro and GNSS vertical-velocity innovations beyond which they share a state error
-MIN_SHARED_R = 0.2
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,6 @@ def _shares_state_error(log, baro, vel) -> tuple[bool, float | None]:
     correlation test at 1 %, r >= 0.2; ``auditor.stats.coupling``)."""
     if vel is None or vel.dim < 3 or baro.n < 30:
         return False, None
-    from ..audit import air_samples, segments
     air = air_samples(log, vel.time_us, False)
     t = vel.time_us[air]
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -82,7 +81,7 @@ class RootCause(Check):
     non-whiteness; a drifting barometer explains a GNSS vertical-velocity bias; GNSS velocity that
     is overconfident or non-white explains a non-white or overconfident barometer *when the baro
     innovations carry the same vertical error as the GNSS vertical-velocity innovations*
-    (correlation of the normalised innovations >= 0.2, Fisher test with Bartlett's n_eff at 1 %,
+    (correlation of the normalised innovations >= ${MIN_SHARED_R}, Fisher test with Bartlett's n_eff at 1 %,
     ``auditor/stats/coupling.py``): the two sensors have independent noise, so a shared error is
     in the filter's vertical state - the prediction misses the motion (unmodelled dynamics,
     process noise too small) - not in the barometer. The root keeps its diagnoses and findings; each consequence's
@@ -111,35 +110,35 @@ class RootCause(Check):
 
     def run(self, ctx):
         log = ctx.log
-        by_key = {(r.record["instance"], r.record["sensor"]): r for r in ctx.results}
+        by_key = {(ev.record.instance, ev.record.sensor): ev for ev in ctx.evaluations}
         out = []
         for inst in sorted({k[0] for k in by_key}):
             for rule in RULES:
                 root = by_key.get((inst, rule.root))
-                if root is None or not (set(root.record["diagnoses"]) & rule.root_diagnoses):
+                if root is None or not (set(root.record.diagnoses) & rule.root_diagnoses):
                     continue
                 marked = []
                 for name in rule.streams:
                     r = by_key.get((inst, name))
-                    if r is None or r.record.get("consequence_of"):
+                    if r is None or r.record.evidence.get("consequence_of"):
                         continue
                     rec = r.record
-                    follow = set(rec["diagnoses"]) & rule.follows
-                    if rec["verdict"] == "overconfident" and "overconfident" in rule.follows:
+                    follow = set(rec.diagnoses) & rule.follows
+                    if rec.verdict == "overconfident" and "overconfident" in rule.follows:
                         follow.add("overconfident")
                     if not follow:
                         continue
                     if rule.motion_model:
-                        if set(rec["diagnoses"]) & {"biased", "drifting", "glitches", "time_delay"}:
+                        if set(rec.diagnoses) & {"biased", "drifting", "glitches", "time_delay"}:
                             continue      # a fault of its own, not only the motion
                         ok, rr = _shares_state_error(log, r.stream, root.stream)
-                        rec["shared_error_r"] = rr
+                        rec.evidence["shared_error_r"] = rr
                         if not ok:
                             continue
-                    rec["consequences"] = sorted(follow)
-                    rec["diagnoses"] = [d for d in rec["diagnoses"] if d not in follow]
-                    rec["consequence_of"] = {"sensor": rule.root, "instance": inst,
-                                             "diagnoses": sorted(set(root.record["diagnoses"]) & rule.root_diagnoses),
+                    rec.evidence["consequences"] = sorted(follow)
+                    rec.diagnoses[:] = [d for d in rec.diagnoses if d not in follow]
+                    rec.evidence["consequence_of"] = {"sensor": rule.root, "instance": inst,
+                                             "diagnoses": sorted(set(root.record.diagnoses) & rule.root_diagnoses),
                                              "why": rule.why}
                     codes = {c for d in follow for c in CODES.get(d, ())}
                     for f in ctx.findings:
@@ -149,7 +148,7 @@ class RootCause(Check):
                     marked.append(f"{name} ({', '.join(sorted(follow))})")
                 if marked:
                     what = "the prediction model, seen on " + rule.root if rule.motion_model else rule.root
-                    roots = ", ".join(sorted(set(root.record["diagnoses"]) & rule.root_diagnoses))
+                    roots = ", ".join(sorted(set(root.record.diagnoses) & rule.root_diagnoses))
                     msg = (f"EKF {inst}: one root, {what} ({roots}); consequences: {'; '.join(marked)}: {rule.why}")
                     out.append(self.finding("warn", msg, sensor=rule.root, instance=inst))
         return out
