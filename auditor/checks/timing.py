@@ -8,6 +8,7 @@ import numpy as np
 
 from ..engine import interp_columns
 from ..stats.delay import DelayEstimate, estimate_delay, integrate, motion_regression, unwrap_angle
+from ..stats.heading import euler_yaw_rate
 from ..stats.whiteness import dist
 from .base import Check, Fix, evidence, register
 from .common import ANGLE_SENSORS, diagnose, family_alpha, is_px4, param, rounded
@@ -69,6 +70,12 @@ def _reference(ctx, kind):
             tr = mo.angular_rate_time_us * 1e-6
             order = np.argsort(tr)
             tr = tr[order]
+            if st is not None and st.attitude is not None and np.isfinite(st.attitude).all(axis=1).mean() > 0.9:
+                # the heading rate, not the body z rate (which reads cos(bank) low in turns)
+                okq = np.isfinite(st.attitude).all(axis=1)
+                q = interp_columns(st.time_us[okq] * 1e-6, st.attitude[okq], tr)
+                psi_dot = np.nan_to_num(euler_yaw_rate(mo.angular_rate[order], q))
+                return tr, integrate(tr, psi_dot[:, None]), "heading rate from the gyro and attitude, integrated", True
             return tr, integrate(tr, np.nan_to_num(mo.angular_rate[order, 2:3])), \
                 "body yaw rate integrated (gyro)", True
         if st is not None and st.yaw is not None:
@@ -188,8 +195,9 @@ class TimeDelay(Check):
     sum_t |HP[z](t) - HP[r](t - tau)|^2 / S_t (HP removes a ${HIGHPASS_VELOCITY_S} s centred moving average from
     both; ${HIGHPASS_YAW_S} s for yaw) is the delay the filter does not know about. The reference is the
     IMU-propagated motion
-    (PX4: the output predictor's NED acceleration integrated; yaw: the gyro's body-z rate
-    integrated), which contains no measurement corrections, so the estimate is unbiased for a
+    (PX4: the output predictor's NED acceleration integrated; yaw: the heading rate
+    (q sin(roll) + r cos(roll)) / cos(pitch) from the gyro and the logged attitude, integrated; the
+    body-z rate alone where no attitude is logged), which contains no measurement corrections, so the estimate is unbiased for a
     running filter - unlike the slope of innovation on acceleration, which under-states the lag
     because the filter absorbs part of it. Where only the filter's corrected velocity is logged
     (ArduPilot), the estimate is biased and says so (simulated: -50 ms at 50 ms, +50 ms at 300 ms;
