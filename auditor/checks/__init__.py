@@ -23,7 +23,9 @@ Shared helpers: :mod:`.rows` (the rows the statistics use), :mod:`.common`.
 from __future__ import annotations
 
 # importing the family modules registers their checks and evidence
-from . import bias, consistency, data_quality, gating, nees, rows, timing, whiteness  # noqa: F401
+from . import (  # noqa: F401
+    bias, consistency, data_quality, gating, heading, height, nees, root_cause, rows, timing, whiteness,
+)
 from ..engine import Evidence
 from .base import EVIDENCE, REGISTRY, Check, Finding, Fix, evidence, register  # noqa: F401
 

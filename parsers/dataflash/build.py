@@ -37,9 +37,9 @@ import re
 import numpy as np
 
 from .ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
-from .records import DataFlash, Table, text
+from .records import DataFlash, MissingColumn, Table, text
 from ..intervals import time_intervals
-from ..model import Event, FlightLog, LogError, Motion, StateHistory, Truth, hold_onto
+from ..model import Event, FlightLog, LogError, Motion, SensorHeight, StateHistory, Truth, hold_onto
 
 LOCATION_SCALING_FACTOR = 0.011131884502145034  # m per 1e-7 deg of latitude (AP_Common)
 
@@ -55,12 +55,15 @@ ROLES = ("1", "3", "4", "5", "S", "V1", "Q", "Y0")
 #: What the parser decodes ({type: columns or None for all}); everything else is only indexed.
 WANTED: dict[str, list[str] | None] = {
     **{f"{fam}{i}": None for fam in ("XKF", "NKF") for i in (1, 3, 4, 5, 6, 8, 9)},
+    # the output predictor rows: only what _states reads (a third of XKF1's bytes at 500 MB)
+    **{name: ["TimeUS", "C", "PN", "PE", "PD", "VN", "VE", "VD", "Yaw"] for name in ("XKF1", "NKF1", "NKF6")},
     "XKFS": None, "XKV1": None, "NKFS": None, "XKQ": None, "NKQ": None,
     "XKY0": ["TimeUS", "C", "YC", "YCS"], "NKY0": ["TimeUS", "C", "YC", "YCS"],
     "IMU": ["TimeUS", "I", "GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ"], "RATE": ["TimeUS", "R", "P", "Y"],
     "ATT": ["TimeUS", "Roll", "Pitch", "Yaw"],
     "SIM": ["TimeUS", "Lat", "Lng", "Alt", "Yaw"], "SIM2": ["TimeUS", "VN", "VE", "VD"],
-    "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status"],
+    "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status", "Alt"],
+    "GPA": ["TimeUS", "I", "VAcc"], "BARO": ["TimeUS", "I", "Alt"], "RFND": None,
     "PARM": None, "MSG": None, "EV": None, "ERR": None, "MODE": None, "VER": None,
 }
 #: Types decoded only around another type's records: SIM2 is read at SIM's bracketing samples.
@@ -77,7 +80,9 @@ def read_dataflash(path: str) -> FlightLog:
 
     df = DataFlash(path, WANTED, near=NEAR)
     try:
-        return _build(df, path, df.sha256 or file_sha256(path))
+        log = _build(df, path, df.sha256 or file_sha256(path))
+        log.warnings += _time_back_warning(df)
+        return log
     finally:
         df.close()
 
@@ -89,9 +94,10 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
                              "(not a log, or cut in its header)")
     warnings += _integrity_warnings(df)
 
-    params, param_changes = _parameters(df.decode("PARM"))
-    firmware, vehicle = _firmware(df, params)
-    events = _events(df)
+    params, param_changes = _part(warnings, "parameters", ({}, {}), _parameters, df.decode("PARM"))
+    firmware, vehicle = _part(warnings, "firmware", ("ArduPilot (version not logged)", "unknown"),
+                              _firmware, df, params)
+    events = _part(warnings, "events", [], _events, df)
     start_us, end_us = int(df.start_us or 0), int(df.end_us or 0)
 
     family, estimator, est_notes = _pick_family(df, params)
@@ -105,7 +111,8 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     if family is None:
         warnings.append("no EKF3 (XKF*) or EKF2 (NKF*) messages in the log: nothing to audit "
                         "(EK*_LOG_LEVEL / LOG_BITMASK may have disabled them)")
-        log.in_air, log.in_air_source = _in_air(df, end_us, vehicle, None)
+        log.in_air, log.in_air_source = _part(warnings, "in-air time", ([], "unknown: damaged records"),
+                                              _in_air, df, end_us, vehicle, None)
         return log
 
     prefix = "EK3_" if family == "XKF" else "EK2_"
@@ -113,7 +120,7 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
         if name.startswith(prefix) and ("GATE" in name or "NSE" in name or "DELAY" in name):
             warnings.append(f"{name} changed during the log ({', '.join(f'{v:g}' for v in vals)});"
                             " the last value is used for every sample")
-    cores = _split_cores(df, family)
+    cores = _part(warnings, "EKF cores", {}, _split_cores, df, family)
     metadata["ekf_cores"] = ",".join(str(c) for c in sorted(cores))
     ep = EkfParams(params, prefix, vehicle)
     hgt, hgt_note = height_sensor(params, prefix)
@@ -127,27 +134,31 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     if hgt is None:
         warnings.append(f"height innovations not exported: {hgt_note}")
 
+    log.heights = _heights(df)          # before _gps_fixes, which releases the GPS records
     fixes = _gps_fixes(df)
     for core, t in sorted(cores.items()):
         x3, x4 = t.get("3"), t.get("4")
         if x3 is None or x4 is None or not len(x3) or not len(x4):
             warnings.append(f"core {core}: no {family}3/{family}4 rows; no innovation streams")
             continue
-        x3, x4, xs = _align_core(x3, x4, t.get("S"))
-        rate = _rate_note(x4["TimeUS"], family)
-        mag_scaled = bool(x3.fmtu_scaled.get("IMX"))
-        log.streams += core_streams(core, x3, x4, t.get("5"), xs, t["names"], ep, hgt, hgt_note,
-                                    clip, vel_axes, vel_note, mag_scaled, rate, fixes)
-        events += _reset_events(core, x4)
+        log.streams += _part(warnings, f"core {core} innovations", [], _core, core, t, x3, x4, family, ep,
+                             hgt, hgt_note, clip, vel_axes, vel_note, fixes, events)
+        # peak memory: the innovation tables are done with; _primary reads only XKF4 TimeUS and PI
+        for role in ("3", "5", "S"):
+            t.pop(role, None)
+        t["4"] = Table(x4.name, {c: x4[c] for c in ("TimeUS", "PI") if c in x4}, x4.fmt, x4.offsets)
+        del x3, x4
     if not log.streams:
         warnings.append("EKF messages present but every sample is empty (sensors not fused)")
     _gnss_fusion_notes(fixes, log.streams)
 
-    log.primary = _primary(df, family, cores, events)
-    log.states = _states(cores, family)
-    log.motion = _motion(df, log)
-    log.truth = _truth(df, log, warnings)
-    log.in_air, log.in_air_source = _in_air(df, end_us, vehicle, log.motion)
+    log.primary = _part(warnings, "primary core", [(0, 0)], _primary, df, family, cores, events)
+    log.states = _part(warnings, "states", {}, _states, cores, family)
+    cores.clear()     # peak memory: the per-core tables are copied into the model by now
+    log.motion = _part(warnings, "motion", None, _motion, df, log)
+    log.truth = _part(warnings, "truth", None, _truth, df, log, warnings)
+    log.in_air, log.in_air_source = _part(warnings, "in-air time", ([], "unknown: damaged records"),
+                                          _in_air, df, end_us, vehicle, log.motion)
     for s in log.streams:
         if s.sensor == "heading" and log.in_air:
             # the firmware blocks yaw fusion on a failed test only in flight
@@ -156,6 +167,27 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     log.events.sort(key=lambda e: e.time_us)
     warnings += _rebuild_limits(log, family)
     return log
+
+
+def _core(core, t, x3, x4, family, ep, hgt, hgt_note, clip, vel_axes, vel_note, fixes, events):
+    """The innovation streams of one EKF core (and its reset events, appended to ``events``)."""
+    x3, x4, xs = _align_core(x3, x4, t.get("S"))
+    rate = _rate_note(x4["TimeUS"], family)
+    mag_scaled = bool(x3.fmtu_scaled.get("IMX"))
+    streams = core_streams(core, x3, x4, t.get("5"), xs, t["names"], ep, hgt, hgt_note,
+                           clip, vel_axes, vel_note, mag_scaled, rate, fixes)
+    events += _reset_events(core, x4)
+    return streams
+
+
+def _part(warnings: list[str], what: str, default, fn, *args):
+    """``fn(*args)``, or ``default`` with a warning when a damaged FMT record left out a column it
+    reads: a damaged format costs only the part of the flight that needs it."""
+    try:
+        return fn(*args)
+    except MissingColumn as exc:
+        warnings.append(f"{what} not read: {exc} (a damaged format record)")
+        return default
 
 
 # -- integrity -------------------------------------------------------------------------------
@@ -180,6 +212,17 @@ def _integrity_warnings(df: DataFlash) -> list[str]:
     for c in df.fmt_conflicts[:3]:
         out.append(f"FMT conflict: {c}; the first definition is used")
     return out
+
+
+def _time_back_warning(df: DataFlash) -> list[str]:
+    """Records dropped because their TimeUS went back (known once every type was decoded)."""
+    if not df.time_back:
+        return []
+    first = min(o for _, o in df.time_back.values())
+    kinds = ", ".join(f"{k} {n}" for k, (n, _) in sorted(df.time_back.items(), key=lambda kv: kv[1][1])[:5])
+    return [f"{sum(n for n, _ in df.time_back.values())} records whose TimeUS goes back (a block "
+            f"written twice, a clock reset or a second recording) were skipped, the first at byte "
+            f"{first} ({kinds})"]
 
 
 # -- text messages -----------------------------------------------------------------------------
@@ -311,6 +354,42 @@ def _split_cores(df: DataFlash, fam: str) -> dict[int, dict]:
             if t is not None and len(t):
                 cores.setdefault(c, {"names": dict(names, **roles)})[role] = t
     return cores
+
+
+def _heights(df: DataFlash) -> list[SensorHeight]:
+    """Raw height sensors of instance 0: GPS ``Alt`` (3-D fixes; GPA ``VAcc`` held on), BARO
+    ``Alt`` (relative to the baro's ground calibration), RFND ``Dist`` (downward, orientation
+    25, status 4 = good, where logged)."""
+    out = []
+    gps = df.decode("GPS")              # kept for _gps_fixes
+    if gps is not None and "Alt" in gps and len(gps):
+        sel = gps["Status"] >= 3 if "Status" in gps else np.ones(len(gps), bool)
+        if "I" in gps:
+            sel &= gps["I"] == 0
+        t = gps["TimeUS"][sel].astype(np.int64)
+        var = np.full(len(t), np.nan)
+        gpa = df.take("GPA")
+        if gpa is not None and "VAcc" in gpa and len(gpa):
+            ga = gpa["I"] == 0 if "I" in gpa else np.ones(len(gpa), bool)
+            tg = gpa["TimeUS"][ga].astype(np.int64)
+            order = np.argsort(tg, kind="stable")
+            var = hold_onto(tg[order], np.asarray(gpa["VAcc"][ga], float)[order] ** 2, t, 300_000)
+        out.append(SensorHeight("gnss_hgt", t, np.asarray(gps["Alt"][sel], float), var, "GPS.Alt"))
+    baro = df.take("BARO")
+    if baro is not None and "Alt" in baro and len(baro):
+        sel = baro["I"] == 0 if "I" in baro else np.ones(len(baro), bool)
+        out.append(SensorHeight("baro_hgt", baro["TimeUS"][sel].astype(np.int64), np.asarray(baro["Alt"][sel], float),
+                                np.full(int(sel.sum()), np.nan), "BARO.Alt"))
+    rf = df.take("RFND")
+    if rf is not None and "Dist" in rf and len(rf):
+        sel = np.ones(len(rf), bool)
+        for col, want in (("Instance", 0), ("Orient", 25), ("Stat", 4)):
+            if col in rf:
+                sel &= rf[col] == want
+        if sel.any():
+            out.append(SensorHeight("rng_hgt", rf["TimeUS"][sel].astype(np.int64), np.asarray(rf["Dist"][sel], float),
+                                    np.full(int(sel.sum()), np.nan), "RFND.Dist"))
+    return out
 
 
 def _gps_fixes(df: DataFlash) -> np.ndarray | None:
@@ -490,6 +569,7 @@ def _motion(df: DataFlash, log: FlightLog) -> Motion | None:
 
 
 GRAVITY = 9.80665
+ACC_BLOCK = 1 << 16   # IMU rows per block of the acceleration rotation
 
 
 def _acceleration_ned(df: DataFlash, imu, t_out: np.ndarray) -> np.ndarray | None:
@@ -507,18 +587,31 @@ def _acceleration_ned(df: DataFlash, imu, t_out: np.ndarray) -> np.ndarray | Non
     if len(ti) < 10:
         return None
     ta = att["TimeUS"].astype(np.int64)
-    roll = np.radians(np.interp(ti, ta, att["Roll"].astype(float)))
-    pitch = np.radians(np.interp(ti, ta, att["Pitch"].astype(float)))
-    yaw = np.interp(ti, ta, np.unwrap(np.radians(att["Yaw"].astype(float))))
-    f = np.column_stack([imu["AccX"], imu["AccY"], imu["AccZ"]]).astype(np.float64)
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    a = np.column_stack([
-        cy * cp * f[:, 0] + (cy * sp * sr - sy * cr) * f[:, 1] + (cy * sp * cr + sy * sr) * f[:, 2],
-        sy * cp * f[:, 0] + (sy * sp * sr + cy * cr) * f[:, 1] + (sy * sp * cr - cy * sr) * f[:, 2],
-        -sp * f[:, 0] + cp * sr * f[:, 1] + cp * cr * f[:, 2] + GRAVITY,
-    ])
+    att_roll, att_pitch = att["Roll"].astype(float), att["Pitch"].astype(float)
+    att_yaw = np.unwrap(np.radians(att["Yaw"].astype(float)))
+    acc = [imu[c] for c in ("AccX", "AccY", "AccZ")]
+    a = np.empty((len(ti), 3))
+    # in blocks of IMU rows: the same element-wise arithmetic, without a dozen full-length
+    # temporaries at the IMU rate (the peak memory of a 500 MB log)
+    for lo in range(0, len(ti), ACC_BLOCK):
+        blk = slice(lo, lo + ACC_BLOCK)
+        roll = np.radians(np.interp(ti[blk], ta, att_roll))
+        pitch = np.radians(np.interp(ti[blk], ta, att_pitch))
+        yaw = np.interp(ti[blk], ta, att_yaw)
+        f = np.column_stack([x[blk] for x in acc]).astype(np.float64)
+        cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+        a[blk, 0] = cy * cp * f[:, 0] + (cy * sp * sr - sy * cr) * f[:, 1] + (cy * sp * cr + sy * sr) * f[:, 2]
+        a[blk, 1] = sy * cp * f[:, 0] + (sy * sp * sr + cy * cr) * f[:, 1] + (sy * sp * cr - cy * sr) * f[:, 2]
+        a[blk, 2] = -sp * f[:, 0] + cp * sr * f[:, 1] + cp * cr * f[:, 2] + GRAVITY
     dt = np.diff(ti) * 1e-6
-    vel = np.vstack([np.zeros(3), np.cumsum(0.5 * (a[1:] + a[:-1]) * dt[:, None], axis=0)])
+    inc = a[1:] + a[:-1]
+    del a
+    inc *= 0.5
+    inc *= dt[:, None]
+    vel = np.empty((len(ti), 3))
+    vel[0] = 0.0
+    np.cumsum(inc, axis=0, out=vel[1:])
+    del inc
     v_out = np.column_stack([np.interp(t_out, ti, vel[:, j]) for j in range(3)])
     acc = np.gradient(v_out, t_out * 1e-6, axis=0)
     acc[(t_out < ti[0]) | (t_out > ti[-1])] = np.nan
