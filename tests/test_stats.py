@@ -33,8 +33,6 @@ def test_chi2_gate_99_dof2():
 
 def test_band_matches_scipy_definition():
     b = chi2_band(37, 3, 0.01)
-    # the band's quantiles come from auditor.stats.distributions (no scipy at run time): equal to
-    # scipy's to rounding, not bit for bit
     assert b.low == pytest.approx(stats.chi2.ppf(0.005, 111) / 37, rel=1e-12)
     assert b.high == pytest.approx(stats.chi2.ppf(0.995, 111) / 37, rel=1e-12)
 

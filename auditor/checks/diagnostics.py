@@ -17,7 +17,8 @@ import numpy as np
 from ..stats.bias import effective_sample_size, median, trend_test, zero_mean_test
 from ..stats.consistency import chi2_band, nees, nis_per_axis, window_bands, windowed_means
 from ..stats.delay import estimate_delay, integrate, lever_arm_fit, motion_regression, unwrap_angle
-from ..stats.whiteness import acf_shape, dist, normalised_innovations, whiteness
+from ..stats import distributions as dist
+from ..stats.whiteness import acf_shape, normalised_innovations, whiteness
 from . import Check, Fix, register
 
 DIAGNOSES = ("overconfident", "underconfident", "biased", "drifting", "non_white", "time_delay", "glitches")

@@ -30,7 +30,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from .whiteness import autocorrelation, dist
+from .distributions import norm_ppf, norm_sf
+from .whiteness import autocorrelation
 
 __all__ = ["median", "huber_weights", "scale_floor", "dcs_weights", "huber_location", "effective_sample_size", "BiasTest",
            "zero_mean_test", "TrendTest", "trend_test", "mad_scale"]
@@ -261,8 +262,8 @@ def zero_mean_test(nu: np.ndarray, variance: np.ndarray | None = None, segment: 
     n_eff, _ = effective_sample_size(y, seg)
     info = float(np.sum(w / S))
     se = sigma / np.sqrt(info) * np.sqrt(n / n_eff)
-    z = dist.norm_ppf(1 - alpha / 2)
-    p = float(2 * dist.norm_sf(abs(mu) / se)) if se > 0 else float("nan")
+    z = norm_ppf(1 - alpha / 2)
+    p = float(2 * norm_sf(abs(mu) / se)) if se > 0 else float("nan")
     typical = float(np.sqrt(median(S)))
     return BiasTest(mean=float(mu), interval=(float(mu - z * se), float(mu + z * se)),
                     mean_sigma=float(mu / typical) if typical > 0 else float("nan"), stderr=float(se),
@@ -368,11 +369,11 @@ def trend_test(time_s: np.ndarray, nu: np.ndarray, variance: np.ndarray | None =
     resid = (nu - X @ beta) / sd
     n_eff, _ = effective_sample_size(resid, seg)
     se = float(np.sqrt(cov[1, 1] * n / n_eff)) if np.isfinite(cov[1, 1]) else nan
-    z = dist.norm_ppf(1 - alpha / 2)
+    z = norm_ppf(1 - alpha / 2)
     b = float(beta[1])
     span = float(np.ptp(t))
     typical = float(np.sqrt(median(S)))
-    p = float(2 * dist.norm_sf(abs(b) / se)) if se and se > 0 else nan
+    p = float(2 * norm_sf(abs(b) / se)) if se and se > 0 else nan
     return TrendTest(slope=b, interval=(b - z * se, b + z * se),
                      change_sigma=b * span / typical if typical > 0 else nan, p_value=p, span_s=span,
                      n_eff=float(n_eff))

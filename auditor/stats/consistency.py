@@ -11,34 +11,9 @@ Wiley 2001, sections 5.4 (NEES/NIS tests) and 5.4.2 (time-average and Monte-Carl
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
-# The distribution functions come from .distributions (numpy only), not scipy: importing
-# scipy.special alone costs 0.11-0.17 s and 24 MB, a quarter of the CLI's budget for a 100 MB log
-# (chi2.ppf = 2 gammaincinv(k/2, q), binom.sf = betainc there too; the tests check them against scipy).
-from .distributions import betainc, chi2_ppf, gammaincc, gammainccinv
-
-
-@lru_cache(maxsize=4096)
-def _chi2_ppf_cached(q: float, dof: float) -> float:
-    return float(chi2_ppf(q, dof))
-
-
-def _chi2_ppf(q, dof):
-    """chi2_ppf memoised per (q, dof): bands repeat the same few window sizes and dofs across
-    streams and windows, and each inversion costs about a millisecond."""
-    d = np.asarray(dof, dtype=float)
-    if d.ndim == 0:
-        return _chi2_ppf_cached(float(q), float(d))
-    flat = d.ravel()
-    order = np.argsort(flat, kind="stable")
-    srt = flat[order]
-    first = np.r_[True, srt[1:] != srt[:-1]] if len(srt) else np.zeros(0, bool)
-    values = np.array([_chi2_ppf_cached(float(q), float(v)) for v in srt[first]])
-    out = np.empty(len(flat))
-    out[order] = values[np.cumsum(first) - 1] if len(srt) else out[order]
-    return out.reshape(d.shape)
+from .distributions import binom_sf, chi2_isf, chi2_ppf, chi2_sf
 
 
 def nis_per_axis(innovation: np.ndarray, variance: np.ndarray) -> np.ndarray:
@@ -115,16 +90,16 @@ def worst_axis_to_chi2_1(max_nis: np.ndarray, axes: int) -> np.ndarray:
     again and the usual band applies with one degree of freedom. Computed through survival
     functions so large values stay finite.
 
-    >>> from auditor.stats.distributions import gammaincinv
-    >>> median_of_max = 2 * gammaincinv(0.5, 0.5 ** (1 / 3))        # median of the max of 3
+    >>> from auditor.stats.distributions import chi2_ppf
+    >>> median_of_max = chi2_ppf(0.5 ** (1 / 3), 1)                  # median of the max of 3
     >>> round(float(worst_axis_to_chi2_1(np.array([median_of_max]), 3)[0]), 4)  # -> median of chi2(1)
     0.4549
     """
     m = np.clip(np.asarray(max_nis, dtype=float), 0, None)
     with np.errstate(divide="ignore", invalid="ignore"):
-        sf1 = gammaincc(0.5, m / 2.0)                             # P(chi2_1 > m)
+        sf1 = chi2_sf(m, 1)                                       # P(chi2_1 > m)
         sf_max = -np.expm1(axes * np.log1p(-sf1))                 # 1 - (1 - sf1)^k
-        out = 2.0 * gammainccinv(0.5, sf_max)
+        out = chi2_isf(sf_max, 1)
     # far in the tail P(max > m) ~ k P(chi2_1 > m): the equivalent value is m - 2 ln k
     tail = ~np.isfinite(out) & np.isfinite(m)
     out[tail] = m[tail] - 2.0 * np.log(axes)
@@ -161,8 +136,8 @@ def chi2_band(samples: int, dof: int, alpha: float = 0.05) -> Band:
     if samples < 1 or dof < 1:
         return Band(float("nan"), float("nan"), samples, dof, alpha)
     nk = samples * dof
-    return Band(float(_chi2_ppf(alpha / 2, nk) / samples),
-                float(_chi2_ppf(1 - alpha / 2, nk) / samples), samples, dof, alpha)
+    return Band(float(chi2_ppf(alpha / 2, nk) / samples),
+                float(chi2_ppf(1 - alpha / 2, nk) / samples), samples, dof, alpha)
 
 
 def nees_band(runs: int, dim: int, alpha: float = 0.05) -> Band:
@@ -182,7 +157,7 @@ def chi2_median(dof: int) -> float:
     >>> round(chi2_median(1), 4), round(chi2_median(2), 4)
     (0.4549, 1.3863)
     """
-    return float(_chi2_ppf(0.5, dof))
+    return float(chi2_ppf(0.5, dof))
 
 
 def chi2_gate(dof: int, probability: float = 0.99) -> float:
@@ -191,7 +166,7 @@ def chi2_gate(dof: int, probability: float = 0.99) -> float:
     >>> round(chi2_gate(2, 0.99), 2)
     9.21
     """
-    return float(_chi2_ppf(probability, dof))
+    return float(chi2_ppf(probability, dof))
 
 
 def nees(error: np.ndarray, variance: np.ndarray) -> np.ndarray:
@@ -250,7 +225,7 @@ def windowed_means(values: np.ndarray, window: int, segment_id: np.ndarray | Non
 def window_bands(sizes: np.ndarray, dof: int, alpha: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """Per-window two-sided bands ``chi2_{a/2}(N_i k)/N_i, chi2_{1-a/2}(N_i k)/N_i`` (vectorised)."""
     sizes = np.asarray(sizes, dtype=float)
-    return (_chi2_ppf(alpha / 2, sizes * dof) / sizes, _chi2_ppf(1 - alpha / 2, sizes * dof) / sizes)
+    return (chi2_ppf(alpha / 2, sizes * dof) / sizes, chi2_ppf(1 - alpha / 2, sizes * dof) / sizes)
 
 
 def binomial_excess_pvalue(outside: int, windows: int, rate: float) -> float:
@@ -258,7 +233,7 @@ def binomial_excess_pvalue(outside: int, windows: int, rate: float) -> float:
 
     Under H0 each window is outside one side with probability ``rate`` (alpha/2 for a
     two-sided band), independently, so the count is Binomial(W, rate) and the p-value is
-    ``P(X >= outside) = binom.sf(outside - 1, W, rate) = I_rate(outside, W - outside + 1)``. Testing this count instead of
+    ``P(X >= outside) = binom.sf(outside - 1, W, rate)``. Testing this count instead of
     each window controls the family-wise false alarm: a healthy flight with 5 % of its
     windows outside a 95 % band is *expected*, not a finding.
 
@@ -269,7 +244,6 @@ def binomial_excess_pvalue(outside: int, windows: int, rate: float) -> float:
         return 1.0
     if outside > windows:
         return 0.0
-    # P(X >= x) for X ~ Binomial(W, p) is the regularised incomplete beta I_p(x, W - x + 1)
-    return float(betainc(outside, windows - outside + 1, rate))
+    return float(binom_sf(outside - 1, windows, rate))
 
 

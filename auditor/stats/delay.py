@@ -45,7 +45,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from .bias import effective_sample_size, huber_regression
-from .whiteness import dist, segment_bounds
+from .distributions import chi2_sf, norm_ppf
+from .whiteness import segment_bounds
 
 __all__ = ["DelayEstimate", "estimate_delay", "highpass", "integrate", "MotionFit", "motion_regression",
            "LeverArmFit", "lever_arm_fit", "unwrap_angle"]
@@ -419,7 +420,7 @@ def motion_regression(nu: np.ndarray, regressors: dict[str, np.ndarray], varianc
     b, C = beta[1:], cov[1:, 1:]
     try:
         wald = float(b @ np.linalg.solve(C, b))
-        pval = float(dist.chi2_sf(wald, p))
+        pval = float(chi2_sf(wald, p))
     except np.linalg.LinAlgError:
         pval = float("nan")
     y0 = (nu - np.sum(w * nu / S) / np.sum(w / S)) / sd
@@ -496,10 +497,10 @@ def lever_arm_fit(nu_ne: np.ndarray, var_ne: np.ndarray, yaw_rate: np.ndarray, y
     cov = cov * len(y) / n_eff
     b, C = beta[:2], cov[:2, :2]
     try:
-        pval = float(dist.chi2_sf(float(b @ np.linalg.solve(C, b)), 2))
+        pval = float(chi2_sf(float(b @ np.linalg.solve(C, b)), 2))
     except np.linalg.LinAlgError:
         pval = float("nan")
-    zq = dist.norm_ppf(1 - alpha / 2)
+    zq = norm_ppf(1 - alpha / 2)
     se = np.sqrt(np.diag(C))
     return LeverArmFit(offset_m=b, interval_m=np.column_stack([b - zq * se, b + zq * se]), p_value=pval,
                        delay_slope_s=float(beta[4]) if acc_ne is not None else float("nan"), n=len(y),

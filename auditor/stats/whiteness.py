@@ -32,55 +32,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from . import distributions
 
-__all__ = ["dist", "Whiteness", "autocorrelation", "ljung_box", "max_lag_for_rate", "acf_shape", "whiteness",
+from .distributions import chi2_sf
+
+__all__ = ["Whiteness", "autocorrelation", "ljung_box", "max_lag_for_rate", "acf_shape", "whiteness",
            "normalised_innovations", "segment_bounds"]
-
-
-class dist:  # noqa: N801 - a namespace, spelled like scipy.stats' distributions
-    """The few distribution functions used here, from :mod:`.distributions` (numpy only: importing
-    scipy.special costs 0.11-0.17 s of the CLI's start-up, scipy.stats about a second). Same
-    argument order as ``scipy.stats``; the tests check them against scipy.
-
-    >>> round(float(dist.chi2_sf(3.841458820694124, 1)), 6), round(float(dist.norm_ppf(0.975)), 6)
-    (0.05, 1.959964)
-    >>> round(dist.binom_sf(2, 10, 0.1), 6), dist.binom_sf(-1, 10, 0.1)
-    (0.070191, 1.0)
-    """
-
-    @staticmethod
-    def chi2_sf(x, k):
-        return distributions.chi2_sf(x, k)
-
-    @staticmethod
-    def chi2_cdf(x, k):
-        return distributions.chi2_cdf(x, k)
-
-    @staticmethod
-    def chi2_isf(p, k):
-        return distributions.chi2_isf(p, k)
-
-    @staticmethod
-    def norm_sf(x):
-        return distributions.norm_sf(x)
-
-    @staticmethod
-    def norm_cdf(x):
-        return distributions.norm_cdf(x)
-
-    @staticmethod
-    def norm_ppf(q):
-        return distributions.norm_ppf(q)
-
-    @staticmethod
-    def t_ppf(q, df):
-        return distributions.t_ppf(q, df)
-
-    @staticmethod
-    def binom_sf(k, n, p):
-        """P(X > k) for X ~ Binomial(n, p), a float (1 for k < 0, 0 for k >= n)."""
-        return float(distributions.binom_sf(k, n, p))
 
 
 def normalised_innovations(innovation: np.ndarray, variance: np.ndarray) -> np.ndarray:
@@ -214,7 +170,7 @@ def ljung_box(rho: np.ndarray, n: int, pairs: np.ndarray | None = None, model_df
     if dof <= 0 or n < 3:
         return float("nan"), float("nan")
     q = float(n * (n + 2) * np.sum(rho[ok] ** 2 / denom[ok]))
-    return q, float(dist.chi2_sf(q, dof))
+    return q, float(chi2_sf(q, dof))
 
 
 def max_lag_for_rate(rate_hz: float | None, n: int, horizon_s: float = 3.0, min_lag: int = 5,
