@@ -1,26 +1,59 @@
-"""Shared test helpers: where the real logs live, and skipping cleanly when they do not."""
+"""Shared test helpers: the one place that finds the real logs and the browser.
+
+The real logs are in ``$EKF_AUDITOR_REAL_LOGS``, else ``../shared/real_logs`` next to the repository.
+Outside CI a missing log or browser skips the tests that need it, saying so; with ``CI=true`` it fails
+the run instead: a CI that silently skips what it cannot find proves nothing.
+"""
 
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-REAL_LOGS = Path(os.environ.get("EKF_AUDITOR_REAL_LOGS", REPO.parent / "shared" / "real_logs"))
+REAL_LOGS = Path(os.environ.get("EKF_AUDITOR_REAL_LOGS") or REPO.parent / "shared" / "real_logs")
+IN_CI = os.environ.get("CI", "").strip().lower() in ("true", "1", "yes")
+
+
+def pytest_sessionstart(session):
+    if IN_CI and not REAL_LOGS.is_dir():
+        pytest.exit(f"CI=true but the real-log folder {REAL_LOGS} does not exist (set EKF_AUDITOR_REAL_LOGS)",
+                    returncode=pytest.ExitCode.TESTS_FAILED)
+
+
+def missing(what: str):
+    """Skip the test for lack of ``what``, or fail it under CI=true."""
+    if IN_CI:
+        pytest.fail(f"CI=true and {what}", pytrace=False)
+    pytest.skip(what)
 
 
 def real_log_path(name: str) -> Path:
     path = REAL_LOGS / name
     if not path.exists():
-        pytest.skip(f"real log {name} not found in {REAL_LOGS} (set EKF_AUDITOR_REAL_LOGS to the shared/real_logs "
-                    "folder)")
+        missing(f"real log {name} not found in {REAL_LOGS} (set EKF_AUDITOR_REAL_LOGS to the shared/real_logs "
+                "folder)")
     return path
 
 
 def real_logs(suffixes: tuple[str, ...]) -> list[str]:
-    """Names of the shared real logs with these suffixes (case-insensitive); [] when absent."""
+    """Names of the shared real logs with these suffixes (case-insensitive); [] when absent (CI fails earlier)."""
     if not REAL_LOGS.is_dir():
         return []
     return sorted(p.name for p in REAL_LOGS.iterdir() if p.suffix.lower() in suffixes)
+
+
+def chromium_paths() -> tuple[str, str]:
+    """(browser binary, chromedriver) for selenium: Debian's /usr/bin/chromium and /usr/bin/chromedriver, else
+    whatever is on PATH; skips the test when either is missing (fails it under CI=true)."""
+    browser = next((p for p in ("/usr/bin/chromium", shutil.which("chromium"), shutil.which("chromium-browser"))
+                    if p and os.access(p, os.X_OK)), None)
+    driver = next((p for p in ("/usr/bin/chromedriver", shutil.which("chromedriver")) if p and os.access(p, os.X_OK)),
+                  None)
+    if not (browser and driver):
+        missing(f"no {'chromium' if not browser else 'chromedriver'} found (Debian: apt-get install chromium "
+                "chromium-driver)")
+    return browser, driver

@@ -42,7 +42,10 @@ def test_consistent_stream_is_consistent():
     report, rec = _verdict(1.0)
     assert rec["verdict"] == "consistent"
     assert rec["nis_mean"] == pytest.approx(2.0, rel=0.1)
-    assert rec["nis_band"] == [round(x, 4) for x in (1.4842, 2.5912)] or rec["window"] == 50
+    # 2000 samples leave room for five windows of 50: the band is chi2_{.025, .975}(50 k) / 50 for k = 2
+    assert rec["window"] == 50
+    assert rec["nis_band"] == pytest.approx([stats.chi2.ppf(0.025, 100) / 50, stats.chi2.ppf(0.975, 100) / 50],
+                                            abs=5e-5)
     assert report["status"] == "pass" and not [f for f in report["findings"] if f["code"].startswith("EKF")]
 
 

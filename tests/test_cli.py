@@ -52,10 +52,13 @@ def test_several_logs_one_bad_fails_alone(tmp_path):
 
 
 def test_fail_on_sets_exit_status():
-    path = real_log_path("flight-review-rs__ekf_failure.ulg")
-    report = json.loads(run("check", str(path), "--json", "-", "-q").stdout)
-    r = run("check", str(path), "--fail-on", "warn", "-q")
-    assert r.returncode == (1 if report["status"] in ("warn", "fail") else 0)
+    # sample_logs/README.md: every sensor of sim_healthy is honest (pass); sim_overconfident_gnss has GNSS noise
+    # 3x what the filter was told (EKF101, a fail)
+    healthy, faulty = REPO / "sample_logs" / "sim_healthy.ulg", REPO / "sample_logs" / "sim_overconfident_gnss.ulg"
+    assert run("check", str(healthy), "--fail-on", "warn", "-q").returncode == 0
+    assert run("check", str(faulty), "--fail-on", "warn", "-q").returncode == 1
+    assert run("check", str(faulty), "--fail-on", "fail", "-q").returncode == 1
+    assert run("check", str(faulty), "-q").returncode == 0               # no --fail-on: the audit ran
 
 
 def test_explain_prints_rule_docs():
@@ -64,7 +67,7 @@ def test_explain_prints_rule_docs():
     assert run("explain", "NOPE999").returncode == 2
 
 
-@pytest.mark.parametrize("args", [["check"], ["--help"]])
-def test_usage(args):
+@pytest.mark.parametrize("args, code", [(["check"], 2), (["--help"], 0), (["check", "--help"], 0), ([], 2)])
+def test_usage(args, code):
     r = run(*args)
-    assert r.returncode in (0, 2) and "Traceback" not in r.stderr
+    assert r.returncode == code and "Traceback" not in r.stderr and "usage" in (r.stdout + r.stderr)

@@ -4,18 +4,16 @@ from __future__ import annotations
 
 import contextlib
 import io
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import REAL_LOGS, missing, real_log_path
 from parsers import LogError, open_log
 from parsers.dataflash_ekf import implied_variance
 from parsers.dataflash_io import DataFlash
 
-REAL_LOGS = Path(os.environ.get("EKF_AUDITOR_REAL_LOGS") or
-                 Path(__file__).resolve().parents[1].parent / "shared" / "real_logs")
 
 EKF3_LOGS = {"GCS_USV__00000001.BIN": 2,
              "masterthesis-target-system__baseline_20260406_010254__00000001.BIN": 2}
@@ -32,13 +30,6 @@ def dataflash_logs() -> list[Path]:
         return []
     return sorted(p for p in REAL_LOGS.iterdir()
                   if p.is_file() and p.open("rb").read(2) == b"\xa3\x95")
-
-
-def need(name: str) -> Path:
-    p = REAL_LOGS / name
-    if not p.exists():
-        pytest.skip(f"real log {name} not found in {REAL_LOGS} (set EKF_AUDITOR_REAL_LOGS)")
-    return p
 
 
 def all_logs():
@@ -106,7 +97,7 @@ def test_every_dataflash_log_opens(path):
                          [(k, v, "EKF3") for k, v in EKF3_LOGS.items()] +
                          [(k, v, "EKF2") for k, v in EKF2_LOGS.items()])
 def test_streams_per_core(name, cores, estimator):
-    log = load(need(name))
+    log = load(real_log_path(name))
     assert log.estimator == estimator
     assert log.instances == list(range(cores))
     for core in range(cores):
@@ -124,7 +115,7 @@ def test_streams_per_core(name, cores, estimator):
 
 
 def test_parameter_names_and_gates():
-    log = load(need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN"))
+    log = load(real_log_path("masterthesis-target-system__baseline_20260406_010254__00000001.BIN"))
     s = {x.sensor: x for x in log.streams if x.instance == 0}
     assert (s["gnss_vel"].gate_param, s["gnss_vel"].gate) == ("EK3_VEL_I_GATE", 5.0)
     assert s["gnss_pos"].noise_param == "EK3_POSNE_M_NSE"
@@ -132,7 +123,7 @@ def test_parameter_names_and_gates():
     assert (s["baro_hgt"].delay_param, s["baro_hgt"].noise_param) == ("EK3_HGT_DELAY",
                                                                        "EK3_ALT_M_NSE")
     assert (s["mag"].gate_param, s["mag"].gate) == ("EK3_MAG_I_GATE", 3.0)
-    old = load(need("ardupilot-log-diagnosis__log_0036_mechanical_failure.bin"))
+    old = load(real_log_path("ardupilot-log-diagnosis__log_0036_mechanical_failure.bin"))
     s2 = {x.sensor: x for x in old.streams if x.instance == 0}
     assert s2["gnss_vel"].gate_param == "EK2_VEL_I_GATE"
     assert s2["gnss_vel"].delay_param == "EK2_GPS_DELAY"   # Copter 3.4 still had it
@@ -178,7 +169,7 @@ def test_numpy_decode_equals_pymavlink(path):
 def test_pymavlink_ignores_fmtu_multipliers_on_a_real_log():
     """XKF3.IMX..IMZ are int16 'h' with FMTU multiplier C (1e-3): mGauss on disk, Gauss by the
     log's own metadata.  pymavlink returns the raw mGauss integers."""
-    path = need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
+    path = real_log_path("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
     df = DataFlash(str(path))
     x3 = df.decode("XKF3")
     assert df.formats["XKF3"].mults[8:11] == "CCC" and x3.fmtu_scaled["IMX"] == 0.001
@@ -216,7 +207,7 @@ def test_fmtu_multiplier_where_pymavlink_is_wrong(tmp_path):
     relabelling an old-format ('c', int16 x 100) XKF4 as 'H' + mult 'B': same bytes, so the
     correct values are known (the old log's own).
     """
-    src = need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
+    src = real_log_path("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
     df = DataFlash(str(src))
     old = df.decode("XKF4")
     data = bytearray(src.read_bytes())
@@ -246,7 +237,7 @@ def test_fmtu_multiplier_where_pymavlink_is_wrong(tmp_path):
 
 @pytest.mark.parametrize("name", list(EKF3_LOGS) + list(EKF2_LOGS))
 def test_exact_nis_equals_gate_times_logged_ratio_squared(name):
-    path = need(name)
+    path = real_log_path(name)
     log = load(path)
     r = pymavlink_reader(path)
     fam = "XKF4" if log.estimator == "EKF3" else "NKF4"
@@ -278,7 +269,7 @@ def test_exact_nis_equals_gate_times_logged_ratio_squared(name):
 
 def test_optical_flow_from_xkf5(tmp_path):
     """No shared log fuses flow; write flow values into a copy's XKF5 records (NI, FIX, FIY)."""
-    src = need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
+    src = real_log_path("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
     df = DataFlash(str(src))
     ofs = df.offsets("XKF5")
     assert df.formats["XKF5"].letters.startswith("QBBhh")
@@ -313,7 +304,7 @@ def test_optical_flow_from_xkf5(tmp_path):
 
 def test_airspeed_exact_nis(tmp_path):
     """No shared log fuses airspeed; write IVT (XKF3) and SVT (XKF4) into a copy."""
-    src = need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
+    src = real_log_path("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
     df = DataFlash(str(src))
     f3, f4 = df.formats["XKF3"], df.formats["XKF4"]
     o3, o4 = df.offsets("XKF3"), df.offsets("XKF4")
@@ -400,7 +391,7 @@ def test_changed_rows_rule():
     ("masterthesis-target-system__baseline_20260406_010254__00000001.BIN", 1.0),
     ("autonomous-soaring__2023-11-23_22-29-21.bin", 5.0)])
 def test_sitl_truth_is_in_the_ekf_frame(name, limit):
-    log = load(need(name))
+    log = load(real_log_path(name))
     assert log.truth is not None and "ORGN" in log.truth.frame_note
     primary = log.states[log.primary[0][1]]
     tr = log.truth
@@ -421,7 +412,7 @@ def test_sim2_decoded_only_around_sim_gives_the_same_truth(name):
     truth velocity is the one the full decode gives."""
     from parsers.dataflash import NEAR, WANTED, _build
 
-    path = str(need(name))
+    path = str(real_log_path(name))
     full = DataFlash(path, WANTED)
     near = DataFlash(path, WANTED, near=NEAR)
     assert near.count("SIM2") == full.count("SIM2") and near.coverage() == full.coverage()
@@ -433,21 +424,21 @@ def test_sim2_decoded_only_around_sim_gives_the_same_truth(name):
 
 
 def test_non_sitl_logs_have_no_truth():
-    assert load(need("ardupilot-log-diagnosis__log_0036_mechanical_failure.bin")).truth is None
+    assert load(real_log_path("ardupilot-log-diagnosis__log_0036_mechanical_failure.bin")).truth is None
 
 
 def test_in_air_sources():
-    copter = load(need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN"))
+    copter = load(real_log_path("masterthesis-target-system__baseline_20260406_010254__00000001.BIN"))
     assert copter.in_air and "NOT_LANDED" in copter.in_air_source
-    plane = load(need("autonomous-soaring__2023-11-23_22-29-21.bin"))
+    plane = load(real_log_path("autonomous-soaring__2023-11-23_22-29-21.bin"))
     assert plane.in_air and plane.in_air_source.startswith("STAT.isFlying")
     a, b = plane.in_air[0]
     assert 10 < (b - a) * 1e-6 < 67
-    assert load(need("GCS_USV__00000001.BIN")).in_air == []   # stationary boat, never armed
+    assert load(real_log_path("GCS_USV__00000001.BIN")).in_air == []   # stationary boat, never armed
 
 
 def test_motion_and_states():
-    log = load(need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN"))
+    log = load(real_log_path("masterthesis-target-system__baseline_20260406_010254__00000001.BIN"))
     assert log.motion.velocity_ned.shape == (len(log.motion.time_us), 3)
     assert log.motion.angular_rate.shape[1] == 3 and log.motion.yaw is not None
     st = log.states[0]
@@ -459,7 +450,7 @@ def test_motion_and_states():
                                   "masterthesis-target-system__baseline_20260406_010254__00000001.BIN"])
 def test_attitude_quaternion_per_core(name):
     """XKQ/NKQ give each core's attitude: a unit quaternion whose yaw is XKF1's (0.01 deg logged)."""
-    log = load(need(name))
+    log = load(real_log_path(name))
     assert len(log.states) == 2
     for st in log.states.values():
         q = st.attitude
@@ -472,7 +463,7 @@ def test_attitude_quaternion_per_core(name):
 def test_gsf_yaw_is_a_compass_free_heading_in_radians():
     """XKY0 YC/YCS (deg) -> gsf_yaw / gsf_yaw_var (rad, rad^2) per core; in the SITL flight it
     tracks the true heading to about its own sigma, rows before it converged are NaN."""
-    log = load(need("masterthesis-target-system__baseline_20260406_010254__00000001.BIN"))
+    log = load(real_log_path("masterthesis-target-system__baseline_20260406_010254__00000001.BIN"))
     tr = log.truth
     for st in log.states.values():
         ok = np.isfinite(st.gsf_yaw)
@@ -483,7 +474,7 @@ def test_gsf_yaw_is_a_compass_free_heading_in_radians():
         err = np.degrees(np.abs(np.angle(np.exp(1j * (st.gsf_yaw[air] - true_yaw)))))
         sigma = np.degrees(np.sqrt(np.median(st.gsf_yaw_var[air])))
         assert 1.0 < sigma < 10.0 and np.median(err) < 4 * sigma
-    assert load(need("GCS_USV__00000001.BIN")).states[0].gsf_yaw is None   # not logged
+    assert load(real_log_path("GCS_USV__00000001.BIN")).states[0].gsf_yaw is None   # not logged
 
 
 # -- bad input ----------------------------------------------------------------------------
@@ -492,7 +483,7 @@ SRC = "masterthesis-target-system__baseline_20260406_010254__00000001.BIN"
 
 
 def test_truncated_log_is_parsed_up_to_the_cut(tmp_path):
-    src = need(SRC)
+    src = real_log_path(SRC)
     data = src.read_bytes()
     p = tmp_path / "cut.bin"
     p.write_bytes(data[: len(data) // 2 + 17])
@@ -503,7 +494,7 @@ def test_truncated_log_is_parsed_up_to_the_cut(tmp_path):
 
 
 def test_garbage_between_messages_is_skipped(tmp_path, capfd):
-    src = need(SRC)
+    src = real_log_path(SRC)
     data = src.read_bytes()
     df = DataFlash(str(src))
     at = int(df.offsets("XKF4")[400])
@@ -525,7 +516,7 @@ def test_garbage_between_messages_is_skipped(tmp_path, capfd):
 
 
 def test_log_without_ekf_messages(tmp_path):
-    src = need(SRC)
+    src = real_log_path(SRC)
     data = src.read_bytes()
     df = DataFlash(str(src))
     keep = [(int(o), 89) for o in df.offsets("FMT")] + \
@@ -552,7 +543,7 @@ def test_unreadable_dataflash_is_one_line_error(tmp_path, content):
 def test_ulog_renamed_bin_is_not_read_as_dataflash(tmp_path):
     ulogs = sorted(REAL_LOGS.glob("*.ulg")) if REAL_LOGS.is_dir() else []
     if not ulogs:
-        pytest.skip("no ULog in the real-log folder")
+        missing(f"no ULog in {REAL_LOGS}")
     from parsers import detect_format
     p = tmp_path / "renamed.bin"
     p.write_bytes(ulogs[0].read_bytes()[:4096])
@@ -588,7 +579,7 @@ def test_text_messages_equal_pymavlink(path):
 
 def test_sha256_computed_during_the_pass():
     from parsers import file_sha256
-    p = need("pymavlink__test.BIN")
+    p = real_log_path("pymavlink__test.BIN")
     assert DataFlash(str(p), chunk_bytes=5000).sha256 == file_sha256(str(p))
     assert load(p).sha256 == file_sha256(str(p))
 
@@ -609,7 +600,7 @@ def test_gps_fix_crediting_counts_each_fix_at_most_once():
                                   "ardupilot-log-diagnosis__log_0036_mechanical_failure.bin"])
 def test_imu_acceleration_in_ned_matches_the_ekf_velocity(name):
     """IMU specific force rotated with ATT plus gravity is the vehicle's NED acceleration."""
-    log = load(need(name))
+    log = load(real_log_path(name))
     m = log.motion
     assert m.acceleration_ned is not None and m.acceleration_ned.shape == m.velocity_ned.shape
     dv = np.gradient(m.velocity_ned, m.time_us * 1e-6, axis=0)

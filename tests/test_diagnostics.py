@@ -11,17 +11,15 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import REPO, real_log_path, real_logs
 from auditor.stats.bias import dcs_weights, effective_sample_size, huber_location, trend_test, zero_mean_test
 from auditor.stats.delay import estimate_delay, highpass, integrate, lever_arm_fit, motion_regression
 from auditor.stats.whiteness import acf_shape, autocorrelation, ljung_box, max_lag_for_rate, whiteness
 
-REPO = Path(__file__).resolve().parents[1]
-REAL_LOGS = REPO.parent / "shared" / "real_logs"
 DIAG_CODES = ("EKF2", "EKF3", "EKF4", "EKF5", "EKF6")
 
 
@@ -261,16 +259,16 @@ def test_rules_md_in_sync():
         "docs/rules.md is stale: run `python -m auditor.checks`"
 
 
-def test_every_diagnostic_check_is_documented():
+def test_every_registered_check_is_documented():
     from auditor.checks import REGISTRY, all_checks
 
     all_checks()
-    codes = [c for c in REGISTRY if c.startswith(DIAG_CODES)]
-    assert {"EKF201", "EKF301", "EKF302", "EKF401", "EKF402", "EKF501", "EKF502", "EKF601"} <= set(codes)
-    for c in codes:
-        doc = REGISTRY[c].__doc__
+    assert {"EKF101", "EKF102", "EKF103", "EKF201", "EKF301", "EKF302", "EKF401", "EKF402", "EKF501", "EKF502",
+            "EKF601", "LOG001", "LOG002", "LOG003", "LOG004"} <= set(REGISTRY)
+    for code, check in REGISTRY.items():
+        doc = check.__doc__ or ""
         for section in ("What it detects", "Why it matters", "Example", "Fix"):
-            assert section in doc, (c, section)
+            assert f"{section}\n" in doc, (code, section)
 
 
 def _cli(*args):
@@ -292,7 +290,7 @@ def test_nees_cli_bad_input(tmp_path):
 # simulated logs
 # ----------------------------------------------------------------------------------------------
 
-sim = pytest.importorskip("auditor.sim")
+from auditor import sim  # noqa: E402
 DURATION = 150.0
 
 
@@ -385,15 +383,32 @@ def test_gnss_delay_at_2hz_is_estimated_with_a_wider_interval(simdir):
     assert abs(m["delay_s"] - 0.18) < 0.06
 
 
-def test_heading_bias_is_biased_with_declination_fix(simdir):
-    # the filter absorbs most of an 8 deg bias (yaw is only observable against GNSS in manoeuvres):
-    # the innovation mean is ~1 deg; detected in 2 of 3 seeds on 150 s flights (seed 22 is one)
-    report, _, _ = _audited(simdir, "heading_bias", seed=22)
-    h = _sensor(report, "heading")
-    assert "biased" in h["diagnoses"]
-    assert h["bias"]["biased"] and h["bias"]["mean"][0] < 0       # observation reads high: nu < 0
-    (f,) = [f for f in report["findings"] if f["code"] == "EKF301" and f["sensor"] == "heading"]
-    assert f["fix"]["param"] == "EKF2_MAG_DECL"
+HEADING_BIAS_FLIGHTS = 8
+HEADING_BIAS_POWER = 0.6     # measured: 8 deg on 150 s full-rate flights detected in 17 of 26 seeds (20-25, 100-119)
+
+
+def test_heading_bias_is_detected_above_the_false_alarm_rate(simdir):
+    # The filter absorbs most of an 8 deg bias (yaw is observable against GNSS only in manoeuvres): the
+    # innovation mean is ~1 deg and the bias test has moderate power. Over a fixed set of flights, the count
+    # of detections K must be one that false alarms alone (rate alpha per flight) would reach with
+    # probability < 1e-3; at the measured power that count is missed with probability < 1 %.
+    from scipy import stats
+
+    detected, alpha = 0, None
+    for seed in range(1, HEADING_BIAS_FLIGHTS + 1):
+        report, _, _ = _audited(simdir, "heading_bias", seed=seed)
+        h = _sensor(report, "heading")
+        alpha = h["bias"]["alpha"]
+        if "biased" not in h["diagnoses"]:
+            continue
+        detected += 1
+        assert h["bias"]["biased"] and h["bias"]["mean"][0] < 0       # observation reads high: nu < 0
+        (f,) = [f for f in report["findings"] if f["code"] == "EKF301" and f["sensor"] == "heading"]
+        assert f["fix"]["param"] == "EKF2_MAG_DECL"
+    n = HEADING_BIAS_FLIGHTS
+    k_min = next(k for k in range(n + 1) if stats.binom.sf(k - 1, n, alpha) < 1e-3)
+    assert stats.binom.cdf(k_min - 1, n, HEADING_BIAS_POWER) < 0.01        # the test itself rarely flakes
+    assert detected >= k_min, f"{detected} of {n} flights, at least {k_min} needed (alpha {alpha:.1e})"
 
 
 def test_glitches_are_glitches_not_overconfidence(simdir):
@@ -434,19 +449,11 @@ def test_nees_summary_healthy_and_cli(simdir):
 # real logs
 # ----------------------------------------------------------------------------------------------
 
-def _real_logs():
-    if not REAL_LOGS.is_dir():
-        return []
-    return sorted(p.name for p in REAL_LOGS.iterdir() if p.suffix.lower() in (".ulg", ".bin"))
-
-
-@pytest.mark.parametrize("name", _real_logs() or ["<none>"])
+@pytest.mark.parametrize("name", real_logs((".ulg", ".bin")) or ["<none>"])
 def test_real_logs_give_results_or_reasons(name):
-    if name == "<none>":
-        pytest.skip(f"real logs not found in {REAL_LOGS}")
     from auditor import audit_path
 
-    report = audit_path(REAL_LOGS / name).to_dict()
+    report = audit_path(real_log_path(name)).to_dict()
     if report["status"] == "error":
         assert report["error"]
         return

@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
 import pytest
 from scipy import stats
 
+from conftest import real_log_path
 from auditor.sim import SCENARIOS, run_scenario, simulate, write_log
 from auditor.sim.px4_formats import FORMATS as PX4_FORMATS
 
-REAL = "/work/shared/real_logs"
-REAL_ULOG = os.path.join(REAL, "flight-review-rs__ekf_failure.ulg")
-REAL_BIN = os.path.join(REAL, "masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
+REAL_ULOG = "flight-review-rs__ekf_failure.ulg"
+REAL_BIN = "masterthesis-target-system__baseline_20260406_010254__00000001.BIN"
 DUR = 90.0
 
 
@@ -80,10 +79,9 @@ def test_ulog_reads_back_the_filter_values(px4_healthy, ulog_full):
     assert u.msg_info_dict["ver_sw_release"] == 0x010F00FF
 
 
-@pytest.mark.skipif(not os.path.exists(REAL_ULOG), reason="reference PX4 log not available")
 def test_ulog_formats_identical_to_real_px4_log(ulog_full):
     from pyulog import ULog
-    real = ULog(REAL_ULOG, parse_header_only=True).message_formats
+    real = ULog(str(real_log_path(REAL_ULOG)), parse_header_only=True).message_formats
     ours = ULog(ulog_full, parse_header_only=True).message_formats
     for name in ("estimator_aid_src_gnss_pos", "estimator_aid_src_gnss_vel", "estimator_aid_src_baro_hgt",
                  "estimator_innovations", "estimator_innovation_variances", "estimator_innovation_test_ratios",
@@ -140,10 +138,9 @@ def test_dataflash_reads_back_in_pymavlink(ap_healthy, bin_10hz):
     assert len(sp) / len(set(sp[200:])) > 1.5                        # values repeat between 5 Hz fusions
 
 
-@pytest.mark.skipif(not os.path.exists(REAL_BIN), reason="reference ArduPilot log not available")
 def test_dataflash_fmt_records_identical_to_real_log(bin_10hz):
     from pymavlink import DFReader
-    real = DFReader.DFReader_binary(REAL_BIN)
+    real = DFReader.DFReader_binary(str(real_log_path(REAL_BIN)))
     ours = DFReader.DFReader_binary(bin_10hz)
     for name in ("XKF1", "XKF3", "XKF4", "XKF5", "XKV1", "GPS", "GPA", "IMU", "SIM", "SIM2", "PARM", "ORGN"):
         a, b = real.formats[real.name_to_id[name]], ours.formats[ours.name_to_id[name]]
@@ -252,11 +249,8 @@ def test_every_scenario_runs_and_labels(tmp_path):
 
 # ---------------------------------------------------------------- through our own parsers
 def _open(path):
-    try:
-        from parsers import open_log
-        return open_log(path)
-    except (ImportError, NotImplementedError) as exc:   # pragma: no cover - parser not there yet
-        pytest.skip(f"parsers.open_log not available: {exc}")
+    from parsers import open_log
+    return open_log(path)
 
 
 def test_parsers_open_simulated_ulog(px4_healthy, ulog_full):

@@ -10,22 +10,19 @@ import os
 import subprocess
 import sys
 import urllib.request
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-pytest.importorskip("rerun")
-import pyarrow as pa  # noqa: E402
-from rerun.chunk import RrdReader  # noqa: E402
+import pyarrow as pa
+from rerun.chunk import RrdReader
 
-from auditor.stats.consistency import chi2_band, nis  # noqa: E402
-from auditor.timeline import build_recording, write_rrd  # noqa: E402
-from auditor.timeline import paths as P  # noqa: E402
-from parsers.model import Event, FlightLog, InnovationStream, Motion, Provenance  # noqa: E402
+from conftest import REPO, real_log_path
+from auditor.stats.consistency import chi2_band, nis
+from auditor.timeline import build_recording, write_rrd
+from auditor.timeline import paths as P
+from parsers.model import Event, FlightLog, InnovationStream, Motion, Provenance
 
-REPO = Path(__file__).resolve().parents[1]
-REAL_LOGS = Path(os.environ.get("EKF_AUDITOR_REAL_LOGS") or REPO.parent / "shared" / "real_logs")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -323,12 +320,23 @@ def test_report_with_missing_keys(tmp_path):
     assert len(rrd.texts("/findings")) == 2
 
 
-def test_build_recording_memory_sink():
-    rec = build_recording(synthetic_log(), synthetic_report())
+def test_build_recording_memory_sink(tmp_path):
+    log, report = synthetic_log(), synthetic_report()
+    rec = build_recording(log, report)
     mem = rec.memory_recording()
     rec.flush()
-    data = mem.drain_as_bytes()
-    assert len(data) > 10_000
+    path = tmp_path / "memory.rrd"
+    path.write_bytes(mem.drain_as_bytes())
+    rrd = Rrd(path)                    # the same recording as write_rrd's, read back with rerun's reader
+    assert {f"/ekf{s.instance}/{s.sensor}/innovation/{a}" for s in log.streams for a in s.axes} <= rrd.entities()
+    s = log.stream("gnss_vel", 0)
+    t, v = rrd.scalars(P.innovation_path(0, "gnss_vel", "E"))
+    np.testing.assert_array_equal(t, s.time_us)
+    np.testing.assert_array_equal(v, s.innovation[:, 1])
+    t, v = rrd.scalars(P.rejected_path(0, "gnss_vel"))
+    assert len(t) == len(range(0, 3000, 97))                    # every 97th sample was rejected
+    np.testing.assert_allclose(v, 9.0)                          # at 3 gates: test ratio 3**2
+    assert sorted(r[2].split("]")[0][1:] for r in rrd.texts("/findings")) == ["GATE002", "LOG003", "NIS001"]
 
 
 def test_rerun_off_does_not_make_an_empty_file(tmp_path, monkeypatch):
@@ -448,20 +456,9 @@ def _cli(*args, env=None, timeout=120):
                           capture_output=True, text=True, timeout=timeout)
 
 
-def _real(name):
-    p = REAL_LOGS / name
-    if not p.exists():
-        pytest.skip(f"real log {p} not available (set EKF_AUDITOR_REAL_LOGS)")
-    return p
-
-
 def _open_real(name):
-    from parsers import LogError, open_log
-    p = _real(name)
-    try:
-        return open_log(p)
-    except LogError as exc:
-        pytest.skip(f"parser cannot read {p.name} yet: {exc}")
+    from parsers import open_log
+    return open_log(real_log_path(name))
 
 
 def test_cli_errors_are_one_line(tmp_path):
@@ -481,7 +478,7 @@ def test_cli_view_help_lists_modes():
 
 
 # ----------------------------------------------------------------------------------------------
-# real logs (skipped with a reason while a parser is missing)
+# real logs
 # ----------------------------------------------------------------------------------------------
 
 REAL = [
@@ -495,8 +492,7 @@ REAL = [
 @pytest.mark.parametrize("name", REAL)
 def test_real_log_roundtrip(name, tmp_path):
     log = _open_real(name)
-    if not log.streams:
-        pytest.skip(f"{name}: parser found no innovation streams")
+    assert log.streams, f"{name}: the parser found no innovation streams"
     from auditor import audit
     report = audit(log).to_dict()
     rrd = Rrd(write_rrd(log, report, tmp_path / "real.rrd"))
@@ -553,8 +549,7 @@ def test_findings_carry_the_fix(tmp_path):
 
 
 def test_cli_view_rrd_real_log(tmp_path):
-    log_path = _real("flight-review-rs__ekf_failure.ulg")
-    _open_real("flight-review-rs__ekf_failure.ulg")
+    log_path = real_log_path("flight-review-rs__ekf_failure.ulg")
     out = tmp_path / "out.rrd"
     r = _cli("view", str(log_path), "--rrd", str(out), env={"RERUN": "off"})
     assert r.returncode == 0, r.stderr
@@ -564,8 +559,7 @@ def test_cli_view_rrd_real_log(tmp_path):
 
 def test_cli_view_without_display_writes_file(tmp_path):
     from auditor.timeline import viewer
-    log_path = _real("flight-review-rs__ekf_failure.ulg")
-    _open_real("flight-review-rs__ekf_failure.ulg")
+    log_path = real_log_path("flight-review-rs__ekf_failure.ulg")
     out = tmp_path / "fallback.rrd"
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     r = subprocess.run([sys.executable, "-m", "auditor", "view", str(log_path), "--rrd", str(out), "--viewer"],
@@ -577,8 +571,7 @@ def test_cli_view_without_display_writes_file(tmp_path):
 
 
 def test_cli_rerun_off_refuses_viewer(tmp_path):
-    log_path = _real("flight-review-rs__ekf_failure.ulg")
-    _open_real("flight-review-rs__ekf_failure.ulg")
+    log_path = real_log_path("flight-review-rs__ekf_failure.ulg")
     r = _cli("view", str(log_path), env={"RERUN": "off"})
     assert r.returncode == 2 and "RERUN=off" in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
@@ -588,8 +581,7 @@ def test_cli_web_prints_localhost_url():
     from auditor.timeline import viewer
     if viewer.find_viewer() is None:
         pytest.skip("rerun viewer binary not installed")
-    log_path = _real("flight-review-rs__ekf_failure.ulg")
-    _open_real("flight-review-rs__ekf_failure.ulg")
+    log_path = real_log_path("flight-review-rs__ekf_failure.ulg")
     r = _cli("view", str(log_path), "--web", "--serve-seconds", "1")
     assert r.returncode == 0, r.stderr
     url = r.stdout.strip().splitlines()[0]

@@ -1,6 +1,6 @@
 """parsers.ulog_reader (the lean numpy ULog reader) must give pyulog's values exactly.
 
-Real logs: ../shared/real_logs (override with EKF_AUDITOR_REAL_LOGS).  Data of the selected topics is
+Real logs: tests/conftest.py's REAL_LOGS.  Data of the selected topics is
 compared field by field with pyulog (names, order, dtypes, values incl. NaN, row counts, multi_ids);
 file-level properties (parameters, info, logged messages, dropouts, start/last timestamp, corruption flag)
 are compared with pyulog's full parse ``ULog(path)``, which is what the lean reader reproduces for them
@@ -12,19 +12,16 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
-import os
 import random
 from pathlib import Path
 
 import numpy as np
+import pyulog
 import pytest
 
+from conftest import REAL_LOGS
 from parsers.ulog_reader import LeanULog, ULogReaderError, ULogReaderUnsupported, read_ulog_topics
 
-pyulog = pytest.importorskip("pyulog")
-
-REAL_LOGS = Path(os.environ.get("EKF_AUDITOR_REAL_LOGS")
-                 or Path(__file__).resolve().parents[1].parent / "shared" / "real_logs")
 ULOGS = sorted(REAL_LOGS.glob("*.ulg")) if REAL_LOGS.is_dir() else []
 needs_logs = pytest.mark.skipif(
     not ULOGS, reason=f"no real .ulg logs in {REAL_LOGS} (set EKF_AUDITOR_REAL_LOGS to a folder of .ulg files)")
