@@ -299,7 +299,10 @@ def _report_dict(log: FlightLog, config: AuditConfig | None = None) -> dict:
             if check.scope == "stream":
                 findings += check.run(ctx)
 
+    from .advice import advise_findings
     from .checks.diagnostics import nees_summary
+
+    advise_findings(log, findings)      # documented ranges, receiver accuracy, SITL (auditor/advice)
 
     severities = {f.severity for f in findings}
     status = "fail" if "fail" in severities else "warn" if "warn" in severities else "pass"
@@ -350,5 +353,7 @@ def recommendations(findings: list[dict]) -> list[dict]:
                    + ("their median" if delay else "the largest, as under-stated noise is the dangerous side"))
         out.append({"param": param, "current": fs[0]["fix"].get("current"), "suggested": round(value, 4),
                     "why": why, "from": [{"code": f["code"], "sensor": f["sensor"], "instance": f["instance"],
-                                          "suggested": f["fix"]["suggested"]} for f in fs]})
+                                          "suggested": f["fix"]["suggested"]} for f in fs],
+                    "notes": sorted({f["fix"]["note"] for f in fs if f["fix"].get("note")}),
+                    "real_vehicle": all(f["fix"].get("real_vehicle", True) for f in fs)})
     return out

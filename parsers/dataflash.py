@@ -38,7 +38,7 @@ import numpy as np
 
 from .dataflash_ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
 from .dataflash_io import DataFlash, Table, text
-from .model import Event, FlightLog, LogError, Motion, StateHistory, Truth, hold_onto
+from .model import Event, FlightLog, LogError, Motion, ReceiverAccuracy, StateHistory, Truth, hold_onto
 
 LOCATION_SCALING_FACTOR = 0.011131884502145034  # m per 1e-7 deg of latitude (AP_Common)
 
@@ -60,6 +60,7 @@ WANTED: dict[str, list[str] | None] = {
     "ATT": ["TimeUS", "Roll", "Pitch", "Yaw"],
     "SIM": ["TimeUS", "Lat", "Lng", "Alt", "Yaw"], "SIM2": ["TimeUS", "VN", "VE", "VD"],
     "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status"],
+    "GPA": ["TimeUS", "I", "HAcc", "SAcc"],
     "PARM": None, "MSG": None, "EV": None, "ERR": None, "MODE": None, "VER": None,
 }
 #: Types decoded only around another type's records: SIM2 is read at SIM's bracketing samples.
@@ -146,6 +147,7 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     log.states = _states(cores, family)
     log.motion = _motion(df, log)
     log.truth = _truth(df, log, warnings)
+    log.receiver = _receiver(df)
     log.in_air, log.in_air_source = _in_air(df, end_us, vehicle, log.motion)
     for s in log.streams:
         if s.sensor == "heading" and log.in_air:
@@ -524,6 +526,17 @@ def _acceleration_ned(df: DataFlash, imu, t_out: np.ndarray) -> np.ndarray | Non
     acc = np.gradient(v_out, t_out * 1e-6, axis=0)
     acc[(t_out < ti[0]) | (t_out > ti[-1])] = np.nan
     return acc
+
+
+def _receiver(df: DataFlash) -> ReceiverAccuracy | None:
+    """GPA of the first receiver (GPA.I, where logged, numbers them)."""
+    gpa = df.take("GPA")
+    if gpa is None or not len(gpa) or "HAcc" not in gpa or "SAcc" not in gpa:
+        return None
+    first = np.asarray(gpa["I"]) == 0 if "I" in gpa else np.ones(len(gpa), bool)
+    return ReceiverAccuracy(time_us=np.asarray(gpa["TimeUS"], dtype=np.int64)[first],
+                            horizontal_m=np.asarray(gpa["HAcc"], dtype=float)[first],
+                            speed_m_s=np.asarray(gpa["SAcc"], dtype=float)[first], source="GPA.HAcc, SAcc")
 
 
 def _origin(df: DataFlash) -> tuple[float, float, float] | None:

@@ -165,6 +165,17 @@ class Truth:
 
 
 @dataclass
+class ReceiverAccuracy:
+    """The GNSS receiver's own 1-sigma accuracy estimates, as logged (the EKFs floor their GNSS noise
+    parameters with them). NaN where a receiver does not report one."""
+
+    time_us: np.ndarray             # (n,)
+    horizontal_m: np.ndarray        # (n,) position, horizontal (PX4 eph, ArduPilot GPA.HAcc)
+    speed_m_s: np.ndarray           # (n,) velocity (PX4 s_variance_m_s, ArduPilot GPA.SAcc)
+    source: str = ""
+
+
+@dataclass
 class Event:
     time_us: int
     kind: str        # e.g. "primary_change", "lane_switch", "reset", "message"
@@ -192,6 +203,7 @@ class FlightLog:
     motion: Motion | None = None
     states: dict[int, StateHistory] = field(default_factory=dict)
     truth: Truth | None = None
+    receiver: ReceiverAccuracy | None = None    # GNSS receiver-reported accuracy, if logged
     events: list[Event] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)   # data-quality notes from the parser
     estimator: str = ""                         # "EKF2", "EKF3", ...

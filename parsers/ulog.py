@@ -23,7 +23,8 @@ import os
 import numpy as np
 
 from .model import (
-    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, StateHistory, Truth, hold_onto,
+    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, ReceiverAccuracy, StateHistory, Truth,
+    hold_onto,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -137,7 +138,7 @@ CONTEXT_TOPICS = [
     "estimator_status", "estimator_status_flags", "estimator_selector_status", "estimator_states",
     "estimator_event_flags", "vehicle_land_detected", "vehicle_local_position",
     "vehicle_angular_velocity", "vehicle_local_position_groundtruth", "vehicle_status",
-    "yaw_estimator_status",
+    "yaw_estimator_status", "vehicle_gps_position",
 ]
 INNOVATION_TOPICS = (["estimator_aid_src_" + s for s in AID_SRC_SENSOR]
                      + ["estimator_innovations", "estimator_innovation_variances",
@@ -237,7 +238,7 @@ def read_ulog(path: str) -> FlightLog:
         vehicle=vehicle or "unknown", start_us=start_us, end_us=end_us, sha256=sha256,
         streams=streams, in_air=in_air, in_air_source=in_air_source, parameters=params,
         primary=_primary(topics, start_us), motion=_motion(topics), states=_states(topics),
-        truth=_truth(topics), events=_events(topics, ulog), warnings=warnings, estimator="EKF2",
+        truth=_truth(topics), receiver=_receiver(topics), events=_events(topics, ulog), warnings=warnings, estimator="EKF2",
         metadata={k: str(v) for k, v in info.items() if k.startswith(("ver_", "sys_", "time_ref"))},
     )
 
@@ -610,6 +611,16 @@ def _motion(topics) -> Motion | None:
         yaw=np.asarray(lp["heading"], dtype=float) if "heading" in lp else None,
         source="vehicle_local_position, vehicle_angular_velocity",
     )
+
+
+def _receiver(topics) -> ReceiverAccuracy | None:
+    gps = topics.get(("vehicle_gps_position", 0))
+    if gps is None or "eph" not in gps or "s_variance_m_s" not in gps:
+        return None
+    return ReceiverAccuracy(time_us=np.asarray(gps["timestamp"], dtype=np.int64),
+                            horizontal_m=np.asarray(gps["eph"], dtype=float),
+                            speed_m_s=np.asarray(gps["s_variance_m_s"], dtype=float),
+                            source="vehicle_gps_position.eph, s_variance_m_s")
 
 
 def _quat_yaw(q0, q1, q2, q3):

@@ -9,7 +9,8 @@ sample_logs/README.md, never from an earlier run of the program:
 * any other faulty sensor is flagged: one of the injected diagnoses (or an acceptable secondary one),
   or a warn/fail finding on that sensor;
 * the GNSS delay advice is the assumed delay plus the injected one, within the 35 ms the delay
-  estimate is documented to achieve at 2 Hz logging (docs/rules.md, EKF501);
+  estimate is documented to achieve at 2 Hz logging (docs/rules.md, EKF501), or the parameter's documented
+  maximum where that is lower;
 * a log without faults passes; a log with an overconfident sensor fails (EKF101 is a fail).
 
 The three real sample logs carry no ground truth and are not judged here.
@@ -29,6 +30,7 @@ SAMPLES = REPO / "sample_logs"
 SIMULATED = sorted(p for p in SAMPLES.glob("sim_*") if p.suffix in (".ulg", ".bin"))
 POSITION_NOISE = {"px4": "EKF2_GPS_P_NOISE", "ardupilot": "EK3_POSNE_M_NSE"}
 GNSS_DELAY = {"px4": "EKF2_GPS_DELAY", "ardupilot": "GPS_DELAY_MS"}       # both in ms
+DELAY_MAX_MS = {"px4": 300, "ardupilot": 250}    # PX4 params_gnss/module.yaml; ArduPilot AP_GPS (documented range)
 DELAY_ERROR_S = 0.035
 
 
@@ -86,4 +88,8 @@ def test_delay_advice_is_the_injected_delay(path, reports):
     recs = {r["param"]: r for r in reports[path]["recommendations"]}
     rec = recs[GNSS_DELAY[truth["autopilot"]]]
     assert rec["current"] == pytest.approx(assumed * 1000)
-    assert rec["suggested"] == pytest.approx((assumed + injected) * 1000, abs=DELAY_ERROR_S * 1000)
+    # the true delay, unless the parameter's documented maximum is below it (ArduPilot GPS_DELAY_MS: 250 ms)
+    top = DELAY_MAX_MS[truth["autopilot"]]
+    expected = (assumed + injected) * 1000
+    assert rec["suggested"] == (top if expected - DELAY_ERROR_S * 1000 > top else
+                                pytest.approx(expected, abs=DELAY_ERROR_S * 1000))

@@ -35,6 +35,12 @@ class Fix:
     current: float | None
     suggested: float | None
     why: str
+    # set by auditor.advice: the parameter as documented, and what happened to the raw estimate
+    unit: str | None = None
+    documented_range: list[float | None] | None = None     # [min, max]; None where undocumented
+    clamped: bool = False                                   # moved into the range or up to the receiver floor
+    note: str | None = None                                 # why the value differs, is withheld, or is SITL-only
+    real_vehicle: bool = True                               # False on a simulated (SITL) flight
 
 
 @dataclass
@@ -148,15 +154,18 @@ class Recommendation:
     suggested: float
     why: str
     sources: list[dict[str, Any]]
+    notes: list[str] = field(default_factory=list)     # the fixes' advice notes (auditor.advice)
+    real_vehicle: bool = True
 
     def to_dict(self) -> dict[str, Any]:
         return {"param": self.param, "current": self.current, "suggested": self.suggested,
-                "why": self.why, "from": self.sources}
+                "why": self.why, "from": self.sources, "notes": self.notes, "real_vehicle": self.real_vehicle}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Recommendation":
         return cls(param=d["param"], current=d.get("current"), suggested=d["suggested"],
-                   why=d.get("why", ""), sources=d.get("from", []))
+                   why=d.get("why", ""), sources=d.get("from", []), notes=d.get("notes", []),
+                   real_vehicle=d.get("real_vehicle", True))
 
 
 @dataclass

@@ -64,11 +64,14 @@ def render_terminal(report: dict, console) -> None:
                           highlight=False)
         elif fix:
             console.print(f"       fix: {fix['why']}", highlight=False)
+        if fix and fix.get("note"):
+            console.print(f"       [dim]advice: {fix['note']}[/]", highlight=False)
     recs = report.get("recommendations") or []
     if recs:
         console.print("[bold]Parameter changes[/] (one value per parameter, from the findings above)")
         for r in recs:
             sources = ", ".join(f"{x['code']} {x['sensor']}/EKF {x['instance']}" for x in r["from"][:4])
-            console.print(f"  {r['param']}: {_fmt(r['current'], 4)} -> {_fmt(r['suggested'], 4)}  [dim]({sources}; "
+            sitl = "" if r.get("real_vehicle", True) else " [bold]SITL only, not for a real vehicle[/]"
+            console.print(f"  {r['param']}: {_fmt(r['current'], 4)} -> {_fmt(r['suggested'], 4)}{sitl}  [dim]({sources}; "
                           f"{r['why']})[/]", highlight=False)
     console.print()
