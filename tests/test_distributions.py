@@ -49,7 +49,7 @@ def test_textbook_values():
 
 
 def test_scipy_imported_on_first_call_only():
-    code = ("import sys; from auditor import cli, audit; import auditor.stats.delay, auditor.checks.diagnostics\n"
+    code = ("import sys; from auditor import cli, audit; import auditor.stats.delay, auditor.engine, auditor.checks\n"
             "assert cli.main(['explain', 'EKF101']) == 0\n"
             "before = 'scipy' in sys.modules\n"
             "from auditor.stats.distributions import chi2_sf; chi2_sf(1.0, 1)\n"
