@@ -23,3 +23,12 @@ def test_missing_real_logs_fail_under_ci(tmp_path):
 def test_missing_real_logs_skip_outside_ci(tmp_path):
     r = _pytest(tmp_path, ci=False)
     assert r.returncode == 0 and "1 skipped" in r.stdout
+
+
+def test_chromium_paths_name_a_browser_and_its_driver():
+    from conftest import chromium_paths
+
+    browser, driver = chromium_paths()       # skips without them (fails under CI=true)
+    out = [subprocess.run([p, "--version"], capture_output=True, text=True, timeout=60).stdout for p in (browser, driver)]
+    assert "Chromium" in out[0] and "ChromeDriver" in out[1]
+    assert out[0].split()[1].split(".")[0] == out[1].split()[1].split(".")[0]     # same major version
