@@ -57,3 +57,16 @@ def chromium_paths() -> tuple[str, str]:
         missing(f"no {'chromium' if not browser else 'chromedriver'} found (Debian: apt-get install chromium "
                 "chromium-driver)")
     return browser, driver
+
+
+@pytest.fixture(scope="session")
+def logs():
+    """``logs(name)``: the shared real log ``name`` through ``open_log``, opened once per session."""
+    from parsers import open_log
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = open_log(real_log_path(name))
+        return cache[name]
+    return get

@@ -14,8 +14,8 @@ from auditor.advice import advise, clamp, is_sitl, spec, table
 from auditor.report.result import Fix
 from conftest import real_log_path
 from parsers.model import FlightLog, InnovationStream, Provenance, ReceiverAccuracy
-from parsers.dataflash_ekf import GATES
-from parsers.ulog import SENSOR_INFO
+from parsers.dataflash.ekf import GATES
+from parsers.ulog.build import SENSOR_INFO
 
 # ArduPilot AP_NavEKF3.cpp @Range; PX4 params_gnss.yaml min/max
 EK3_VELNE = (0.05, 5.0)

@@ -1,4 +1,4 @@
-"""parsers.ulog_reader (the lean numpy ULog reader) must give pyulog's values exactly.
+"""parsers.ulog.reader (the lean numpy ULog reader) must give pyulog's values exactly.
 
 Real logs: tests/conftest.py's REAL_LOGS.  Data of the selected topics is
 compared field by field with pyulog (names, order, dtypes, values incl. NaN, row counts, multi_ids);
@@ -20,7 +20,7 @@ import pyulog
 import pytest
 
 from conftest import REAL_LOGS
-from parsers.ulog_reader import LeanULog, ULogReaderError, ULogReaderUnsupported, read_ulog_topics
+from parsers.ulog.reader import LeanULog, ULogReaderError, ULogReaderUnsupported, read_ulog_topics
 
 ULOGS = sorted(REAL_LOGS.glob("*.ulg")) if REAL_LOGS.is_dir() else []
 needs_logs = pytest.mark.skipif(
