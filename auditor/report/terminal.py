@@ -65,10 +65,13 @@ def render_terminal(result: AuditResult, console) -> None:
                           highlight=False)
         elif repair:
             console.print(f"       fix: {repair.why}", highlight=False)
+        if repair and repair.note:
+            console.print(f"       [dim]advice: {repair.note}[/]", highlight=False)
     if result.recommendations:
         console.print("[bold]Parameter changes[/] (one value per parameter, from the findings above)")
         for r in result.recommendations:
             sources = ", ".join(f"{x['code']} {x['sensor']}/EKF {x['instance']}" for x in r.sources[:4])
-            console.print(f"  {r.param}: {_fmt(r.current, 4)} -> {_fmt(r.suggested, 4)}  [dim]({sources}; "
+            sitl = "" if r.real_vehicle else " [bold]SITL only, not for a real vehicle[/]"
+            console.print(f"  {r.param}: {_fmt(r.current, 4)} -> {_fmt(r.suggested, 4)}{sitl}  [dim]({sources}; "
                           f"{r.why})[/]", highlight=False)
     console.print()

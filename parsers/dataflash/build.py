@@ -39,7 +39,9 @@ import numpy as np
 from .ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
 from .records import DataFlash, MissingColumn, Table, text
 from ..intervals import time_intervals
-from ..model import Event, FlightLog, LogError, Motion, SensorHeight, StateHistory, Truth, hold_onto
+from ..model import (
+    Event, FlightLog, LogError, Motion, ReceiverAccuracy, SensorHeight, StateHistory, Truth, hold_onto,
+)
 
 LOCATION_SCALING_FACTOR = 0.011131884502145034  # m per 1e-7 deg of latitude (AP_Common)
 
@@ -63,7 +65,7 @@ WANTED: dict[str, list[str] | None] = {
     "ATT": ["TimeUS", "Roll", "Pitch", "Yaw"],
     "SIM": ["TimeUS", "Lat", "Lng", "Alt", "Yaw"], "SIM2": ["TimeUS", "VN", "VE", "VD"],
     "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status", "Alt"],
-    "GPA": ["TimeUS", "I", "VAcc"], "BARO": ["TimeUS", "I", "Alt"], "RFND": None,
+    "GPA": ["TimeUS", "I", "HAcc", "SAcc", "VAcc"], "BARO": ["TimeUS", "I", "Alt"], "RFND": None,
     "PARM": None, "MSG": None, "EV": None, "ERR": None, "MODE": None, "VER": None,
 }
 #: Types decoded only around another type's records: SIM2 is read at SIM's bracketing samples.
@@ -157,6 +159,7 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     cores.clear()     # peak memory: the per-core tables are copied into the model by now
     log.motion = _part(warnings, "motion", None, _motion, df, log)
     log.truth = _part(warnings, "truth", None, _truth, df, log, warnings)
+    log.receiver = _part(warnings, "receiver accuracy", None, _receiver, df)
     log.in_air, log.in_air_source = _part(warnings, "in-air time", ([], "unknown: damaged records"),
                                           _in_air, df, end_us, vehicle, log.motion)
     for s in log.streams:
@@ -368,7 +371,7 @@ def _heights(df: DataFlash) -> list[SensorHeight]:
             sel &= gps["I"] == 0
         t = gps["TimeUS"][sel].astype(np.int64)
         var = np.full(len(t), np.nan)
-        gpa = df.take("GPA")
+        gpa = df.decode("GPA")  # kept: _receiver takes it later
         if gpa is not None and "VAcc" in gpa and len(gpa):
             ga = gpa["I"] == 0 if "I" in gpa else np.ones(len(gpa), bool)
             tg = gpa["TimeUS"][ga].astype(np.int64)
@@ -616,6 +619,17 @@ def _acceleration_ned(df: DataFlash, imu, t_out: np.ndarray) -> np.ndarray | Non
     acc = np.gradient(v_out, t_out * 1e-6, axis=0)
     acc[(t_out < ti[0]) | (t_out > ti[-1])] = np.nan
     return acc
+
+
+def _receiver(df: DataFlash) -> ReceiverAccuracy | None:
+    """GPA of the first receiver (GPA.I, where logged, numbers them)."""
+    gpa = df.take("GPA")
+    if gpa is None or not len(gpa) or "HAcc" not in gpa or "SAcc" not in gpa:
+        return None
+    first = np.asarray(gpa["I"]) == 0 if "I" in gpa else np.ones(len(gpa), bool)
+    return ReceiverAccuracy(time_us=np.asarray(gpa["TimeUS"], dtype=np.int64)[first],
+                            horizontal_m=np.asarray(gpa["HAcc"], dtype=float)[first],
+                            speed_m_s=np.asarray(gpa["SAcc"], dtype=float)[first], source="GPA.HAcc, SAcc")
 
 
 def _origin(df: DataFlash) -> tuple[float, float, float] | None:
