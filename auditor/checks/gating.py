@@ -11,7 +11,7 @@ from parsers.intervals import runs
 from ..engine import air_samples, within_effect
 from ..stats.bias import median
 from ..stats.consistency import nis_per_axis, windowed_means
-from ..stats.whiteness import dist
+from ..stats import distributions as dist
 from .base import Check, Fix, evidence, register
 from .common import diagnose, family_alpha
 from .thresholds import (
