@@ -11,7 +11,7 @@ def _pytest(tmp_path, ci):
     env = {k: v for k, v in os.environ.items() if k != "CI"}
     env.update(EKF_AUDITOR_REAL_LOGS=str(tmp_path / "absent"), PYTHONPATH=str(REPO), **({"CI": "true"} if ci else {}))
     return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                           str(REPO / "tests" / "test_cli.py"), "-k", "test_check_prints_table_and_findings"],
+                           str(REPO / "tests" / "commands" / "test_cli.py"), "-k", "test_check_prints_table_and_findings"],
                           capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
 
 

@@ -26,7 +26,7 @@ def test_every_code_has_its_section_and_table_row():
     for code, cls in REGISTRY.items():
         assert f"| [{code}](#{code.lower()}-{cls.name}) | `{cls.name}` | {cls.scope} |" in text
         doc = cls.__doc__
-        positions = [doc.index(s) for s in SECTIONS]
+        positions = [doc.index(f"{s}\n") for s in SECTIONS]       # each a section heading, in this order
         assert positions == sorted(positions), code
         assert explain(code).startswith(f"{code} {cls.name}") and explain(cls.name) == explain(code)
 

@@ -1,0 +1,230 @@
+"""Whiteness, bias and delay statistics (auditor/stats/whiteness.py, bias.py, delay.py) on signals with known answers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from auditor.stats.bias import dcs_weights, effective_sample_size, huber_location, trend_test, zero_mean_test
+from auditor.stats.delay import estimate_delay, highpass, integrate, lever_arm_fit, motion_regression
+from auditor.stats.whiteness import acf_shape, autocorrelation, ljung_box, max_lag_for_rate, whiteness
+
+
+def _ar1(phi, n, seed):
+    rng = np.random.default_rng(seed)
+    e = rng.normal(size=n)
+    x = np.zeros(n)
+    for t in range(1, n):
+        x[t] = phi * x[t - 1] + e[t]
+    return x
+
+
+def _filter_like(delay_s, seed, duration=240.0, q_sigma=4.0):
+    """1-D IMU-aided velocity filter fusing GNSS velocity that is ``delay_s`` older than it thinks.
+
+    Truth: v(t) a sum of random sinusoids (0.1-0.5 Hz). IMU: a + N(0, 0.3) at 100 Hz. GNSS at 5 Hz,
+    sigma 0.3 m/s, describing t - delay but fused at t. Returns what a log holds.
+    """
+    rng = np.random.default_rng(seed)
+    dt = 0.01
+    t = np.arange(0, duration, dt)
+    f = rng.uniform(0.1, 0.5, 6)
+    ph = rng.uniform(0, 2 * np.pi, 6)
+    amp = rng.uniform(0.5, 1.5, 6)
+    v = (amp * np.sin(2 * np.pi * f * t[:, None] + ph)).sum(axis=1)
+    a = (amp * 2 * np.pi * f * np.cos(2 * np.pi * f * t[:, None] + ph)).sum(axis=1)
+    a_imu = a + rng.normal(0, 0.3, len(t))
+    tg = np.arange(1.0, duration - 1.0, 0.2)
+    z = np.interp(tg - delay_s, t, v) + rng.normal(0, 0.3, len(tg))
+    x, P, q, r = 0.0, 1.0, (q_sigma * dt) ** 2, 0.3 ** 2
+    xs = np.zeros(len(t))
+    innov, var = [], []
+    g = 0
+    for k in range(len(t)):
+        x += a_imu[k] * dt
+        P += q
+        while g < len(tg) and tg[g] <= t[k] + 1e-9:
+            nu = x - z[g]
+            s = P + r
+            innov.append(nu)
+            var.append(s)
+            K = P / s
+            x -= K * nu
+            P -= K * P
+            g += 1
+        xs[k] = x
+    return dict(t=t, a=a, a_imu=a_imu, v_hat=xs, tg=tg[:len(innov)], z=z[:len(innov)],
+                innov=np.array(innov), var=np.array(var))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_white_noise_is_white(seed):
+    w = whiteness(np.random.default_rng(seed).normal(size=3000), rate_hz=10.0)
+    assert w.white(0.01)
+    assert w.shape == "white"
+    assert w.breach_fraction < 0.2
+    assert w.lags == 30
+
+
+def test_ar1_is_non_white_decaying():
+    w = whiteness(_ar1(0.8, 3000, 1), rate_hz=10.0)
+    assert not w.white(0.01)
+    assert w.shape == "decaying"
+    assert abs(w.rho[0] - 0.8) < 0.05
+    assert w.p_value < 1e-10
+
+
+def test_sinusoid_is_oscillating():
+    rng = np.random.default_rng(2)
+    t = np.arange(3000) / 10.0
+    x = np.sin(2 * np.pi * 0.5 * t) + 0.5 * rng.normal(size=3000)   # 2 s period at 10 Hz
+    w = whiteness(x, rate_hz=10.0)
+    assert not w.white(0.01)
+    assert w.shape == "oscillating"
+
+
+def test_ma1_is_lag1_only():
+    e = np.random.default_rng(3).normal(size=5001)
+    x = e[1:] + 0.7 * e[:-1]                                         # rho_1 = 0.47, rho_k = 0
+    w = whiteness(x, rate_hz=10.0)
+    assert w.shape == "lag1"
+    assert not w.white(0.01)
+
+
+def test_autocorrelation_never_crosses_a_gap():
+    x = np.r_[np.ones(5), -np.ones(5)]
+    rho, pairs = autocorrelation(x, 2, segment=np.r_[np.zeros(5), np.ones(5)], demean=False)
+    assert pairs.tolist() == [8, 6]
+    assert rho[0] == pytest.approx(8 / 10)            # only within-segment products (+1 each)
+    rho_all, pairs_all = autocorrelation(x, 2, demean=False)
+    assert pairs_all.tolist() == [9, 8] and rho_all[0] == pytest.approx(7 / 10)
+
+
+def test_ljung_box_against_hand_formula():
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=500)
+    rho, pairs = autocorrelation(x, 10)
+    q, p = ljung_box(rho, 500, pairs)
+    n = 500
+    q_hand = n * (n + 2) * sum(rho[k - 1] ** 2 / (n - k) for k in range(1, 11))
+    assert q == pytest.approx(q_hand)
+    from scipy import stats
+    assert p == pytest.approx(stats.chi2.sf(q_hand, 10))
+
+
+def test_rate_note_for_decimated_logs():
+    w = whiteness(np.random.default_rng(5).normal(size=400), rate_hz=2.0)
+    assert w.notes and "2 Hz" in w.notes[0]
+    assert max_lag_for_rate(2.0, 400) == 6
+
+
+def test_shape_labels_on_exact_acfs():
+    assert acf_shape(0.9 ** np.arange(1, 21), 0.05) == "decaying"
+    assert acf_shape(np.zeros(20), 0.05) == "white"
+
+
+def test_huber_location_ignores_a_glitch_burst():
+    rng = np.random.default_rng(6)
+    x = rng.normal(size=2000)
+    x[500:560] += 30.0                                   # a 3 % burst, 30 sigma
+    assert np.mean(x) > 0.8
+    mu, sigma, w = huber_location(x)
+    assert abs(mu) < 0.1
+    assert 0.9 < sigma < 1.2
+    assert np.all(w[500:560] < 0.1)
+    t = zero_mean_test(x, np.ones_like(x), alpha=0.01)
+    assert not t.biased(0.01)
+
+
+def test_dcs_downweights_large_nis():
+    w = dcs_weights(np.array([0.1, 1.0, 100.0]))
+    assert w[0] == 1.0 and w[1] == 1.0 and w[2] < 1e-3
+
+
+def test_zero_mean_detects_bias_and_respects_autocorrelation():
+    rng = np.random.default_rng(7)
+    assert zero_mean_test(rng.normal(size=3000) + 0.4, alpha=0.01).biased(0.01)
+    # AR(1) 0.95 noise: a naive t-test on its mean is wildly overconfident; N_eff fixes that
+    false = 0
+    for seed in range(20):
+        x = _ar1(0.95, 3000, 100 + seed) * math.sqrt(1 - 0.95 ** 2)
+        t = zero_mean_test(x, alpha=0.01)
+        false += t.p_value < 0.01
+        assert t.n_eff < 0.1 * t.n
+    assert false <= 2
+
+
+def test_effective_sample_size_white_and_ar1():
+    n_eff, _ = effective_sample_size(np.random.default_rng(8).normal(size=5000))
+    assert n_eff > 0.8 * 5000
+    n_eff, _ = effective_sample_size(_ar1(0.8, 20000, 9))
+    assert 0.08 < n_eff / 20000 < 0.15
+
+
+def test_trend_test():
+    rng = np.random.default_rng(10)
+    t = np.arange(3000) * 0.1
+    assert trend_test(t, rng.normal(size=3000) + 0.005 * t, alpha=0.01).drifting(0.01)
+    assert not trend_test(t, rng.normal(size=3000), alpha=0.01).drifting(0.01)
+
+
+@pytest.mark.parametrize("delay", [0.05, 0.15, 0.3])
+def test_delay_recovered_on_a_filter_like_signal(delay):
+    d = _filter_like(delay, seed=int(delay * 1000))
+    ref = integrate(d["t"], d["a_imu"][:, None])          # IMU-only velocity: no corrections
+    est = estimate_delay(d["tg"], d["z"][:, None], d["t"], ref, highpass_s=6.0, bootstrap=100)
+    assert abs(est.delay_s - delay) < 0.025
+    lo, hi = est.interval_s
+    assert lo < est.delay_s < hi
+    if delay >= 0.15:
+        # the naive slope of innovation on acceleration under-states the lag (the filter absorbs
+        # part of it), and so does aligning with the filter's own corrected velocity
+        a_g = np.interp(d["tg"], d["t"], d["a"])
+        naive = motion_regression(d["innov"], {"acc": a_g}, d["var"]).coef[0]
+        assert naive < 0.8 * delay
+        own = estimate_delay(d["tg"], d["z"][:, None], d["t"], d["v_hat"][:, None], highpass_s=6.0, bootstrap=20)
+        assert own.delay_s < 0.85 * delay
+
+
+def test_no_delay_on_a_filter_like_signal():
+    d = _filter_like(0.0, seed=11)
+    ref = integrate(d["t"], d["a_imu"][:, None])
+    est = estimate_delay(d["tg"], d["z"][:, None], d["t"], ref, highpass_s=6.0, bootstrap=100)
+    assert abs(est.delay_s) < 0.02
+
+
+def test_highpass_removes_offsets_and_ramps():
+    t = np.arange(0, 60, 0.1)
+    out = highpass(t, 3.0 + 0.01 * t, 4.0)
+    assert np.nanmax(np.abs(out[30:-30])) < 1e-9
+
+
+def test_lever_arm_fit_recovers_offset():
+    rng = np.random.default_rng(12)
+    n = 5000
+    w = rng.normal(0, 0.4, n)
+    psi = rng.uniform(-np.pi, np.pi, n)
+    dx, dy = 0.5, -0.3
+    nu = np.column_stack([w * (dx * np.sin(psi) + dy * np.cos(psi)),
+                          w * (dy * np.sin(psi) - dx * np.cos(psi))]) + 0.05 * rng.normal(size=(n, 2))
+    f = lever_arm_fit(nu, np.full((n, 2), 0.05 ** 2), w, psi)
+    assert f.significant(0.01)
+    assert np.allclose(f.offset_m, [dx, dy], atol=0.03)
+
+
+def test_autocorrelation_equals_direct_within_segment_sums():
+    """The FFT autocorrelation counts only products inside a segment (a run of equal ids)."""
+    from auditor.stats.whiteness import autocorrelation
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=3000)
+    seg = np.repeat(np.arange(30), 100)
+    seg[2000:] = 3                      # an id that comes back later is still a new segment
+    x = x - x.mean()
+    rho, pairs = autocorrelation(x, 25, seg, demean=False)
+    runs = np.concatenate([[0], np.cumsum(seg[1:] != seg[:-1])])
+    for k in range(1, 26):
+        same = runs[:-k] == runs[k:]
+        assert pairs[k - 1] == same.sum()
+        assert rho[k - 1] == pytest.approx(np.dot(x[:-k][same], x[k:][same]) / np.dot(x, x), abs=1e-12)
