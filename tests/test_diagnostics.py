@@ -402,9 +402,12 @@ def test_heading_bias_is_detected_above_the_false_alarm_rate(simdir):
         if "biased" not in h["diagnoses"]:
             continue
         detected += 1
-        assert h["bias"]["biased"] and h["bias"]["mean"][0] < 0       # observation reads high: nu < 0
-        (f,) = [f for f in report["findings"] if f["code"] == "EKF301" and f["sensor"] == "heading"]
-        assert f["fix"]["param"] == "EKF2_MAG_DECL"
+        if h["bias"]["biased"]:                                       # the innovation-mean test (EKF301)
+            assert h["bias"]["mean"][0] < 0                               # observation reads high: nu < 0
+        # EKF301 (innovation mean) or EKF303 (heading error from GNSS velocity / GSF yaw) gave the diagnosis
+        fixes = [f["fix"]["param"] for f in report["findings"]
+                 if f["code"] in ("EKF301", "EKF303") and f["sensor"] == "heading" and f["fix"]]
+        assert fixes and set(fixes) == {"EKF2_MAG_DECL"}
     n = HEADING_BIAS_FLIGHTS
     k_min = next(k for k in range(n + 1) if stats.binom.sf(k - 1, n, alpha) < 1e-3)
     assert stats.binom.cdf(k_min - 1, n, HEADING_BIAS_POWER) < 0.01        # the test itself rarely flakes
