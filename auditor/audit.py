@@ -131,6 +131,8 @@ def stream_nis(s: InnovationStream) -> tuple[np.ndarray, int]:
     The ArduPilot kinds use the ratio, not nu^2/S: rows whose truncated ratio reads 0 have no
     implied S but a known, tiny NIS, and dropping them would bias the test high.
     """
+    if s.nis_kind == "filtered":   # a low-pass filtered ratio: no NIS can be rebuilt
+        return np.full(s.n, np.nan), 1
     if s.nis_kind == "per_axis" or not s.gate:
         return nis(s.innovation, s.innovation_variance), s.dim
     r = s.test_ratio[:, 0] if s.test_ratio.ndim == 2 else s.test_ratio
@@ -206,7 +208,9 @@ def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> St
     rec["primary"] = bool(len(t_primary) and np.mean(log.primary_at(t_primary) == s.instance) > 0.5)
 
     reason = None
-    if s.sensor in PSEUDO_MEASUREMENTS:
+    if s.not_evaluable:
+        reason = s.not_evaluable
+    elif s.sensor in PSEUDO_MEASUREMENTS:
         reason = PSEUDO_MEASUREMENTS[s.sensor]
     elif not finite.any():
         reason = ("no innovation variance logged" if s.nis_kind == "per_axis" else
@@ -319,7 +323,15 @@ def _report_dict(log: FlightLog, config: AuditConfig | None = None) -> dict:
         "findings": [f.to_dict() for f in findings],
         "recommendations": recommendations([f.to_dict() for f in findings]),
         "warnings": list(log.warnings),
+        **_selection_block(log),
     }
+
+
+def _selection_block(log: FlightLog) -> dict:
+    """The log-level lane-switch record, present only when the log holds an instance selection."""
+    from .checks.selection import selection_summary
+    summary = selection_summary(log)
+    return {} if summary is None else {"selection": summary}
 
 
 def recommendations(findings: list[dict]) -> list[dict]:

@@ -32,8 +32,11 @@ SENSORS = (
 #: ``per_axis``: innovation and its variance are logged per axis (PX4), NIS is exact per axis.
 #: ``exact``: one-axis sensor, NIS rebuilt exactly from the logged test ratio and gate (ArduPilot).
 #: ``pooled``: only sum(nu_i^2)/(gate^2 * sum(S_i)) is logged (ArduPilot GNSS); S is shared by axes.
-#: ``worst_axis``: only the max over axes of the per-axis ratio is logged (ArduPilot 3-axis mag).
-NisKind = Literal["per_axis", "exact", "pooled", "worst_axis"]
+#: ``worst_axis``: only the max over axes of the per-axis ratio is logged (ArduPilot 3-axis mag, PX4
+#: ``estimator_status`` ratios <= v1.15); ``dim`` is the number of axes the maximum is taken over.
+#: ``filtered``: only a low-pass filtered, signed test ratio is logged (PX4 ``estimator_status`` from
+#: the ``hdg_test_ratio`` era, PR #23287): a persistence indicator, no NIS can be rebuilt from it.
+NisKind = Literal["per_axis", "exact", "pooled", "worst_axis", "filtered"]
 
 #: What the autopilot's own ``test_ratio`` column means.
 #: ``per_axis``: one squared ratio per axis; ``max_over_axes``: column 0 holds max over axes, the
@@ -84,6 +87,8 @@ class InnovationStream:
     observation_variance: np.ndarray | None = None  # (n, k) if logged (R)
     rate_note: str | None = None        # e.g. "logged at 2 Hz (decimated)"
     ratio_quantum: float | None = None  # the logged sqrt(test ratio) is truncated to multiples of this
+    # why no chi-square verdict can be drawn from this stream whatever its samples (None: it can)
+    not_evaluable: str | None = None
 
     @property
     def dim(self) -> int:
@@ -110,7 +115,7 @@ class InnovationStream:
             test_ratio_kind=self.test_ratio_kind, gate_param=self.gate_param,
             noise_param=self.noise_param, delay_param=self.delay_param,
             observation=pick(self.observation), observation_variance=pick(self.observation_variance),
-            rate_note=self.rate_note, ratio_quantum=self.ratio_quantum,
+            rate_note=self.rate_note, ratio_quantum=self.ratio_quantum, not_evaluable=self.not_evaluable,
         )
 
 
@@ -173,11 +178,31 @@ class Event:
 
 
 @dataclass
+class SelectionHistory:
+    """How the autopilot chose its primary EKF instance (lane) over time.
+
+    PX4: ``estimator_selector_status`` (the selector's view of every instance); ArduPilot: the
+    primary core of XKF4/NKF4.PI.  Per-instance columns are indexed by instance number and are
+    None when the log does not carry them.
+    """
+
+    time_us: np.ndarray                          # (n,) int64
+    primary: np.ndarray                          # (n,) int, primary instance at each row
+    source: str                                  # where it came from (topic.field)
+    combined_test_ratio: np.ndarray | None = None   # (n, m) PX4 selector's combined ratio
+    relative_test_ratio: np.ndarray | None = None   # (n, m) PX4: relative to the primary's
+    healthy: np.ndarray | None = None            # (n, m) bool
+    changed_count: np.ndarray | None = None      # (n,) PX4 instance_changed_count
+    instances_available: int | None = None
+    error_score: np.ndarray | None = None        # (n, m) ArduPilot XKF3.ErSc per core
+
+
+@dataclass
 class FlightLog:
     """Everything a check may read about one flight."""
 
     path: str
-    format: Literal["ulog", "dataflash", "sim"]
+    format: Literal["ulog", "dataflash", "tlog", "sim"]
     autopilot: Literal["PX4", "ArduPilot", "sim"]
     firmware: str
     vehicle: str
@@ -196,6 +221,7 @@ class FlightLog:
     warnings: list[str] = field(default_factory=list)   # data-quality notes from the parser
     estimator: str = ""                         # "EKF2", "EKF3", ...
     metadata: dict[str, str] = field(default_factory=dict)
+    selection: SelectionHistory | None = None   # primary-instance selection (lane switching)
 
     @property
     def duration_s(self) -> float:

@@ -238,6 +238,7 @@ def read_ulog(path: str) -> FlightLog:
         streams=streams, in_air=in_air, in_air_source=in_air_source, parameters=params,
         primary=_primary(topics, start_us), motion=_motion(topics), states=_states(topics),
         truth=_truth(topics), events=_events(topics, ulog), warnings=warnings, estimator="EKF2",
+        selection=_selection(topics, start_us),
         metadata={k: str(v) for k, v in info.items() if k.startswith(("ver_", "sys_", "time_ref"))},
     )
 
@@ -535,7 +536,24 @@ def _streams(topics, params) -> tuple[list[InnovationStream], list[str]]:
                 s = _drop_inactive(s, topics, "estimator_status.control_mode_flags")
                 if s is not None:
                     streams.setdefault((multi_id, s.sensor), s)
+    _add_status_streams(topics, params, streams, warnings)
     return [streams[k] for k in sorted(streams)], warnings
+
+
+def _add_status_streams(topics, params, streams: dict, warnings: list[str]) -> None:
+    """Instances with no innovation topic: their estimator_status test ratios (parsers/px4_status.py)."""
+    from .px4_status import status_streams
+
+    covered = {inst for inst, _ in streams}
+    for (name, multi_id), data in sorted(topics.items()):
+        if name != "estimator_status" or multi_id in covered:
+            continue
+        found = status_streams(multi_id, data, params, SENSOR_INFO, _gate)
+        for s in found:
+            streams.setdefault((multi_id, s.sensor), s)
+        if found:
+            warnings.append(f"EKF instance {multi_id}: no innovation topic logged; its estimator_status test "
+                            f"ratios ({', '.join(s.sensor for s in found)}) are audited instead")
 
 
 # --------------------------------------------------------------------------------------------
@@ -592,6 +610,11 @@ def _primary(topics, start_us) -> list[tuple[int, int]]:
     out = [(int(ti), int(pi)) for ti, pi in zip(t[change], p[change])]
     out[0] = (min(start_us, out[0][0]), out[0][1])
     return out
+
+
+def _selection(topics, start_us):
+    from .px4_status import selector_history
+    return selector_history(topics.get(("estimator_selector_status", 0)), start_us)
 
 
 def _motion(topics) -> Motion | None:

@@ -8,7 +8,8 @@ the docstrings (``python -m auditor.checks`` prints it), and a test keeps it in 
 
 Code families: ``LOG0xx`` data quality and what the log cannot tell, ``EKF1xx`` NIS consistency,
 ``EKF2xx`` whiteness, ``EKF3xx`` bias, ``EKF4xx`` gating and rejected fixes, ``EKF5xx`` timing
-and geometry (delays, lever arms), ``EKF6xx`` NEES against ground truth.
+and geometry (delays, lever arms), ``EKF6xx`` NEES against ground truth, ``EKF7xx`` EKF instance
+selection (lane switches).
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def all_checks() -> list[Check]:
 
 def _load_builtin() -> None:
     # importing the modules registers their checks
-    from . import consistency, data_quality, diagnostics  # noqa: F401
+    from . import consistency, data_quality, diagnostics, ratios_only, selection  # noqa: F401
 
 
 def rules_markdown() -> str:

@@ -175,6 +175,8 @@ class AuditResult:
     nees: dict[str, Any] | None = None      # None when the log carries no ground truth
     error: str | None = None                # the one-line error of an unreadable log
     schema_version: int = SCHEMA_VERSION
+    # primary-instance selection and lane switches (EKF7xx); None when the log holds no selection
+    selection: dict[str, Any] | None = None
 
     @classmethod
     def failed(cls, path: str, message: str) -> "AuditResult":
@@ -201,6 +203,7 @@ class AuditResult:
             "findings": [f.to_dict() for f in self.findings],
             "recommendations": [r.to_dict() for r in self.recommendations],
             "warnings": self.warnings,
+            **({"selection": self.selection} if self.selection is not None else {}),
         }
 
     @classmethod
@@ -217,6 +220,7 @@ class AuditResult:
             findings=[Finding.from_dict(f) for f in d.get("findings", [])],
             recommendations=[Recommendation.from_dict(r) for r in d.get("recommendations", [])],
             warnings=list(d.get("warnings", [])),
+            selection=d.get("selection"),
         )
 
     def to_json(self, *, indent: int | None = 2) -> str:
