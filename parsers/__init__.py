@@ -14,20 +14,28 @@ DATAFLASH_MAGIC = b"\xa3\x95"
 
 
 def detect_format(path: str) -> str:
-    """Return ``"ulog"`` or ``"dataflash"`` from the file's magic bytes (never its extension)."""
+    """Return ``"ulog"``, ``"dataflash"`` or ``"tlog"`` from the file's content (never its extension).
+
+    A MAVLink telemetry log has no magic of its own: it is records of an 8-byte big-endian receive
+    time (microseconds since 1970) followed by a MAVLink v1 (0xFE) or v2 (0xFD) frame, as pymavlink's
+    ``mavlogfile`` reads them; two such records in a row identify it (:func:`tlog.looks_like_tlog`).
+    """
     if not os.path.exists(path):
         raise LogError(path, "no such file")
     if os.path.isdir(path):
         raise LogError(path, "is a directory, not a log file")
     with open(path, "rb") as fh:
-        head = fh.read(16)
+        head = fh.read(600)
     if not head:
         raise LogError(path, "empty file")
     if head.startswith(ULOG_MAGIC):
         return "ulog"
     if head.startswith(DATAFLASH_MAGIC):
         return "dataflash"
-    raise LogError(path, "not a PX4 ULog or ArduPilot DataFlash log (unrecognised magic bytes "
+    from .tlog import looks_like_tlog
+    if looks_like_tlog(head):
+        return "tlog"
+    raise LogError(path, "not a PX4 ULog, ArduPilot DataFlash or MAVLink telemetry log (unrecognised bytes "
                          f"{head[:8].hex(' ')})")
 
 
@@ -40,7 +48,7 @@ def file_sha256(path: str) -> str:
 
 
 def open_log(path: str | os.PathLike) -> FlightLog:
-    """Open a PX4 ULog or ArduPilot DataFlash log and return the normalised model.
+    """Open a PX4 ULog, ArduPilot DataFlash or MAVLink telemetry log and return the normalised model.
 
     Raises :class:`LogError` (one line: file and problem) for anything that is not a readable log.
     """
@@ -50,6 +58,9 @@ def open_log(path: str | os.PathLike) -> FlightLog:
         if fmt == "ulog":
             from .ulog import read_ulog
             return read_ulog(path)
+        if fmt == "tlog":
+            from .tlog import read_tlog
+            return read_tlog(path)
         from .dataflash import read_dataflash
         return read_dataflash(path)
     except LogError:

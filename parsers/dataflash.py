@@ -143,6 +143,8 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     _gnss_fusion_notes(fixes, log.streams)
 
     log.primary = _primary(df, family, cores, events)
+    from .dataflash_selection import dataflash_selection
+    log.selection = dataflash_selection(cores, family)
     log.states = _states(cores, family)
     log.motion = _motion(df, log)
     log.truth = _truth(df, log, warnings)

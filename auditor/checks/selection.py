@@ -84,9 +84,11 @@ def lane_switches(log) -> list[dict]:
                         v = col[i, inst]
                         selector[f"{side}_{name}"] = bool(v) if name == "healthy" else round(float(v), 4)
         ev = _ratio_evidence(log, frm, t_us)
+        # the autopilot's own words: ArduPilot "EKF primary changed" / ERR EKF_PRIMARY near the switch
+        said = [e.text for e in log.events if e.kind == "lane_switch" and abs(e.time_us - t_us) <= 2_000_000]
         out.append({"t_s": round(t_us * 1e-6, 3), "from": frm, "to": to,
                     "in_air": bool(log.in_air_mask(np.array([t_us]))[0]) if log.in_air else None,
-                    "evidence": ev, "selector": selector, "why": _why(ev, selector, frm)})
+                    "evidence": ev, "selector": selector, "messages": said[:5], "why": _why(ev, selector, frm)})
     return out
 
 

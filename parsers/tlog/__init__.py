@@ -1,0 +1,319 @@
+"""MAVLink telemetry logs (``.tlog``) -> :class:`FlightLog`: a degraded source in the same model.
+
+A ground station's tlog is every MAVLink packet it received, each preceded by the receive time
+(8 bytes, big-endian microseconds since 1970; pymavlink ``mavlogfile``).  What it holds of the
+EKF is a once-a-second summary of the *primary* instance:
+
+* ArduPilot ``EKF_STATUS_REPORT``: the square roots of the EKF test ratios (``getVariances()``,
+  the values XKF4 logs as SV, SP, SH, SM, SVT): velocity (pooled over the velocity axes),
+  horizontal position (pooled over N, E), height, compass (max over the axes) and terrain
+  (range finder) and airspeed.
+* PX4 ``ESTIMATOR_STATUS``: ``estimator_status``'s ratios (max over axes; low-pass filtered from
+  v1.16, see ``parsers/px4_status.py``).
+
+There is no innovation, no variance and no core index, so each ratio becomes a ratios-only stream
+of instance 0 (the primary at that moment); verdicts are made where the rate and the statistic
+allow and the notes say what a telemetry log cannot show.  Times are put on the autopilot's
+boot clock (``time_boot_ms`` of its messages, or ESTIMATOR_STATUS ``time_usec``) so they line up
+with the on-board log of the same flight.  In air: ``EXTENDED_SYS_STATE.landed_state`` where
+sent, else ``HEARTBEAT.system_status == MAV_STATE_ACTIVE`` (armed: includes armed ground time).
+Vehicle and autopilot from ``HEARTBEAT``, firmware from ``AUTOPILOT_VERSION`` or the version
+text ArduPilot sends, parameters from ``PARAM_VALUE`` where the ground station fetched them.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import struct
+
+import numpy as np
+
+from ..model import Event, FlightLog, InnovationStream, LogError, Provenance
+
+TLOG_EPOCH_MIN_US = 946_684_800_000_000     # 2000-01-01: a receive time before it is not a tlog
+TLOG_EPOCH_MAX_US = 4_102_444_800_000_000   # 2100-01-01
+MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_INVALID = 3, 12, 8
+MAV_TYPE_GCS = 6
+MAV_STATE_ACTIVE = 4
+LANDED_IN_AIR = (2, 3, 4)                   # MAV_LANDED_STATE in air, takeoff, landing
+TYPES = ["HEARTBEAT", "EKF_STATUS_REPORT", "ESTIMATOR_STATUS", "EXTENDED_SYS_STATE", "AUTOPILOT_VERSION",
+         "PARAM_VALUE", "STATUSTEXT", "SYSTEM_TIME", "ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
+         "SCALED_IMU2", "RAW_IMU", "VFR_HUD", "AHRS2", "SIMSTATE"]
+TELEMETRY_NOTE = ("telemetry log: once-a-second summaries of the primary EKF instance's test ratios, "
+                  "no innovation, no variance, no per-axis values, no core index")
+
+# EKF_STATUS_REPORT field -> (sensor, nis_kind, axes); height and velocity axes come from the parameters
+AP_FIELDS = [("velocity_variance", "gnss_vel"), ("pos_horiz_variance", "gnss_pos"),
+             ("pos_vert_variance", "_height"), ("compass_variance", "mag"),
+             ("terrain_alt_variance", "hagl"), ("airspeed_variance", "airspeed")]
+# ESTIMATOR_STATUS field -> (sensor, axes in the max, gate parameter)
+PX4_FIELDS = [("vel_ratio", "gnss_vel", 3), ("pos_horiz_ratio", "gnss_pos", 2), ("pos_vert_ratio", "baro_hgt", 1),
+              ("mag_ratio", "mag", 3), ("hagl_ratio", "hagl", 1), ("tas_ratio", "airspeed", 1)]
+
+
+def looks_like_tlog(head: bytes) -> bool:
+    """True when ``head`` starts with two tlog records: an 8-byte receive time in a plausible range
+    followed by a MAVLink v1 (0xFE) or v2 (0xFD) frame, the second record right after the first."""
+    pos, seen = 0, 0
+    first_t = None
+    while seen < 2:
+        if len(head) < pos + 8 + 3:
+            return seen >= 1 and len(head) == pos   # a one-record file is still a tlog
+        (t,) = struct.unpack(">Q", head[pos:pos + 8])
+        if not TLOG_EPOCH_MIN_US <= t <= TLOG_EPOCH_MAX_US:
+            return False
+        if first_t is not None and abs(t - first_t) > 86_400_000_000:
+            return False
+        first_t = t
+        magic, length = head[pos + 8], head[pos + 9]
+        if magic == 0xFE:
+            frame = 8 + length                       # stx len seq sys comp id payload crc(2)
+        elif magic == 0xFD:
+            signed = head[pos + 10] & 0x01 if len(head) > pos + 10 else 0
+            frame = 12 + length + (13 if signed else 0)
+        else:
+            return False
+        pos += 8 + frame
+        seen += 1
+    return True
+
+
+def _mav_type_name(t: int) -> str:
+    from ..ulog import MAV_TYPES
+    return MAV_TYPES.get(int(t), f"MAV_TYPE {int(t)}")
+
+
+def _read_messages(path: str) -> dict[str, list]:
+    """(receive time us, message) per type, for the types the model needs (pymavlink decodes)."""
+    from pymavlink import mavutil
+
+    out: dict[str, list] = {t: [] for t in TYPES}
+    mlog = mavutil.mavlogfile(path, robust_parsing=True)
+    try:
+        while True:
+            m = mlog.recv_match(type=TYPES)
+            if m is None:
+                break
+            out[m.get_type()].append((int(round(m._timestamp * 1e6)), m))
+    finally:
+        mlog.close()
+    return out
+
+
+def _autopilot_source(msgs) -> tuple[int, int, int, int] | None:
+    """(system id, component id, MAV_AUTOPILOT, MAV_TYPE) of the vehicle (not a GCS): the most frequent."""
+    counts: dict[tuple[int, int, int, int], int] = {}
+    for _, m in msgs["HEARTBEAT"]:
+        if m.autopilot == MAV_AUTOPILOT_INVALID or m.type == MAV_TYPE_GCS:
+            continue
+        k = (m.get_srcSystem(), m.get_srcComponent(), m.autopilot, m.type)
+        counts[k] = counts.get(k, 0) + 1
+    return max(counts, key=counts.get) if counts else None
+
+
+def _boot_clock(msgs, sysid: int):
+    """Receive time -> autopilot boot time (us): offsets from the vehicle's ``time_boot_ms`` messages,
+    each time taking the latest offset before it (a reboot or a link delay change moves it)."""
+    pairs = sorted((t, m.time_boot_ms * 1000 - t) for typ in ("SYSTEM_TIME", "ATTITUDE", "GLOBAL_POSITION_INT",
+                                                             "LOCAL_POSITION_NED", "SCALED_IMU2")
+                   for t, m in msgs[typ] if m.get_srcSystem() == sysid and getattr(m, "time_boot_ms", 0) > 0)
+    if not pairs:
+        return None, "receive time of the ground station (no time_boot_ms from the vehicle)"
+    tr = np.array([p[0] for p in pairs], dtype=np.int64)
+    off = np.array([p[1] for p in pairs], dtype=np.int64)
+    # the link delay varies by packet: the least-delayed packet of the last 10 s gives the offset
+    # (the largest boot - receive)
+    import pandas as pd
+    order = np.argsort(tr, kind="stable")
+    tr, off = tr[order], off[order]
+    smooth = pd.Series(off, index=pd.to_datetime(tr, unit="us")).rolling("10s").max().to_numpy().astype(np.int64)
+
+    def to_boot(t):
+        t = np.asarray(t, dtype=np.int64)
+        i = np.clip(np.searchsorted(tr, t, side="right") - 1, 0, len(tr) - 1)
+        return t + smooth[i]
+    return to_boot, "autopilot boot time from time_boot_ms of the vehicle's messages (receive-time aligned)"
+
+
+def _firmware(msgs, ap: int) -> str:
+    for _, m in msgs["AUTOPILOT_VERSION"]:
+        v = int(m.flight_sw_version)
+        major, minor, patch, kind = (v >> 24) & 0xFF, (v >> 16) & 0xFF, (v >> 8) & 0xFF, v & 0xFF
+        suffix = {255: "", 192: "-rc", 128: "-beta", 64: "-alpha", 0: "-dev"}.get(kind, "")
+        return f"{'PX4' if ap == MAV_AUTOPILOT_PX4 else 'ArduPilot'} v{major}.{minor}.{patch}{suffix}"
+    for _, m in msgs["STATUSTEXT"]:
+        text = str(m.text).strip()
+        if re.match(r"^(Ardu\w+|APM:\w+|PX4\w*)\s+V?\d+\.\d+", text):
+            return text
+    return "PX4 (version unknown)" if ap == MAV_AUTOPILOT_PX4 else "ArduPilot (version not in the telemetry)"
+
+
+def _px4_version(firmware: str) -> tuple[int, int] | None:
+    m = re.search(r"v(\d+)\.(\d+)", firmware)
+    return (int(m.group(1)), int(m.group(2))) if m else None
+
+
+def _in_air(msgs, sysid, to_boot, start_us, end_us):
+    from ..ulog import _edges_to_intervals
+    ext = [(t, m.landed_state) for t, m in msgs["EXTENDED_SYS_STATE"] if m.get_srcSystem() == sysid]
+    if ext and any(s != 0 for _, s in ext):
+        t = to_boot(np.array([x[0] for x in ext]))
+        flying = np.array([x[1] in LANDED_IN_AIR for x in ext])
+        return _edges_to_intervals(t, flying, start_us, end_us), "EXTENDED_SYS_STATE.landed_state"
+    hb = [(t, m.system_status) for t, m in msgs["HEARTBEAT"]
+          if m.get_srcSystem() == sysid and m.type != MAV_TYPE_GCS and m.autopilot != MAV_AUTOPILOT_INVALID]
+    if hb:
+        t = to_boot(np.array([x[0] for x in hb]))
+        active = np.array([x[1] == MAV_STATE_ACTIVE for x in hb])
+        return (_edges_to_intervals(t, active, start_us, end_us),
+                "HEARTBEAT.system_status ACTIVE (armed; no EXTENDED_SYS_STATE): armed ground time is included")
+    return [], "unknown: no EXTENDED_SYS_STATE or vehicle HEARTBEAT in the telemetry"
+
+
+def _ratio_stream(sensor, t_us, root, gate, gate_param, noise, delay, kind, dim, field, topic, notes,
+                  axes, units, not_evaluable=None) -> InnovationStream | None:
+    root = np.asarray(root, dtype=float)
+    present = np.isfinite(root) & (root > 0)      # 0: not in use (or just reset)
+    held = np.zeros(len(root), bool)
+    held[1:] = root[1:] == root[:-1]
+    keep = present & ~held
+    if not keep.any():
+        return None
+    r = root[keep] ** 2
+    n = int(keep.sum())
+    tr = np.full((n, dim), np.nan)
+    tr[:, 0] = r
+    rejected = np.zeros(n, bool) if kind == "filtered" else r > 1.0
+    if len(axes) != dim:
+        axes = tuple(str(i) for i in range(dim))
+    return InnovationStream(
+        sensor=sensor, instance=0, time_us=np.asarray(t_us, dtype=np.int64)[keep],
+        innovation=np.full((n, dim), np.nan), innovation_variance=np.full((n, dim), np.nan), test_ratio=tr,
+        gate=gate, fused=~rejected, rejected=rejected, axes=tuple(axes), units=units,
+        provenance=Provenance(topic=topic, fields=[field], notes=[TELEMETRY_NOTE] + notes,
+                              dropped_duplicates=int((present & held).sum()), dropped_invalid=int((~present).sum())),
+        nis_kind=kind, test_ratio_kind="per_axis" if dim == 1 or kind == "pooled" else "max_over_axes",
+        gate_param=gate_param, noise_param=noise, delay_param=delay,
+        rate_note="telemetry rate (about 1 Hz), not every fusion", not_evaluable=not_evaluable,
+    )
+
+
+def _ardupilot_streams(rows, to_boot, params) -> list[InnovationStream]:
+    from ..dataflash_ekf import EkfParams, gnss_vel_axes, height_sensor
+
+    prefix = "EK2_" if int(params.get("AHRS_EKF_TYPE", 3)) == 2 else "EK3_"
+    ep = EkfParams(params, prefix, "unknown")
+    t = to_boot(np.array([r[0] for r in rows]))
+    out = []
+    vel_axes, vel_note = gnss_vel_axes(params, prefix)
+    hgt, hgt_note = height_sensor(params, prefix)
+    for field, sensor in AP_FIELDS:
+        notes = [] if params else ["no parameters in the telemetry (not fetched): firmware default gates used"]
+        if sensor == "_height":
+            if hgt is None:
+                continue
+            sensor, notes = hgt, notes + [hgt_note]
+        if sensor == "gnss_vel":
+            kind, dim, axes, units, notes = "pooled", vel_axes, ("N", "E", "D"), "m/s", notes + [vel_note]
+        elif sensor == "gnss_pos":
+            kind, dim, axes, units = "pooled", 2, ("N", "E"), "m"
+        elif sensor == "mag":
+            kind, dim, axes, units = "worst_axis", 3, ("X", "Y", "Z"), "Gauss"
+            notes = notes + ["compass ratio = sqrt of the largest axis ratio (EKF3 send_status_report)"]
+        else:
+            kind, dim, axes, units = "exact", 1, ("D",) if sensor == "hagl" else ("tas",), "m" if sensor == "hagl" \
+                else "m/s"
+        g, gname, gnotes = ep.gate(sensor)
+        vals = [getattr(r[1], field, np.nan) for r in rows]
+        delay, _ = ep.delay(sensor)
+        s = _ratio_stream(sensor, t, vals, g, gname, ep.noise(sensor), delay, kind, dim,
+                          f"EKF_STATUS_REPORT.{field}", "EKF_STATUS_REPORT", notes + gnotes, axes, units)
+        if s is not None:
+            out.append(s)
+    return out
+
+
+def _px4_streams(rows, params, firmware) -> list[InnovationStream]:
+    from ..px4_status import FILTERED_REASON
+    from ..ulog import SENSOR_INFO, _gate
+
+    version = _px4_version(firmware)
+    filtered = version is None or version >= (1, 16)
+    reason = None
+    if filtered:
+        reason = (FILTERED_REASON.format(field="ESTIMATOR_STATUS ratio") if version is not None else
+                  "the PX4 version is not in the telemetry (no AUTOPILOT_VERSION): its ESTIMATOR_STATUS ratios "
+                  "may be low-pass filtered (v1.16+), which are no NIS, so no verdict is made")
+    t = np.array([int(r[1].time_usec) for r in rows], dtype=np.int64)   # already the boot clock
+    out = []
+    for field, sensor, dim in PX4_FIELDS:
+        axes, units, _, _, noise, delay = SENSOR_INFO[sensor]
+        gate, gate_param = _gate(sensor, params)
+        kind = "filtered" if filtered else ("worst_axis" if dim > 1 else "exact")
+        notes = [f"ESTIMATOR_STATUS.{field} = estimator_status's square-root ratio"
+                 + (f", the maximum over {dim} axes" if dim > 1 else "")]
+        s = _ratio_stream(sensor, t, [getattr(r[1], field, np.nan) for r in rows], gate, gate_param, noise, delay,
+                          kind, dim, f"ESTIMATOR_STATUS.{field}", "ESTIMATOR_STATUS", notes, axes, units,
+                          not_evaluable=reason)
+        if s is not None:
+            out.append(s)
+    return out
+
+
+def read_tlog(path: str) -> FlightLog:
+    """Read a MAVLink telemetry log into the normalised model (see the module docstring)."""
+    from .. import file_sha256
+
+    msgs = _read_messages(path)
+    src = _autopilot_source(msgs)
+    if src is None:
+        raise LogError(path, "MAVLink telemetry log without a vehicle HEARTBEAT (only ground-station traffic)")
+    sysid, _, ap, mav_type = src
+    to_boot, clock_note = _boot_clock(msgs, sysid)
+    if to_boot is None:
+        to_boot = lambda t: np.asarray(t, dtype=np.int64)  # noqa: E731
+    mine = {k: [(t, m) for t, m in v if m.get_srcSystem() == sysid] for k, v in msgs.items()}
+    params: dict[str, float] = {}
+    for _, m in mine["PARAM_VALUE"]:
+        name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="replace")
+        params[name.strip("\x00")] = float(m.param_value)
+    all_t = [t for v in mine.values() for t, _ in v]
+    start_us, end_us = (int(to_boot(np.array([min(all_t)]))[0]), int(to_boot(np.array([max(all_t)]))[0])) \
+        if all_t else (0, 0)
+    firmware = _firmware(mine, ap)
+    warnings = [TELEMETRY_NOTE + "; " + clock_note]
+    if ap == MAV_AUTOPILOT_PX4:
+        autopilot, estimator = "PX4", "EKF2"
+        streams = _px4_streams(mine["ESTIMATOR_STATUS"], params, firmware) if mine["ESTIMATOR_STATUS"] else []
+        if mine["ESTIMATOR_STATUS"] and not any(s.sensor == "gnss_vel" for s in streams) and not streams:
+            warnings.append("ESTIMATOR_STATUS present but every ratio is 0 or NaN")
+    else:
+        autopilot = "ArduPilot"
+        estimator = "EKF2" if int(params.get("AHRS_EKF_TYPE", 3)) == 2 else "EKF3"
+        streams = _ardupilot_streams(mine["EKF_STATUS_REPORT"], to_boot, params) if mine["EKF_STATUS_REPORT"] \
+            else []
+    if not streams:
+        warnings.append("no EKF test ratios in the telemetry (EKF_STATUS_REPORT / ESTIMATOR_STATUS not streamed)")
+    if not params:
+        warnings.append("no PARAM_VALUE in the telemetry: gates are the firmware defaults")
+    in_air, in_air_source = _in_air(mine, sysid, to_boot, start_us, end_us)
+    events, primary = [], [(start_us, 0)]
+    for t, m in mine["STATUSTEXT"]:
+        text = str(m.text).strip()
+        tb = int(to_boot(np.array([t]))[0])
+        switch = re.search(r"(?:lane switch|primary changed:?)\s*(\d+)", text, re.IGNORECASE)
+        if switch:
+            core = int(switch.group(1))
+            events.append(Event(tb, "lane_switch", text, instance=core))
+            if core != primary[-1][1]:
+                primary.append((tb, core))
+        else:
+            events.append(Event(tb, "message", text))
+    return FlightLog(
+        path=os.path.abspath(path), format="tlog", autopilot=autopilot, firmware=firmware,
+        vehicle=_mav_type_name(mav_type), start_us=start_us, end_us=end_us, sha256=file_sha256(path),
+        streams=streams, in_air=in_air, in_air_source=in_air_source, parameters=params, primary=primary,
+        events=events, warnings=warnings, estimator=estimator,
+        metadata={"mavlink_system": str(sysid), "time_base": clock_note},
+    )
