@@ -179,7 +179,7 @@ def test_truncated_and_broken_ulogs(tmp_path):
         assert not log.streams and any("no estimator innovation topic" in w for w in log.warnings)
     except LogError as exc:
         assert "header.ulg" in str(exc) and "\n" not in str(exc)
-    for content, problem in [(b"", "empty file"), (b"hello world\n", "not a PX4 ULog or ArduPilot DataFlash")]:
+    for content, problem in [(b"", "empty file"), (b"hello world\n", "not a PX4 ULog, ArduPilot DataFlash or MAVLink telemetry")]:
         p = tmp_path / "bad.ulg"
         p.write_bytes(content)
         with pytest.raises(LogError, match=problem):
