@@ -47,7 +47,10 @@ TELEMETRY_NOTE = ("telemetry log: once-a-second summaries of the primary EKF ins
 AP_FIELDS = [("velocity_variance", "gnss_vel"), ("pos_horiz_variance", "gnss_pos"),
              ("pos_vert_variance", "_height"), ("compass_variance", "mag"),
              ("terrain_alt_variance", "hagl"), ("airspeed_variance", "airspeed")]
-# ESTIMATOR_STATUS field -> (sensor, axes in the max, gate parameter)
+# PX4 gates where the ground station did not fetch the parameters (EKF2 defaults, params_*.yaml)
+PX4_DEFAULT_GATES = {"EKF2_GPS_V_GATE": 5.0, "EKF2_GPS_P_GATE": 5.0, "EKF2_BARO_GATE": 5.0, "EKF2_MAG_GATE": 3.0,
+                     "EKF2_HDG_GATE": 2.6, "EKF2_TAS_GATE": 5.0, "EKF2_RNG_GATE": 5.0}
+# ESTIMATOR_STATUS field -> (sensor, axes in the max)
 PX4_FIELDS = [("vel_ratio", "gnss_vel", 3), ("pos_horiz_ratio", "gnss_pos", 2), ("pos_vert_ratio", "baro_hgt", 1),
               ("mag_ratio", "mag", 3), ("hagl_ratio", "hagl", 1), ("tas_ratio", "airspeed", 1)]
 
@@ -118,6 +121,9 @@ def _boot_clock(msgs, sysid: int):
     pairs = sorted((t, m.time_boot_ms * 1000 - t) for typ in ("SYSTEM_TIME", "ATTITUDE", "GLOBAL_POSITION_INT",
                                                              "LOCAL_POSITION_NED", "SCALED_IMU2")
                    for t, m in msgs[typ] if m.get_srcSystem() == sysid and getattr(m, "time_boot_ms", 0) > 0)
+    pairs += [(t, int(m.time_usec) - t) for t, m in msgs["ESTIMATOR_STATUS"]
+              if m.get_srcSystem() == sysid and m.time_usec > 0]   # PX4: boot time in us
+    pairs.sort()
     if not pairs:
         return None, "receive time of the ground station (no time_boot_ms from the vehicle)"
     tr = np.array([p[0] for p in pairs], dtype=np.int64)
@@ -246,6 +252,8 @@ def _px4_streams(rows, params, firmware) -> list[InnovationStream]:
                   "the PX4 version is not in the telemetry (no AUTOPILOT_VERSION): its ESTIMATOR_STATUS ratios "
                   "may be low-pass filtered (v1.16+), which are no NIS, so no verdict is made")
     t = np.array([int(r[1].time_usec) for r in rows], dtype=np.int64)   # already the boot clock
+    defaults = [k for k in PX4_DEFAULT_GATES if k not in params]
+    params = {**PX4_DEFAULT_GATES, **params}
     out = []
     for field, sensor, dim in PX4_FIELDS:
         axes, units, _, _, noise, delay = SENSOR_INFO[sensor]
@@ -253,6 +261,8 @@ def _px4_streams(rows, params, firmware) -> list[InnovationStream]:
         kind = "filtered" if filtered else ("worst_axis" if dim > 1 else "exact")
         notes = [f"ESTIMATOR_STATUS.{field} = estimator_status's square-root ratio"
                  + (f", the maximum over {dim} axes" if dim > 1 else "")]
+        if gate_param in defaults:
+            notes.append(f"{gate_param} not in the telemetry: the EKF2 default {params[gate_param]:g} is used")
         s = _ratio_stream(sensor, t, [getattr(r[1], field, np.nan) for r in rows], gate, gate_param, noise, delay,
                           kind, dim, f"ESTIMATOR_STATUS.{field}", "ESTIMATOR_STATUS", notes, axes, units,
                           not_evaluable=reason)
