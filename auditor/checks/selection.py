@@ -56,6 +56,9 @@ def _why(ev: list[dict], selector: dict, frm: int) -> str:
     c_from, c_to = selector.get("from_combined_test_ratio"), selector.get("to_combined_test_ratio")
     if c_from is not None and c_to is not None:
         parts.append(f"selector combined test ratio {c_from:.2f} (from) vs {c_to:.2f} (to)")
+    e_from, e_to = selector.get("from_error_score"), selector.get("to_error_score")
+    if e_from is not None and e_to is not None:
+        parts.append(f"error score {e_from:.2f} (from) vs {e_to:.2f} (to)")
     if not parts:
         return "no ratio of the outgoing instance was high before the switch: the log does not show why"
     return "; ".join(parts)
