@@ -130,6 +130,13 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     for core, t in sorted(cores.items()):
         x3, x4 = t.get("3"), t.get("4")
         if x3 is None or x4 is None or not len(x3) or not len(x4):
+            if x4 is not None and len(x4):   # EK3_LOG_LEVEL 1: the test ratios alone
+                from .dataflash_ratios import xkf4_only_streams
+                found = xkf4_only_streams(core, x4, t.get("S"), t["names"]["4"], ep, hgt, hgt_note, vel_axes,
+                                          vel_note, _rate_note(x4["TimeUS"], family), fixes)
+                log.streams += found
+                warnings.append(f"core {core}: no {family}3 rows: the {family}4 test ratios alone are audited")
+                continue
             warnings.append(f"core {core}: no {family}3/{family}4 rows; no innovation streams")
             continue
         x3, x4, xs = _align_core(x3, x4, t.get("S"))

@@ -269,3 +269,30 @@ def test_ardupilot_lane_switch_from_pi_with_error_score_and_message(tmp_path):
     assert first["selector"]["to_error_score"] < 1.0
     assert [f.severity for f in r.findings if f.code == "EKF701"] == ["warn", "warn"]
     assert not any(f.code == "EKF702" for f in r.findings)      # two switches 100 s apart: no whipsaw
+
+
+def test_real_dataflash_without_xkf3_audits_the_xkf4_ratios(tmp_path):
+    """The shared ArduCopter SITL log with every XKF3 record cut out (what EK3_LOG_LEVEL = 1 logs):
+    the XKF4 ratios alone give the GNSS streams the same fusions (changed rows plus the GPS fixes
+    credited back), the same NIS and verdicts as the full log, and the compass the same verdict."""
+    from parsers.dataflash_io import DataFlash
+
+    src = real_log_path("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
+    df = DataFlash(str(src))
+    offsets, length = np.asarray(df.offsets("XKF3")), df.decode("XKF3").fmt.length
+    df.close()
+    data = np.frombuffer(src.read_bytes(), np.uint8)
+    keep = np.ones(len(data), bool)
+    for o in offsets:
+        keep[o:o + length] = False
+    cut = tmp_path / "no_xkf3.bin"
+    cut.write_bytes(data[keep].tobytes())
+    full, ratios = audit(open_log(src)), audit(open_log(cut))
+    assert any("XKF4 test ratios alone" in w for w in ratios.warnings)
+    for inst in (0, 1):
+        for sensor in ("gnss_vel", "gnss_pos"):
+            a, b = ratios.sensor(sensor, inst), full.sensor(sensor, inst)
+            assert (a.samples, a.verdict) == (b.samples, b.verdict)
+            assert a.nis_mean == pytest.approx(b.nis_mean, rel=1e-6)
+        assert ratios.sensor("mag", inst).verdict == full.sensor("mag", inst).verdict
+    assert not any(f.code in ("EKF201", "EKF301", "EKF501") for f in ratios.findings)

@@ -9,8 +9,8 @@ RANK = {"pass": 0, "warn": 1, "fail": 2}
 
 
 def register(sub) -> None:
-    p = sub.add_parser("check", help="audit one or more logs (PX4 .ulg, ArduPilot .bin)",
-                       description="Audit EKF consistency of PX4 ULog and ArduPilot DataFlash logs.")
+    p = sub.add_parser("check", help="audit one or more logs (PX4 .ulg, ArduPilot .bin, MAVLink .tlog)",
+                       description="Audit EKF consistency of PX4 ULog, ArduPilot DataFlash and MAVLink telemetry logs.")
     p.add_argument("logs", nargs="+", metavar="LOG", help="log files (format detected from content)")
     p.add_argument("--json", metavar="FILE", help="write the report as JSON to FILE ('-' for stdout: "
                                                   "then stdout holds the JSON alone)")

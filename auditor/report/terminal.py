@@ -29,8 +29,17 @@ def render_terminal(report: dict, console) -> None:
     console.print(f"[bold]{log['path']}[/]  {log['firmware']} · {log['vehicle']} · "
                   f"{log['estimator']} · {log['duration_s']:.1f} s · status "
                   f"[{STATUS_STYLE.get(status, '')}]{status}[/]")
+    if log.get("format") == "tlog":
+        console.print("[yellow]MAVLink telemetry log[/]: the primary EKF instance's test ratios at the telemetry "
+                      "rate only (see LOG005 for what it cannot show)")
     console.print(f"[dim]in air: {len(report['in_air']['intervals_s'])} phase(s) from "
                   f"{report['in_air']['source']}[/]")
+    sel = report.get("selection")
+    if sel and sel["switch_count"]:
+        times = ", ".join(f"{sw['t_s']:.1f} s {sw['from']}->{sw['to']}" for sw in sel["switches"][:8])
+        more = f" (+{sel['switch_count'] - 8} more)" if sel["switch_count"] > 8 else ""
+        console.print(f"primary EKF instance: {sel['switch_count']} switch(es): {times}{more}"
+                      + (" · [yellow]whipsaw[/] (EKF702)" if sel["whipsaw"] else ""))
     table = Table(show_lines=False, header_style="bold")
     for col in ("EKF", "sensor", "dim", "samples", "rate Hz", "NIS mean", "effect", "band", "windows",
                 "high", "low", "verdict", "diagnoses / reason"):
