@@ -196,3 +196,38 @@ def test_format_is_detected_by_content_not_extension(tmp_path):
     data = tlog.read_bytes()
     cut.write_bytes(data[: len(data) // 2 + 7])
     assert open_log(cut).stream("gnss_vel", 0).n > 100
+
+
+def test_reader_matches_pymavlink_and_survives_mavlink1_and_garbage(tmp_path):
+    """The reader frames the file itself and decodes only what the model uses; pymavlink's own
+    mavlogfile reading every message is the reference for what the real tlog holds."""
+    from pymavlink import mavutil
+
+    from parsers.tlog import _read_messages
+
+    real = real_log_path("masterthesis-target-system__baseline_20260406_010254__telemetry.tlog")
+    ref = []
+    m = mavutil.mavlogfile(str(real))
+    while (x := m.recv_match(type="EKF_STATUS_REPORT")) is not None:
+        ref.append((round(x._timestamp * 1e6), x.velocity_variance, x.pos_vert_variance))
+    m.close()
+    got = [(t, x.velocity_variance, x.pos_vert_variance) for t, x in _read_messages(str(real))["EKF_STATUS_REPORT"]]
+    assert len(got) == len(ref) == 55
+    assert all(abs(a[0] - b[0]) <= 1 and a[1:] == b[1:] for a, b in zip(got, ref))
+    # MAVLink 1 frames (pymavlink's v1 encoder) read the same way
+    from pymavlink.dialects.v10 import ardupilotmega as mav1
+    enc = mav1.MAVLink(None, srcSystem=1, srcComponent=1)
+    path = tmp_path / "v1.tlog"
+    rng = np.random.default_rng(5)
+    values = np.sqrt(rng.chisquare(1, 200) / GATE**2)
+    with open(path, "wb") as fh:
+        for i, v in enumerate(values):
+            t = WALL0_US + int(i * 1e6)
+            fh.write(struct.pack(">Q", t) + mav1.MAVLink_heartbeat_message(2, 3, 209, 5, 4, 3).pack(enc))
+            fh.write(struct.pack(">Q", t + 10) + mav1.MAVLink_ekf_status_report_message(
+                831, 0.1, 0.1, v, 0.1, 0.0).pack(enc))
+            if i == 100:
+                fh.write(rng.bytes(37))          # a corrupted stretch between two records
+    log = open_log(path)
+    hgt = log.stream("baro_hgt", 0)
+    assert hgt.n == len(values) and np.allclose(np.sqrt(hgt.test_ratio[:, 0]), values, rtol=1e-6)

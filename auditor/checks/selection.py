@@ -21,15 +21,17 @@ WHIPSAW_MIN_SWITCHES = 3    # an episode with this many switches is a whipsaw
 
 def _ratio_evidence(log, instance: int, t_us: int) -> list[dict]:
     """Each stream of ``instance`` over the window before ``t_us``: its largest and median squared
-    test ratio (NIS/gate^2, > 1 fails the gate) and how many samples failed, largest first."""
+    test ratio (NIS/gate^2 of the worst axis, > 1 fails the gate) and how many samples failed,
+    largest first."""
     out = []
     lo = t_us - int(EVIDENCE_WINDOW_S * 1e6)
     for s in log.streams:
         if s.instance != instance or not s.n:
             continue
         m = (s.time_us >= lo) & (s.time_us <= t_us)
-        r = s.test_ratio[m, 0] if s.test_ratio.ndim == 2 else s.test_ratio[m]
-        r = r[np.isfinite(r)]
+        tr = s.test_ratio[m].reshape(int(m.sum()), -1)
+        ok = np.isfinite(tr).any(axis=1)
+        r = np.nanmax(tr[ok], axis=1) if ok.any() else np.zeros(0)   # the worst axis of each sample
         if not len(r):
             continue
         out.append({"sensor": s.sensor, "max_test_ratio": round(float(r.max()), 4),

@@ -1,8 +1,11 @@
 """MAVLink telemetry logs (``.tlog``) -> :class:`FlightLog`: a degraded source in the same model.
 
 A ground station's tlog is every MAVLink packet it received, each preceded by the receive time
-(8 bytes, big-endian microseconds since 1970; pymavlink ``mavlogfile``).  What it holds of the
-EKF is a once-a-second summary of the *primary* instance:
+(8 bytes, big-endian microseconds since 1970, the layout pymavlink's ``mavlogfile`` reads).  The
+file is framed here and only the messages the model uses are decoded, by pymavlink's MAVLink 2
+decoder (v1 and v2 frames, CRC checked): pymavlink decoding every message is 5x slower
+(``benchmarks/bench_tlog.py``).  What it holds of the EKF is a once-a-second summary of the
+*primary* instance:
 
 * ArduPilot ``EKF_STATUS_REPORT``: the square roots of the EKF test ratios (``getVariances()``,
   the values XKF4 logs as SV, SP, SH, SM, SVT): velocity (pooled over the velocity axes),
@@ -38,8 +41,7 @@ MAV_TYPE_GCS = 6
 MAV_STATE_ACTIVE = 4
 LANDED_IN_AIR = (2, 3, 4)                   # MAV_LANDED_STATE in air, takeoff, landing
 TYPES = ["HEARTBEAT", "EKF_STATUS_REPORT", "ESTIMATOR_STATUS", "EXTENDED_SYS_STATE", "AUTOPILOT_VERSION",
-         "PARAM_VALUE", "STATUSTEXT", "SYSTEM_TIME", "ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
-         "SCALED_IMU2", "RAW_IMU", "VFR_HUD", "AHRS2", "SIMSTATE"]
+         "PARAM_VALUE", "STATUSTEXT", "SYSTEM_TIME"]
 TELEMETRY_NOTE = ("telemetry log: once-a-second summaries of the primary EKF instance's test ratios, "
                   "no innovation, no variance, no per-axis values, no core index")
 
@@ -87,20 +89,98 @@ def _mav_type_name(t: int) -> str:
     return MAV_TYPES.get(int(t), f"MAV_TYPE {int(t)}")
 
 
-def _read_messages(path: str) -> dict[str, list]:
-    """(receive time us, message) per type, for the types the model needs (pymavlink decodes)."""
-    from pymavlink import mavutil
+# messages whose first payload field is time_boot_ms (uint32): read without decoding, for the clock
+TIME_BOOT_FIRST = {30: "ATTITUDE", 32: "LOCAL_POSITION_NED", 33: "GLOBAL_POSITION_INT", 116: "SCALED_IMU2"}
+MSG_SYSTEM_TIME = 2
 
+
+def _frames(data: bytes):
+    """(receive time us, msg id, sysid, start, end) of every tlog record, resynchronising on garbage.
+
+    A record is an 8-byte big-endian receive time and one MAVLink frame: v1 ``FE len seq sys comp id
+    payload crc2``, v2 ``FD len incompat compat seq sys comp id[3] payload crc2 [signature13]``.
+    """
+    pos, n, last_t = 0, len(data), None
+    unpack_t = struct.Struct(">Q").unpack_from
+    while pos + 8 + 8 <= n:
+        magic, length = data[pos + 8], data[pos + 9]
+        t = unpack_t(data, pos)[0]
+        plausible = TLOG_EPOCH_MIN_US <= t <= TLOG_EPOCH_MAX_US and (
+            last_t is None or abs(t - last_t) <= 86_400_000_000)
+        if plausible and magic == 0xFE:
+            end = pos + 8 + 8 + length
+            msgid, sysid = data[pos + 13], data[pos + 11]
+        elif plausible and magic == 0xFD and pos + 8 + 12 <= n:
+            end = pos + 8 + 12 + length + (13 if data[pos + 10] & 0x01 else 0)
+            msgid = data[pos + 15] | (data[pos + 16] << 8) | (data[pos + 17] << 16)
+            sysid = data[pos + 13]
+        else:
+            # not a record here (a cut or corrupted stretch): find the next frame start whose
+            # preceding 8 bytes are a plausible receive time (always past this position)
+            nxt = pos + 9
+            while True:
+                a, b = data.find(b"\xfe", nxt), data.find(b"\xfd", nxt)
+                cand = min(x for x in (a, b, n) if x >= 0)
+                if cand >= n:
+                    return
+                if cand >= 8:
+                    tc = unpack_t(data, cand - 8)[0]
+                    if TLOG_EPOCH_MIN_US <= tc <= TLOG_EPOCH_MAX_US and (
+                            last_t is None or abs(tc - last_t) <= 86_400_000_000):
+                        pos = cand - 8
+                        break
+                nxt = cand + 1
+            continue
+        if end > n:
+            return                      # a truncated last record
+        last_t = t
+        yield t, msgid, sysid, pos + 8, end
+        pos = end
+
+
+def _read_messages(path: str) -> dict[str, list]:
+    """(receive time us, message) per type, for the types the model needs.
+
+    The file is framed here and only the frames the model uses are decoded (pymavlink's
+    MAVLink 2 decoder, CRC checked): decoding every message of a large tlog with pymavlink takes
+    minutes.  ``time_boot_ms`` of the frequent messages is read straight from their payload.
+    """
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    wanted = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}"): name for name in TYPES}
+    decoder = mavlink.MAVLink(None)
+    decoder.robust_parsing = True
     out: dict[str, list] = {t: [] for t in TYPES}
-    mlog = mavutil.mavlogfile(path, robust_parsing=True)
-    try:
-        while True:
-            m = mlog.recv_match(type=TYPES)
-            if m is None:
-                break
-            out[m.get_type()].append((int(round(m._timestamp * 1e6)), m))
-    finally:
-        mlog.close()
+    out["_boot_ms"] = []
+    with open(path, "rb") as fh:
+        data = fh.read()
+    u32 = struct.Struct("<I").unpack_from
+    state_ids = {mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
+    seen: set = set()
+    for t, msgid, sysid, a, b in _frames(data):
+        if msgid in TIME_BOOT_FIRST:
+            head = 6 if data[a] == 0xFE else 10
+            payload = data[a + head:b - 2 - (13 if data[a] == 0xFD and data[a + 2] & 1 else 0)]
+            if len(payload) >= 4:
+                out["_boot_ms"].append((t, sysid, u32(payload, 0)[0]))
+            continue
+        if msgid not in wanted:
+            continue
+        if msgid in state_ids:
+            # parameters and versions are state: a ground station re-fetching them sends the same bytes
+            head, tail = (6, 2) if data[a] == 0xFE else (10, 2 + (13 if data[a + 2] & 1 else 0))
+            key = (msgid, sysid, data[a + head:b - tail])      # the payload: not seq, CRC, signature
+            if key in seen:
+                continue
+            seen.add(key)
+        try:
+            m = decoder.decode(bytearray(data[a:b]))
+        except Exception:  # noqa: BLE001 - a bad CRC or unknown layout: the frame is skipped
+            continue
+        if m is None:
+            continue
+        m._timestamp = t * 1e-6
+        out[wanted[msgid]].append((int(t), m))
     return out
 
 
@@ -118,9 +198,9 @@ def _autopilot_source(msgs) -> tuple[int, int, int, int] | None:
 def _boot_clock(msgs, sysid: int):
     """Receive time -> autopilot boot time (us): offsets from the vehicle's ``time_boot_ms`` messages,
     each time taking the latest offset before it (a reboot or a link delay change moves it)."""
-    pairs = sorted((t, m.time_boot_ms * 1000 - t) for typ in ("SYSTEM_TIME", "ATTITUDE", "GLOBAL_POSITION_INT",
-                                                             "LOCAL_POSITION_NED", "SCALED_IMU2")
-                   for t, m in msgs[typ] if m.get_srcSystem() == sysid and getattr(m, "time_boot_ms", 0) > 0)
+    pairs = [(t, ms * 1000 - t) for t, sid, ms in msgs.get("_boot_ms", []) if sid == sysid and ms > 0]
+    pairs += [(t, m.time_boot_ms * 1000 - t) for t, m in msgs["SYSTEM_TIME"]
+              if m.get_srcSystem() == sysid and m.time_boot_ms > 0]
     pairs += [(t, int(m.time_usec) - t) for t, m in msgs["ESTIMATOR_STATUS"]
               if m.get_srcSystem() == sysid and m.time_usec > 0]   # PX4: boot time in us
     pairs.sort()
@@ -283,12 +363,12 @@ def read_tlog(path: str) -> FlightLog:
     to_boot, clock_note = _boot_clock(msgs, sysid)
     if to_boot is None:
         to_boot = lambda t: np.asarray(t, dtype=np.int64)  # noqa: E731
-    mine = {k: [(t, m) for t, m in v if m.get_srcSystem() == sysid] for k, v in msgs.items()}
+    mine = {k: [(t, m) for t, m in v if m.get_srcSystem() == sysid] for k, v in msgs.items() if k in TYPES}
     params: dict[str, float] = {}
     for _, m in mine["PARAM_VALUE"]:
         name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="replace")
         params[name.strip("\x00")] = float(m.param_value)
-    all_t = [t for v in mine.values() for t, _ in v]
+    all_t = [t for v in mine.values() for t, _ in v] + [t for t, sid, _ in msgs["_boot_ms"] if sid == sysid]
     start_us, end_us = (int(to_boot(np.array([min(all_t)]))[0]), int(to_boot(np.array([max(all_t)]))[0])) \
         if all_t else (0, 0)
     firmware = _firmware(mine, ap)
