@@ -554,6 +554,9 @@ def _add_status_streams(topics, params, streams: dict, warnings: list[str]) -> N
         if found:
             warnings.append(f"EKF instance {multi_id}: no innovation topic logged; its estimator_status test "
                             f"ratios ({', '.join(s.sensor for s in found)}) are audited instead")
+        else:
+            warnings.append(f"EKF instance {multi_id}: no innovation topic logged and every estimator_status "
+                            "test ratio is 0 or NaN (no source in use)")
 
 
 # --------------------------------------------------------------------------------------------
