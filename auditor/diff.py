@@ -128,7 +128,7 @@ def diff_logs(path_a: str, path_b: str, config=None) -> dict:
     """Audit both logs and compare them (raises :class:`parsers.LogError` for an unreadable log)."""
     from parsers import open_log
 
-    from .audit import audit
+    from . import audit
 
     la, lb = open_log(path_a), open_log(path_b)
     ra, rb = audit(la, config), audit(lb, config)

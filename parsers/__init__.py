@@ -5,12 +5,11 @@ from __future__ import annotations
 import hashlib
 import os
 
+from .dataflash import MAGIC as DATAFLASH_MAGIC
 from .model import (  # noqa: F401  (re-exported vocabulary)
     SENSORS, Event, FlightLog, InnovationStream, LogError, Motion, Provenance, StateHistory, Truth,
 )
-
-ULOG_MAGIC = b"ULog\x01\x12\x35"
-DATAFLASH_MAGIC = b"\xa3\x95"
+from .ulog import MAGIC as ULOG_MAGIC
 
 
 def detect_format(path: str) -> str:
@@ -24,8 +23,11 @@ def detect_format(path: str) -> str:
         raise LogError(path, "no such file")
     if os.path.isdir(path):
         raise LogError(path, "is a directory, not a log file")
-    with open(path, "rb") as fh:
-        head = fh.read(600)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(600)
+    except OSError as exc:
+        raise LogError(path, f"cannot be read ({exc.strerror or type(exc).__name__})") from exc
     if not head:
         raise LogError(path, "empty file")
     if head.startswith(ULOG_MAGIC):
@@ -54,18 +56,19 @@ def open_log(path: str | os.PathLike) -> FlightLog:
     """
     path = os.fspath(path)
     fmt = detect_format(path)
+    from .dataflash import read_dataflash
+    from .tlog import read_tlog
+    from .ulog import read_ulog
+
+    read = {"ulog": read_ulog, "dataflash": read_dataflash, "tlog": read_tlog}[fmt]
+    from .timebase import enforce_increasing
+
     try:
-        if fmt == "ulog":
-            from .ulog import read_ulog
-            return read_ulog(path)
-        if fmt == "tlog":
-            from .tlog import read_tlog
-            return read_tlog(path)
-        from .dataflash import read_dataflash
-        return read_dataflash(path)
+        return enforce_increasing(read(path))
     except LogError:
         raise
     except MemoryError:
         raise LogError(path, "out of memory while reading the log")
-    except Exception as exc:  # a parser bug or an unforeseen corruption: still one line, no traceback
-        raise LogError(path, f"unreadable {fmt} log ({type(exc).__name__}: {exc})") from exc
+    except Exception as exc:  # a parser bug: still one line, no traceback, and named as a bug
+        raise LogError(path, f"internal error in the {fmt} parser ({type(exc).__name__}: {exc}); "
+                             "please report it with this log") from exc

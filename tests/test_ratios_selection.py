@@ -275,7 +275,7 @@ def test_real_dataflash_without_xkf3_audits_the_xkf4_ratios(tmp_path):
     """The shared ArduCopter SITL log with every XKF3 record cut out (what EK3_LOG_LEVEL = 1 logs):
     the XKF4 ratios alone give the GNSS streams the same fusions (changed rows plus the GPS fixes
     credited back), the same NIS and verdicts as the full log, and the compass the same verdict."""
-    from parsers.dataflash_io import DataFlash
+    from parsers.dataflash.records import DataFlash
 
     src = real_log_path("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
     df = DataFlash(str(src))

@@ -1,14 +1,15 @@
 """Streams that carry only the autopilot's test ratios (PX4 ``estimator_status``, telemetry logs).
 
 ``LOG005`` says what such a log cannot show; ``EKF403`` reports the exceedances of a low-pass
-filtered test ratio, which is not a rejection count (see ``parsers/px4_status.py``).
+filtered test ratio, which is not a rejection count (see ``parsers/ulog/status.py``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from . import Check, register
+from ..engine import air_samples
+from .base import Check, register
 
 
 def _ratio_only(s) -> bool:
@@ -49,7 +50,7 @@ class RatiosOnly(Check):
     scope = "log"
 
     def run(self, ctx):
-        streams = [r.stream for r in ctx.results if _ratio_only(r.stream)]
+        streams = [ev.stream for ev in ctx.evaluations if _ratio_only(ev.stream)]
         if not streams:
             return []
         by_inst: dict[int, list[str]] = {}
@@ -103,13 +104,13 @@ class FilteredRatioExceeded(Check):
         s = ctx.stream
         if s.nis_kind != "filtered" or not s.n:
             return []
-        from ..audit import air_samples
         air = air_samples(ctx.log, s.time_us, ctx.config.include_ground)
         r = s.test_ratio[:, 0]
         over = air & (r > 1.0)
         n_air = int(air.sum())
-        ctx.record["exceedances"] = {"count": int(over.sum()), "samples": n_air,
-                                     "fraction": round(float(over.sum() / n_air), 4) if n_air else None}
+        ex = {"count": int(over.sum()), "samples": n_air,
+              "fraction": round(float(over.sum() / n_air), 4) if n_air else None}
+        ctx.record.evidence["exceedances"] = ex
         if n_air == 0 or over.sum() < 0.01 * n_air:
             return []
         t = s.time_us * 1e-6
@@ -121,7 +122,7 @@ class FilteredRatioExceeded(Check):
                 start = b
         spans.append([round(float(t[start]), 3), round(float(t[idx[-1]]), 3)])
         longest = max(spans, key=lambda sp: sp[1] - sp[0])
-        ctx.record["exceedances"]["intervals"] = spans[:200]
+        ex["intervals"] = spans[:200]
         msg = (f"{s.sensor} (EKF {s.instance}): filtered test ratio over 1 on "
                f"{100 * over.sum() / n_air:.1f} % of {n_air} in-air samples in {len(spans)} interval(s), the "
                f"longest {longest[1] - longest[0]:.1f} s from {longest[0]:.1f} s; largest "

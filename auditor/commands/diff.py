@@ -22,7 +22,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from parsers import LogError
 
-    from ..audit import AuditConfig
+    from ..engine import AuditConfig
     from ..diff import diff_logs, render
     from ..report.result import to_json
 

@@ -12,7 +12,7 @@ decoder (v1 and v2 frames, CRC checked): pymavlink decoding every message is 5x 
   horizontal position (pooled over N, E), height, compass (max over the axes) and terrain
   (range finder) and airspeed.
 * PX4 ``ESTIMATOR_STATUS``: ``estimator_status``'s ratios (max over axes; low-pass filtered from
-  v1.16, see ``parsers/px4_status.py``).
+  v1.16, see ``parsers/ulog/status.py``).
 
 There is no innovation, no variance and no core index, so each ratio becomes a ratios-only stream
 of instance 0 (the primary at that moment); verdicts are made where the rate and the statistic
@@ -85,7 +85,7 @@ def looks_like_tlog(head: bytes) -> bool:
 
 
 def _mav_type_name(t: int) -> str:
-    from ..ulog import MAV_TYPES
+    from ..ulog.build import MAV_TYPES
     return MAV_TYPES.get(int(t), f"MAV_TYPE {int(t)}")
 
 
@@ -241,18 +241,18 @@ def _px4_version(firmware: str) -> tuple[int, int] | None:
 
 
 def _in_air(msgs, sysid, to_boot, start_us, end_us):
-    from ..ulog import _edges_to_intervals
+    from ..intervals import time_intervals
     ext = [(t, m.landed_state) for t, m in msgs["EXTENDED_SYS_STATE"] if m.get_srcSystem() == sysid]
     if ext and any(s != 0 for _, s in ext):
         t = to_boot(np.array([x[0] for x in ext]))
         flying = np.array([x[1] in LANDED_IN_AIR for x in ext])
-        return _edges_to_intervals(t, flying, start_us, end_us), "EXTENDED_SYS_STATE.landed_state"
+        return time_intervals(t, flying, end=end_us), "EXTENDED_SYS_STATE.landed_state"
     hb = [(t, m.system_status) for t, m in msgs["HEARTBEAT"]
           if m.get_srcSystem() == sysid and m.type != MAV_TYPE_GCS and m.autopilot != MAV_AUTOPILOT_INVALID]
     if hb:
         t = to_boot(np.array([x[0] for x in hb]))
         active = np.array([x[1] == MAV_STATE_ACTIVE for x in hb])
-        return (_edges_to_intervals(t, active, start_us, end_us),
+        return (time_intervals(t, active, end=end_us),
                 "HEARTBEAT.system_status ACTIVE (armed; no EXTENDED_SYS_STATE): armed ground time is included")
     return [], "unknown: no EXTENDED_SYS_STATE or vehicle HEARTBEAT in the telemetry"
 
@@ -286,7 +286,7 @@ def _ratio_stream(sensor, t_us, root, gate, gate_param, noise, delay, kind, dim,
 
 
 def _ardupilot_streams(rows, to_boot, params) -> list[InnovationStream]:
-    from ..dataflash_ekf import EkfParams, gnss_vel_axes, height_sensor
+    from ..dataflash.ekf import EkfParams, gnss_vel_axes, height_sensor
 
     prefix = "EK2_" if int(params.get("AHRS_EKF_TYPE", 3)) == 2 else "EK3_"
     ep = EkfParams(params, prefix, "unknown")
@@ -321,8 +321,8 @@ def _ardupilot_streams(rows, to_boot, params) -> list[InnovationStream]:
 
 
 def _px4_streams(rows, params, firmware) -> list[InnovationStream]:
-    from ..px4_status import FILTERED_REASON
-    from ..ulog import SENSOR_INFO, _gate
+    from ..ulog.status import FILTERED_REASON
+    from ..ulog.build import SENSOR_INFO, _gate
 
     version = _px4_version(firmware)
     filtered = version is None or version >= (1, 16)

@@ -4,7 +4,7 @@ XKF4 holds ``100 * sqrt(test ratio)`` per core for velocity (pooled over the vel
 horizontal position (pooled over N, E), height, compass (max over the axes and yaw) and airspeed;
 without XKF3 there is no innovation, so each ratio is a ratios-only stream (innovation NaN): the
 NIS verdict and the rejections come from the ratio alone (``pooled`` / ``exact`` / ``worst_axis``
-as in ``dataflash_ekf``), and whiteness, bias and delay cannot be evaluated.  A row is a new
+as in :mod:`.ekf`), and whiteness, bias and delay cannot be evaluated.  A row is a new
 fusion when its ratio changed (XKF4 is a 10-25 Hz snapshot); a GNSS fix whose fusion left the
 quantised ratio unchanged is credited back from the GPS fix times (``credit_fixes``), and a ratio
 of 0.00 (below the 0.01 quantum) counts while the filter says it is using GPS.  Ratios truncated
@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .dataflash_ekf import SS_CONST_POS_MODE, SS_USING_GPS, TIMEOUT_BIT, EkfParams, _stream, changed_rows, credit_fixes
-from .dataflash_io import Table
-from .model import InnovationStream
+from .ekf import SS_CONST_POS_MODE, SS_USING_GPS, TIMEOUT_BIT, EkfParams, _stream, changed_rows, credit_fixes
+from .records import Table
+from ..model import InnovationStream
 
 NOTE = "XKF4 only (no XKF3 logged, EK3_LOG_LEVEL=1?): test ratio without innovation"
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import SelectionHistory, hold_onto
+from ..model import SelectionHistory, hold_onto
 
 
 def dataflash_selection(cores: dict, family: str) -> SelectionHistory | None:

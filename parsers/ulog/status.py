@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import InnovationStream, Provenance, SelectionHistory
+from ..model import InnovationStream, Provenance, SelectionHistory
 
 # status field -> candidate sensors: (sensor, control_mode_flags bits meaning "fused", axes in the max)
 RATIO_FIELDS = {
