@@ -397,16 +397,11 @@ def _reset_events(core: int, x4: Table) -> list[Event]:
 
 def _primary(df: DataFlash, fam: str, cores, events: list[Event]) -> list[tuple[int, int]]:
     """Step function of the primary core from XKF4.PI, plus primary_change events."""
-    rows = [(t["4"]["TimeUS"].astype(np.int64), t["4"]["PI"].astype(np.int64))
-            for t in cores.values() if "4" in t and "PI" in t["4"]]
-    if not rows:
+    from .selection import primary_rows
+    rows = primary_rows(cores)
+    if rows is None:
         return [(0, min(cores) if cores else 0)]
-    tt = np.concatenate([r[0] for r in rows])
-    pi = np.concatenate([r[1] for r in rows])
-    order = np.argsort(tt, kind="stable")
-    tt, pi = tt[order], pi[order]
-    ok = pi >= 0
-    tt, pi = tt[ok], pi[ok]
+    tt, pi = rows
     if not len(tt):
         return [(0, 0)]
     ch = np.flatnonzero(pi[1:] != pi[:-1]) + 1

@@ -13,10 +13,11 @@ import numpy as np
 from ..model import SelectionHistory, hold_onto
 
 
-def dataflash_selection(cores: dict, family: str) -> SelectionHistory | None:
-    """The primary core from every core's XKF4.PI rows, with XKF3.ErSc per core (None: no PI)."""
+def primary_rows(cores: dict) -> tuple[np.ndarray, np.ndarray] | None:
+    """(time us, primary core) of every core's XKF4.PI rows in time order, negative PI dropped
+    (None when no core logs PI)."""
     rows = [(t["4"]["TimeUS"].astype(np.int64), t["4"]["PI"].astype(np.int64))
-            for t in cores.values() if "4" in t and "PI" in t["4"] and len(t["4"])]
+            for t in cores.values() if "4" in t and "PI" in t["4"]]
     if not rows:
         return None
     tt = np.concatenate([r[0] for r in rows])
@@ -24,9 +25,15 @@ def dataflash_selection(cores: dict, family: str) -> SelectionHistory | None:
     order = np.argsort(tt, kind="stable")
     tt, pi = tt[order], pi[order]
     ok = pi >= 0
-    tt, pi = tt[ok], pi[ok]
-    if not len(tt):
+    return tt[ok], pi[ok]
+
+
+def dataflash_selection(cores: dict, family: str) -> SelectionHistory | None:
+    """The primary core from every core's XKF4.PI rows, with XKF3.ErSc per core (None: no PI)."""
+    rows = primary_rows(cores)
+    if rows is None or not len(rows[0]):
         return None
+    tt, pi = rows
     score = None
     n_cores = max(cores) + 1 if cores else 0
     if any("3" in t and "ErSc" in t["3"] for t in cores.values()):
