@@ -25,7 +25,10 @@ Shared helpers: :mod:`.rows` (the rows the statistics use), :mod:`.common`.
 from __future__ import annotations
 
 # importing the family modules registers their checks and evidence
-from . import bias, consistency, data_quality, gating, nees, ratios_only, rows, selection, timing, whiteness  # noqa: F401
+from . import (  # noqa: F401
+    bias, consistency, data_quality, gating, heading, height, nees, ratios_only, root_cause, rows, selection,
+    timing, whiteness,
+)
 from ..engine import Evidence
 from .base import EVIDENCE, REGISTRY, Check, Finding, Fix, evidence, register  # noqa: F401
 

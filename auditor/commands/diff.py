@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import sys
-
-EXIT_OK, EXIT_BAD_INPUT = 0, 2
+from . import ExitCode, say, streams
 
 
 def register(sub) -> None:
@@ -19,25 +17,30 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args, out=None, err=None) -> ExitCode:
     from parsers import LogError
 
-    from ..engine import AuditConfig
     from ..diff import diff_logs, render
+    from ..engine import AuditConfig
     from ..report.result import to_json
 
+    out, err = streams(out, err)
     try:
         d = diff_logs(args.a, args.b, AuditConfig(include_ground=args.include_ground))
     except LogError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    if args.json == "-":
-        print(render(d), file=sys.stderr)
-        sys.stdout.write(to_json(d) + "\n")
-        return EXIT_OK
+        say(err, f"error: {exc}")
+        return ExitCode.BAD_INPUT
+    if args.json == "-":          # stdout holds the JSON alone; the text goes to stderr
+        say(err, render(d))
+        out.write(to_json(d) + "\n")
+        return ExitCode.OK
     if args.json:   # written before the terminal text, which a closed pipe may cut short
         from ..atomic import atomic_write
-        with atomic_write(args.json) as fh:
-            fh.write(to_json(d) + "\n")
-    print(render(d))
-    return EXIT_OK
+        try:
+            with atomic_write(args.json) as fh:
+                fh.write(to_json(d) + "\n")
+        except OSError as exc:
+            say(err, f"error: {args.json}: cannot write the comparison ({exc.strerror or exc})")
+            return ExitCode.BAD_INPUT
+    say(out, render(d))
+    return ExitCode.OK

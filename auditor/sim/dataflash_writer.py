@@ -33,7 +33,7 @@ _NP_RANGE = {"i1": (-128, 127), "u1": (0, 255), "<i2": (-32768, 32767), "<u2": (
 #: ArduCopter defaults of the parameters written (the PARM ``Default`` column).
 _DEFAULTS = {"EK3_VEL_I_GATE": 500, "EK3_POS_I_GATE": 500, "EK3_HGT_I_GATE": 500, "EK3_YAW_I_GATE": 300,
              "EK3_MAG_I_GATE": 300, "EK3_VELNE_M_NSE": 0.3, "EK3_VELD_M_NSE": 0.5, "EK3_POSNE_M_NSE": 0.5,
-             "EK3_ALT_M_NSE": 2.0, "EK3_YAW_M_NSE": 0.5, "EK3_MAG_M_NSE": 0.05, "EK3_ACC_P_NSE": 0.35,
+             "EK3_ALT_M_NSE": 2.0, "EK3_YAW_M_NSE": 0.5, "EK3_MAG_M_NSE": 0.05, "COMPASS_AUTODEC": 1, "EK3_ACC_P_NSE": 0.35,
              "EK3_GYRO_P_NSE": 0.015, "EK3_ABIAS_P_NSE": 0.02, "EK3_GBIAS_P_NSE": 0.001, "EK3_HGT_DELAY": 60,
              "GPS_DELAY_MS": 0, "EK3_MAG_CAL": 3, "LOG_BITMASK": 176126, "GPS_RATE_MS": 200}
 
@@ -129,7 +129,7 @@ def ardupilot_parameters(res, rate: str) -> dict[str, float]:
         "EK3_MAG_I_GATE": 300,
         "EK3_VELNE_M_NSE": c.gnss_vel_noise, "EK3_VELD_M_NSE": c.gnss_veld_noise,
         "EK3_POSNE_M_NSE": c.gnss_pos_noise, "EK3_ALT_M_NSE": c.baro_noise, "EK3_YAW_M_NSE": c.heading_noise,
-        "EK3_MAG_M_NSE": 0.05, "EK3_ACC_P_NSE": c.acc_noise, "EK3_GYRO_P_NSE": c.gyr_noise,
+        "EK3_MAG_M_NSE": 0.05, "COMPASS_DEC": 0.0, "COMPASS_AUTODEC": 0, "EK3_ACC_P_NSE": c.acc_noise, "EK3_GYRO_P_NSE": c.gyr_noise,
         "EK3_ABIAS_P_NSE": c.acc_b_noise, "EK3_GBIAS_P_NSE": c.gyr_b_noise, "EK3_HGT_DELAY": 0,
         "GPS_TYPE": 1, "GPS_DELAY_MS": round(c.gnss_delay_s * 1000), "GPS_RATE_MS": round(1000 / m.gnss_rate_hz),
         "GPS_POS1_X": c.lever_arm[0], "GPS_POS1_Y": c.lever_arm[1], "GPS_POS1_Z": c.lever_arm[2],
@@ -212,6 +212,13 @@ def write_dataflash(res, path: str, rate: str, label: dict) -> None:
     w.table("XKQ", tl, C=zeros, Q1=q[:, 0], Q2=q[:, 1], Q3=q[:, 2], Q4=q[:, 3])
     w.table("ATT", tl, DesRoll=roll, Roll=roll, DesPitch=pitch, Pitch=pitch, DesYaw=yaw_deg, Yaw=yaw_deg,
             ErrRP=np.full(nr, 0.01), ErrYaw=np.full(nr, 0.01), AEKF=np.full(nr, 3))
+    # the GSF yaw (XKY0, on the XKF cadence): composite yaw and its 1-sigma in degrees, 0/0 before convergence
+    gi = np.searchsorted(sens.gsf_t, run.t[rows], side="right") - 1
+    gy = np.where(gi >= 0, sens.gsf_yaw[np.clip(gi, 0, None)], np.nan)
+    conv = np.isfinite(gy)
+    ycd = np.where(conv, np.degrees(np.nan_to_num(gy)) % 360.0, 0.0)
+    w.table("XKY0", tl, C=zeros, YC=ycd, YCS=np.where(conv, np.degrees(sens.model.gsf_sigma), 0.0),
+            **{f"Y{i}": ycd for i in range(5)}, **{f"W{i}": np.full(nr, 0.2) for i in range(5)})
     # covariance diagonal at the fusion horizon, every 500 ms; EKF3 bias states are per-dt (delta) units
     kv = rows[::max(1, 500 // (step_log * 10))]
     pv = run.p_diag[kv - h]
