@@ -24,7 +24,7 @@ def test_ratio_streams_use_the_distribution_of_the_maximum(ratio_log):
     r = audit(log)
     s = {(x.instance, x.sensor): x for x in r.sensors}
     # a consistent instance is consistent only if the max-of-3 reference is used: against chi2(1)
-    # the max of 3 chi2(1) values has median 1.98 / 0.455 = 4.4 x that of chi2(1)
+    # the max of 3 chi2(1) values has median 1.597 / 0.455 = 3.5 x that of chi2(1) (scipy)
     assert s[(0, "gnss_vel")].verdict == "consistent" and 0.8 < s[(0, "gnss_vel")].effect < 1.25
     assert s[(0, "gnss_pos")].verdict == "consistent" and s[(0, "mag")].verdict == "consistent"
     assert s[(0, "baro_hgt")].verdict == "consistent"
