@@ -9,7 +9,9 @@
 * per EKF instance and sensor: the verdict, the effect (median NIS over the chi-square median:
   1 is honest), the delay estimate and the rejected fraction, before and after, and whether the
   stream moved towards honesty (``|log effect|`` smaller by at least 10 %);
-* the findings that appeared and the ones that went away (by code, sensor and instance).
+* the findings that appeared and the ones that went away (by code, sensor and instance), each
+  saying whether the other log could have shown it (a telemetry log cannot show a whiteness
+  finding: its absence there is no improvement).
 
 The result is plain JSON-ready data; :func:`render` prints it for the terminal.
 """
@@ -118,10 +120,30 @@ def finding_changes(ra: AuditResult, rb: AuditResult) -> dict:
     ka = {key(f): f for f in ra.findings}
     kb = {key(f): f for f in rb.findings}
 
-    def rows(keys, src):
+    def rows(keys, src, other):
         return [{"code": k[0], "sensor": k[1], "instance": k[2], "severity": src[k].severity,
-                 "message": src[k].message} for k in sorted(keys, key=lambda k: tuple(map(str, k)))]
-    return {"appeared": rows(kb.keys() - ka.keys(), kb), "gone": rows(ka.keys() - kb.keys(), ka)}
+                 "message": src[k].message, "other_log": _can_show(other, k[0], k[1], k[2])}
+                for k in sorted(keys, key=lambda k: tuple(map(str, k)))]
+    return {"appeared": rows(kb.keys() - ka.keys(), kb, ra), "gone": rows(ka.keys() - kb.keys(), ka, rb)}
+
+
+#: finding families that need the signed innovation per axis (whiteness, bias, timing)
+NEEDS_INNOVATIONS = ("EKF2", "EKF3", "EKF5")
+
+
+def _can_show(r: AuditResult, code: str, sensor: str | None, instance: int | None) -> str:
+    """Whether the other log could have made this finding: a finding missing from a log that cannot
+    show it is no change."""
+    if sensor is None:
+        return "can show it"
+    rec = r.sensor(sensor, instance if instance is not None else 0)
+    if rec is None:
+        return "no such stream"
+    if not rec.evaluated:
+        return "not evaluated there"
+    if code.startswith(NEEDS_INNOVATIONS) and rec.evidence.get("ratios_only"):
+        return "cannot show it (test ratios only)"
+    return "can show it"
 
 
 def diff_logs(path_a: str, path_b: str, config=None) -> dict:
@@ -188,7 +210,8 @@ def render(d: dict) -> str:
         lines.append("")
         lines.append(f"{title}: {len(f[key]) if f[key] else 'none'}")
         for x in f[key][:30]:
-            lines.append(f"  {x['code']} {x['severity']:<4} {x['message'][:140]}")
+            other = "" if x["other_log"] == "can show it" else f"  [{'A' if key == 'appeared' else 'B'}: {x['other_log']}]"
+            lines.append(f"  {x['code']} {x['severity']:<4} {x['message'][:140]}{other}")
     sm = d["summary"]
     lines += [f"note: {n}" for n in d.get("notes", [])]
     lines += ["", f"summary: {sm['more_honest']} stream(s) more honest, {sm['less_honest']} less honest, "

@@ -99,3 +99,21 @@ def test_diff_cli_terminal_and_json(pair, tmp_path):
     p = subprocess.run([sys.executable, "-m", "auditor", "diff", str(a), str(bad)], capture_output=True, text=True,
                        timeout=300)
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "bad.ulg" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_diff_of_a_flight_and_its_telemetry_does_not_call_missing_findings_gone():
+    """The shared SITL flight's .BIN against its own .tlog: no EKF parameter differs, every shared
+    stream keeps its verdict, and the whiteness findings the telemetry cannot show are marked so."""
+    from conftest import real_log_path
+
+    a = real_log_path("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
+    b = real_log_path("masterthesis-target-system__baseline_20260406_010254__telemetry.tlog")
+    d = diff_logs(str(a), str(b))
+    assert d["parameters"]["ekf"] == []
+    assert d["summary"]["less_honest"] == 0 and d["summary"]["more_honest"] == 0
+    for s in d["streams"]:
+        if s["instance"] == 0 and None not in s["verdict"] and "not_evaluated" not in s["verdict"]:
+            assert s["verdict"][0] == s["verdict"][1], s
+    white = [f for f in d["findings"]["gone"] if f["code"] == "EKF201" and f["instance"] == 0]
+    assert white and all(f["other_log"] == "cannot show it (test ratios only)" for f in white)
+    assert any("telemetry log" in n for n in d["notes"])

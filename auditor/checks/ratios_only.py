@@ -22,8 +22,9 @@ class RatiosOnly(Check):
     ----------------
     Streams (sensor x EKF instance) whose log holds the autopilot's test ratio but no innovation:
     PX4 logs whose logger profile kept ``estimator_status`` without any innovation topic, and
-    MAVLink telemetry logs (``EKF_STATUS_REPORT`` / ``ESTIMATOR_STATUS``). Names the streams and
-    what cannot be known from them.
+    MAVLink telemetry logs (``EKF_STATUS_REPORT`` / ``ESTIMATOR_STATUS``), ArduPilot logs with XKF4
+    but no XKF3. Names the streams and what cannot be known from them; their sensor records carry
+    ``ratios_only: true``.
 
     Why it matters
     --------------
@@ -50,9 +51,12 @@ class RatiosOnly(Check):
     scope = "log"
 
     def run(self, ctx):
-        streams = [ev.stream for ev in ctx.evaluations if _ratio_only(ev.stream)]
-        if not streams:
+        evs = [ev for ev in ctx.evaluations if _ratio_only(ev.stream)]
+        if not evs:
             return []
+        for ev in evs:     # marked in the record, so a reader (diff, web) knows what it cannot hold
+            ev.record.evidence["ratios_only"] = True
+        streams = [ev.stream for ev in evs]
         by_inst: dict[int, list[str]] = {}
         for s in streams:
             by_inst.setdefault(s.instance, []).append(s.sensor)
