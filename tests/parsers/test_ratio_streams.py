@@ -26,6 +26,8 @@ def test_ratio_streams_use_the_distribution_of_the_maximum(ratio_log):
     # a consistent instance is consistent only if the max-of-3 reference is used: against chi2(1)
     # the max of 3 chi2(1) values has median 1.597 / 0.455 = 3.5 x that of chi2(1) (scipy)
     assert s[(0, "gnss_vel")].verdict == "consistent" and 0.8 < s[(0, "gnss_vel")].effect < 1.25
+    naive = np.median(vel0.test_ratio[:, 0] * vel0.gate**2) / 0.4549    # as if it were one chi2(1) value
+    assert naive == pytest.approx(3.51, rel=0.15)                       # what that mistake would report
     assert s[(0, "gnss_pos")].verdict == "consistent" and s[(0, "mag")].verdict == "consistent"
     assert s[(0, "baro_hgt")].verdict == "consistent"
     assert s[(1, "gnss_vel")].verdict == "overconfident"
