@@ -25,8 +25,8 @@ import numpy as np
 
 from ..intervals import time_intervals
 from ..model import (
-    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, SensorHeight, StateHistory, Truth, hold_onto,
-    printable,
+    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, ReceiverAccuracy, SensorHeight, StateHistory,
+    Truth, hold_onto, printable,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -260,7 +260,7 @@ def read_ulog(path: str) -> FlightLog:
         vehicle=vehicle or "unknown", start_us=start_us, end_us=end_us, sha256=sha256,
         streams=streams, in_air=in_air, in_air_source=in_air_source, parameters=params,
         primary=_primary(topics, start_us), motion=_motion(topics), states=_states(topics),
-        truth=_truth(topics), events=_events(topics, ulog), warnings=warnings, estimator="EKF2",
+        truth=_truth(topics), receiver=_receiver(topics), events=_events(topics, ulog), warnings=warnings, estimator="EKF2",
         selection=_selection(topics, start_us),
         metadata={k: str(v) for k, v in info.items() if k.startswith(("ver_", "sys_", "time_ref"))},
         heights=_heights(topics),
@@ -690,6 +690,16 @@ def _motion(topics) -> Motion | None:
         yaw=np.asarray(lp["heading"], dtype=float) if "heading" in lp else None,
         source="vehicle_local_position, vehicle_angular_velocity",
     )
+
+
+def _receiver(topics) -> ReceiverAccuracy | None:
+    gps = topics.get(("vehicle_gps_position", 0))
+    if gps is None or "eph" not in gps or "s_variance_m_s" not in gps:
+        return None
+    return ReceiverAccuracy(time_us=np.asarray(gps["timestamp"], dtype=np.int64),
+                            horizontal_m=np.asarray(gps["eph"], dtype=float),
+                            speed_m_s=np.asarray(gps["s_variance_m_s"], dtype=float),
+                            source="vehicle_gps_position.eph, s_variance_m_s")
 
 
 def _quat_yaw(q0, q1, q2, q3):
