@@ -14,7 +14,8 @@ import sys
 #: subcommand -> the module that registers it, in help order
 SUBCOMMANDS = {"check": "auditor.commands.check", "simulate": "auditor.sim.command",
                "nees": "auditor.commands.nees", "view": "auditor.timeline.command",
-               "explain": "auditor.commands.explain"}
+               "explain": "auditor.commands.explain", "report": "auditor.commands.report",
+               "serve": "auditor.commands.serve"}
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

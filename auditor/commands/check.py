@@ -16,6 +16,7 @@ def register(sub) -> None:
                                                   "then stdout holds the JSON alone)")
     p.add_argument("--fail-on", choices=["warn", "fail"], help="exit 1 when a log's status reaches this level")
     p.add_argument("--rrd", metavar="FILE", help="also write a rerun recording (one log only)")
+    p.add_argument("--html", metavar="FILE", help="also write the self-contained HTML report (one log only)")
     p.add_argument("--include-ground", action="store_true", help="evaluate on-ground samples too")
     p.add_argument("--alpha", type=float, default=0.05, help="two-sided alpha of each window's band")
     p.add_argument("--min-effect", type=float, default=1.5,
@@ -42,9 +43,10 @@ def run(args) -> int:
 
     json_to_stdout = args.json == "-"
     console = None
-    if args.rrd and len(args.logs) > 1:
-        print("ekf-audit: --rrd takes one log at a time", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    for option in ("rrd", "html"):
+        if getattr(args, option) and len(args.logs) > 1:
+            print(f"ekf-audit: --{option} takes one log at a time", file=sys.stderr)
+            return EXIT_BAD_INPUT
     cfg = AuditConfig(alpha=args.alpha, min_effect=args.min_effect, include_ground=args.include_ground)
     reports, bad, worst = [], False, 0
     for path in args.logs:
@@ -55,7 +57,8 @@ def run(args) -> int:
             reports.append(AuditResult.failed(path, str(exc)).to_dict())
             bad = True
             continue
-        report = audit(log, cfg).to_dict()
+        result = audit(log, cfg)
+        report = result.to_dict()
         reports.append(report)
         worst = max(worst, RANK.get(report["status"], 0))
         if not args.quiet:
@@ -69,6 +72,14 @@ def run(args) -> int:
                 print(f"wrote {args.rrd}", file=sys.stderr)
             except (TimelineError, OSError) as exc:
                 print(f"error: {args.rrd}: cannot write the recording ({exc})", file=sys.stderr)
+                bad = True
+        if args.html:
+            from ..report.html import write_report
+            try:
+                write_report(log, result, args.html)
+                print(f"wrote {args.html}", file=sys.stderr)
+            except OSError as exc:
+                print(f"error: {args.html}: cannot write the report ({exc.strerror or exc})", file=sys.stderr)
                 bad = True
     if args.json:
         text = to_json(reports[0] if len(reports) == 1 else reports)
