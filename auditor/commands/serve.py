@@ -25,13 +25,16 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
+def host_warning(host: str) -> str | None:
+    """The warning printed when ``host`` is not a loopback address (None when it is)."""
     try:
-        return ipaddress.ip_address(host).is_loopback
+        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
     except ValueError:
-        return False
+        loopback = False
+    if loopback:
+        return None
+    return (f"warning: serving on {host}, reachable from other machines: flight logs are sensitive and "
+            "this server has no authentication")
 
 
 def run(args) -> int:
@@ -51,9 +54,9 @@ def run(args) -> int:
     shown = f"[{args.host}]" if family == socket.AF_INET6 else args.host
     url = f"http://{shown}:{port}/"
     print(url, flush=True)   # the first line on stdout: scripts and tests read it
-    if not _is_loopback(args.host):
-        print(f"warning: serving on {args.host}, reachable from other machines: flight logs are sensitive and "
-              "this server has no authentication", file=sys.stderr)
+    warning = host_warning(args.host)
+    if warning:
+        print(warning, file=sys.stderr)
 
     import uvicorn
 

@@ -22,6 +22,8 @@ from .result import AuditResult
 
 #: buckets across the flight: about one per horizontal pixel of a wide plot
 BUCKETS = 1000
+#: log events (console messages, resets, lane switches) listed beside the plots, at most
+MAX_EVENTS = 500
 
 
 def _evaluations(log: FlightLog, result: AuditResult) -> dict:
@@ -154,4 +156,8 @@ def plot_series(log: FlightLog, result: AuditResult | dict, buckets: int = BUCKE
         "in_air_source": log.in_air_source,
         "primary": [[round(max(t, log.start_us) * 1e-6, 4), i] for t, i in primary],
         "streams": streams,
+        # the log's own messages, as logged (strings from the log: the page shows them as text)
+        "events": [{"t": round(e.time_us * 1e-6, 4), "kind": e.kind, "instance": e.instance, "text": e.text}
+                   for e in sorted(log.events, key=lambda e: e.time_us)[:MAX_EVENTS]],
+        "events_total": len(log.events),
     }

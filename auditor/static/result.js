@@ -347,6 +347,21 @@
     makePlot(container, "test ratio (squared, gate at 1) and rejected samples", {series: ser}, data, group, series);
   }
 
+  function renderEvents(root, series) {
+    var events = (series && series.events) || [];
+    if (!events.length) return;
+    var more = series.events_total > events.length ? " (first " + events.length + " of " + series.events_total + ")" : "";
+    var rows = events.map(function (e) {
+      return el("tr", {"data-kind": e.kind}, [el("td", {text: fmt(e.t, 6)}), el("td", {text: e.kind}),
+        el("td", {text: e.instance === null || e.instance === undefined ? "" : e.instance}), el("td", {text: e.text})]);
+    });
+    var table = el("table", {cls: "ekf-table ekf-events"}, [
+      el("thead", null, [el("tr", null, ["time [s]", "kind", "EKF", "text"].map(function (h) { return el("th", {text: h}); }))]),
+      el("tbody", null, rows)]);
+    root.appendChild(el("section", {cls: "ekf-section"}, [
+      el("details", null, [el("summary", {text: "Log messages and estimator events: " + events.length + more}), table])]));
+  }
+
   function renderPlots(root, data) {
     var series = data.series;
     var sec = el("section", {cls: "ekf-section ekf-plots"}, [el("h2", {text: "Plots"}),
@@ -381,6 +396,7 @@
     renderParams(root, data);
     renderDownloads(root, data);
     renderPlots(root, data);
+    renderEvents(root, data.series);
     root.setAttribute("data-rendered", "1");
   }
 

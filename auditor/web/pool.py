@@ -105,6 +105,7 @@ class AuditPool:
         broken.shutdown(wait=False, cancel_futures=True)
         try:
             old_queue.put(None)
+            old_queue.close()
         except (OSError, ValueError):
             pass
 
@@ -135,6 +136,8 @@ class AuditPool:
         self._executor.shutdown(wait=True, cancel_futures=True)
         try:
             self._queue.put(None)
+            self._queue.close()
+            self._queue.join_thread()
         except (OSError, ValueError):
             pass
 
