@@ -8,8 +8,9 @@ API (every response is JSON unless it is a file):
   for a log that cannot be parsed. ``?wait=0`` (the page) answers 202 at once; poll
   ``GET /api/audits/{id}`` until ``phase`` is ``done`` or ``error``. 413: larger than
   ``--max-upload-mb``; 415: no known log format (magic bytes).
-* ``GET /api/audits`` the list; ``GET /api/audits/{id}`` one; ``DELETE /api/audits/{id}``
-  removes it and every file kept for it.
+* ``GET /api/audits`` the list; ``GET /api/audits/{id}`` one (with the status code of its POST);
+  ``GET /api/audits/{id}/phase`` just ``{"id", "phase", "error"}``, always 200 (for polling);
+  ``DELETE /api/audits/{id}`` removes it and every file kept for it.
 * ``GET /api/audits/{id}/report.json | report.html | recording.rrd | params | series``.
 * ``GET /viewer/?url=...``: rerun's web viewer (served from this origin, see
   :mod:`auditor.web.viewer`) on ``/api/audits/{id}/recording.rrd``.
@@ -177,6 +178,15 @@ def create_app(*, max_upload_mb: float = 2048, workers: int = 2, data_dir: str |
         if isinstance(a, JSONResponse):
             return a
         return JSONResponse(body(a, request), status_code=a.status_code if a.phase == "error" else 200)
+
+    @app.get("/api/audits/{audit_id}/phase")
+    async def get_phase(audit_id: str, request: Request):
+        """Only the phase (and error): always 200 while the audit exists, for polling."""
+        a = audit_or_404(audit_id)
+        if isinstance(a, JSONResponse):
+            return a
+        b = body(a, request)
+        return {"id": a.id, "phase": b["phase"], "error": a.error}
 
     @app.delete("/api/audits/{audit_id}")
     async def delete_audit(audit_id: str):

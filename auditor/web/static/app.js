@@ -49,10 +49,17 @@
     }
   }
 
+  /* The phase endpoint always answers 200 (so a failed audit is no console error); the full
+   * result is fetched once it is done. */
   function poll(entry, id) {
-    fetch("/api/audits/" + encodeURIComponent(id)).then(function (r) { return r.json(); }).then(function (body) {
-      if (body.phase === "done" || body.phase === "error") { done(entry, body); return; }
-      setText(entry.phase, body.phase || "waiting");
+    var base = "/api/audits/" + encodeURIComponent(id);
+    fetch(base + "/phase").then(function (r) { return r.json(); }).then(function (p) {
+      if (p.phase === "error") { done(entry, {id: id, phase: "error", error: p.error}); return; }
+      if (p.phase === "done") {
+        fetch(base).then(function (r) { return r.json(); }).then(function (body) { done(entry, body); });
+        return;
+      }
+      setText(entry.phase, p.phase || "waiting");
       setTimeout(function () { poll(entry, id); }, 200);
     }).catch(function () { setText(entry.phase, "lost the server"); });
   }
