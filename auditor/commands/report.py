@@ -20,7 +20,7 @@ def run(args) -> int:
 
     from parsers import LogError, open_log
 
-    from ..audit import AuditConfig, audit
+    from .. import AuditConfig, audit
     from ..report.html import write_report
 
     out = args.output or str(Path(args.log).with_suffix(".html"))

@@ -27,15 +27,27 @@ MAX_EVENTS = 500
 
 
 def _evaluations(log: FlightLog, result: AuditResult) -> dict:
-    """The engine's per-stream evaluation (usable rows, per-sample NIS, windows and bands),
-    keyed by ``(instance, sensor)``, under the configuration the result was made with."""
+    """The engine's per-stream evaluation (usable rows, per-sample NIS, windows and each window's
+    band), keyed by ``(instance, sensor)``, under the configuration the result was made with.
+    The one place this module reaches into the engine."""
     from dataclasses import fields
 
-    from auditor.audit import AuditConfig, evaluate_stream
+    from auditor import AuditConfig
 
     known = {f.name for f in fields(AuditConfig)}
     cfg = AuditConfig(**{k: v for k, v in (result.config or {}).items() if k in known})
-    return {(s.instance, s.sensor): evaluate_stream(log, s, cfg) for s in log.streams}
+    try:
+        from auditor import evaluate      # the engine's public API (issue 10, ENGINE_API.md)
+    except ImportError:                   # before that restructure: the old module's function
+        from auditor.audit import evaluate_stream
+        return {(s.instance, s.sensor): evaluate_stream(log, s, cfg) for s in log.streams}
+    return {(e.stream.instance, e.stream.sensor): e for e in evaluate(log, cfg).streams}
+
+
+def _dof(ev, stream: InnovationStream) -> int:
+    rec = ev.record
+    dof = rec.get("dof") if isinstance(rec, dict) else getattr(rec, "dof", None)
+    return int(dof or stream.dim)
 
 
 def envelope_indices(t: np.ndarray, y: np.ndarray, t0: float, t1: float, buckets: int = BUCKETS,
@@ -134,7 +146,7 @@ def _stream_series(stream: InnovationStream, ev, t0: float, t1: float, buckets: 
             w_idx = envelope_indices(a, mean, t0, t1, buckets, keep=keep)
         else:
             w_idx = np.arange(len(mean))
-        out["nis"] = {"dof": int(ev.record.get("dof") or stream.dim), "window": int(ev.window),
+        out["nis"] = {"dof": _dof(ev, stream), "window": int(ev.window),
                       "t_start": _times(a[w_idx]), "t_end": _times(b[w_idx]), "mean": _num(mean[w_idx]),
                       "low": _num(ev.win_low[w_idx]), "high": _num(ev.win_high[w_idx]),
                       "windows": int(len(mean)), "outside": int(outside.sum())}

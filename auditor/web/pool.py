@@ -38,7 +38,7 @@ def run_audit(job_id: str, log_path: str, out_dir: str, filename: str) -> dict:
     file name in place of the server's temporary path)."""
     from parsers import LogError, open_log
 
-    from ..audit import audit
+    from .. import audit
     from ..report.series import plot_series
 
     _phase(job_id, "parsing")
