@@ -106,6 +106,8 @@ def test_page_upload_table_plots_and_errors(server, browser, tmp_path):
         assert browser.find_element(By.CSS_SELECTOR, ".ekf-filename").text == name
         if name == PX4_LOG.name:
             browser.save_screenshot(str(_artifact("web_page.png")))
+            browser.execute_script("document.querySelector('.ekf-stream[data-sensor=gnss_pos]').scrollIntoView()")
+            browser.save_screenshot(str(_artifact("web_plots.png")))
             pre = browser.execute_script("return document.querySelector('.ekf-paramfile').textContent")
             assert pre == audit["params"]["text"]
             assert all(r["param"] in pre for r in audit["report"]["recommendations"])

@@ -20,6 +20,7 @@
         setText(entry.phase, "drawing");
         EkfResult.render(root, {report: entry.report, series: series, links: entry.links,
                                 params: entry.params, filename: entry.filename});
+        requestAnimationFrame(function () { performance.mark("ekf-drawn:" + entry.filename); });
         setText(entry.phase, entry.report.status + " · " + entry.summary);
         root.setAttribute("data-audit", entry.id);
       });
@@ -81,6 +82,8 @@
     var xhr = new XMLHttpRequest();
     xhr.open("POST", "/api/audits?wait=0");
     xhr.upload.onprogress = function (ev) { if (ev.lengthComputable) bar.value = ev.loaded / ev.total; };
+    // marks for benchmarks/bench_web.py: end of the upload -> result drawn
+    xhr.upload.onload = function () { performance.mark("ekf-upload-end:" + file.name); };
     xhr.onload = function () {
       bar.value = 1;
       var body = null;
