@@ -77,8 +77,9 @@ def bench_report(path: Path, out_dir: Path, repeat: int) -> dict:
 
 def start_server(tmp: Path):
     env = {**os.environ, "PYTHONPATH": str(REPO), "TMPDIR": str(tmp)}
+    err = open(tmp / "server.err", "w")
     proc = subprocess.Popen([sys.executable, "-m", "auditor", "serve", "--port", "0", "--workers", "2"],
-                            cwd=str(REPO), env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+                            cwd=str(REPO), env=env, stdout=subprocess.PIPE, stderr=err, text=True)
     return proc, proc.stdout.readline().strip()
 
 

@@ -49,7 +49,7 @@ def run_audit(job_id: str, log_path: str, out_dir: str, filename: str) -> dict:
     _phase(job_id, "auditing")
     result = audit(log)
     result.log.path = filename          # never the server's temporary path
-    report = result.to_dict()
+    report = json.loads(result.to_json(indent=None))   # the CLI's JSON exactly (NaN -> null)
     _phase(job_id, "rendering")
     out = Path(out_dir)
     series = plot_series(log, result)

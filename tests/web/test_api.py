@@ -126,6 +126,16 @@ def test_ardupilot_log_gives_a_parm_file(server):
     request(server.url + f"api/audits/{body['id']}", "DELETE")
 
 
+def test_report_with_non_finite_numbers_is_the_clis_strict_json(server):
+    """This real ArduPilot log's drift evidence has NaN slopes: the CLI writes null, so must the API."""
+    path = SAMPLES / "masterthesis-target-system__baseline_20260406_010254__00000001.BIN"
+    status, body = upload(server, path)
+    assert status == 200, body
+    assert comparable(body["report"]) == comparable(cli_json(path))
+    assert request(server.url + f"api/audits/{body['id']}")[0] == 200
+    request(server.url + f"api/audits/{body['id']}", "DELETE")
+
+
 def test_unknown_magic_is_415_with_the_parsers_message(server, tmp_path):
     junk = tmp_path / "notes.ulg"
     junk.write_bytes(b"# not a flight log at all\n" * 10)

@@ -57,7 +57,8 @@
     fetch(base + "/phase").then(function (r) { return r.json(); }).then(function (p) {
       if (p.phase === "error") { done(entry, {id: id, phase: "error", error: p.error}); return; }
       if (p.phase === "done") {
-        fetch(base).then(function (r) { return r.json(); }).then(function (body) { done(entry, body); });
+        fetch(base).then(function (r) { return r.json(); }).then(function (body) { done(entry, body); })
+          .catch(function () { done(entry, {id: id, phase: "error", error: entry.filename + ": the server could not send this result"}); });
         return;
       }
       setText(entry.phase, p.phase || "waiting");
