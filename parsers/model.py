@@ -165,6 +165,23 @@ class Truth:
 
 
 @dataclass
+class SensorHeight:
+    """One height sensor's own reading over time, independent of what the filter fused.
+
+    ``height_m`` is up-positive on the sensor's own datum (GNSS: above mean sea level; baro: its
+    altitude, AMSL or relative to its start; range finder: distance to the ground below, tilt
+    not corrected). Only differences over time are compared, so the datum does not matter.
+    ``variance`` is the sensor's own reported accuracy squared (GNSS ``epv``/``VAcc``), NaN if not logged.
+    """
+
+    sensor: str                 # "baro_hgt", "gnss_hgt", "rng_hgt"
+    time_us: np.ndarray         # (n,) int64
+    height_m: np.ndarray        # (n,) float64
+    variance: np.ndarray        # (n,) float64, m^2, NaN if unknown
+    source: str = ""
+
+
+@dataclass
 class Event:
     time_us: int
     kind: str        # e.g. "primary_change", "lane_switch", "reset", "message"
@@ -196,6 +213,7 @@ class FlightLog:
     warnings: list[str] = field(default_factory=list)   # data-quality notes from the parser
     estimator: str = ""                         # "EKF2", "EKF3", ...
     metadata: dict[str, str] = field(default_factory=dict)
+    heights: list[SensorHeight] = field(default_factory=list)   # raw height sensors (baro, GNSS, range)
 
     @property
     def duration_s(self) -> float:
@@ -248,10 +266,21 @@ def hold_onto(t_from: np.ndarray, values: np.ndarray, t_to: np.ndarray, max_age_
     return out
 
 
+def printable(text, limit: int = 300) -> str:
+    """``text`` as one printable line: control and other non-printable characters escaped
+    (``\\n``, ``\\x1b``, ``\\u200b``), bytes decoded as latin-1 first, cut to ``limit`` characters."""
+    if isinstance(text, (bytes, bytearray, memoryview)):
+        text = bytes(text).decode("latin-1")
+    text = str(text)
+    if not text.isprintable():
+        text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 class LogError(Exception):
-    """A log that cannot be read; the message is one line naming the file and the problem."""
+    """A log that cannot be read; the message is one printable line naming the file and the problem."""
 
     def __init__(self, path: str, problem: str):
-        super().__init__(f"{path}: {problem}")
-        self.path = path
-        self.problem = problem
+        self.path = printable(path, 500)
+        self.problem = printable(problem)
+        super().__init__(f"{self.path}: {self.problem}")

@@ -388,7 +388,7 @@ def test_gnss_delay_at_2hz_is_estimated_with_a_wider_interval(simdir):
 def test_heading_bias_is_biased_with_declination_fix(simdir):
     # the filter absorbs most of an 8 deg bias (yaw is only observable against GNSS in manoeuvres):
     # the innovation mean is ~1 deg; detected in 2 of 3 seeds on 150 s flights (seed 22 is one)
-    report, _, _ = _audited(simdir, "heading_bias", seed=22)
+    report, _, _ = _audited(simdir, "heading_bias", seed=22, bias_deg=8.0)
     h = _sensor(report, "heading")
     assert "biased" in h["diagnoses"]
     assert h["bias"]["biased"] and h["bias"]["mean"][0] < 0       # observation reads high: nu < 0
@@ -418,7 +418,7 @@ def test_q_too_small_is_non_white_and_nees_sees_it(simdir):
 
 
 def test_nees_summary_healthy_and_cli(simdir):
-    from auditor.checks.diagnostics import nees_summary
+    from auditor.engine import nees_summary
 
     _, _, log = _audited(simdir, "healthy", seed=21)
     s = nees_summary(log)

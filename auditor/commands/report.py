@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import sys
+from . import ExitCode, open_or_report, say, streams
 
 
 def register(sub) -> None:
@@ -15,25 +15,22 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args, out=None, err=None) -> ExitCode:
     from pathlib import Path
 
-    from parsers import LogError, open_log
-
-    from .. import AuditConfig, audit
+    from .. import AuditConfig, evaluate
     from ..report.html import write_report
 
-    out = args.output or str(Path(args.log).with_suffix(".html"))
+    out, err = streams(out, err)
+    target = args.output or str(Path(args.log).with_suffix(".html"))
+    log, _problem = open_or_report(args.log, err, prefix="error")
+    if log is None:
+        return ExitCode.BAD_INPUT
+    evaluation = evaluate(log, AuditConfig(include_ground=args.include_ground))
     try:
-        log = open_log(args.log)
-    except LogError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    result = audit(log, AuditConfig(include_ground=args.include_ground))
-    try:
-        size = write_report(log, result, out)
+        size = write_report(log, evaluation, target)
     except OSError as exc:
-        print(f"error: {out}: cannot write the report ({exc.strerror or exc})", file=sys.stderr)
-        return 2
-    print(f"wrote {out} ({size / 1e6:.2f} MB)", file=sys.stderr)
-    return 0
+        say(err, f"error: {target}: cannot write the report ({exc.strerror or exc})")
+        return ExitCode.BAD_INPUT
+    say(err, f"wrote {target} ({size / 1e6:.2f} MB)")
+    return ExitCode.OK

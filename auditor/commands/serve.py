@@ -5,7 +5,8 @@ from __future__ import annotations
 import ipaddress
 import os
 import socket
-import sys
+
+from . import ExitCode, say, streams
 
 
 def _default_workers() -> int:
@@ -37,26 +38,28 @@ def host_warning(host: str) -> str | None:
             "this server has no authentication")
 
 
-def run(args) -> int:
+def run(args, out=None, err=None) -> ExitCode:
+    out, err = streams(out, err)
     if args.workers < 1 or args.max_upload_mb <= 0:
-        print("ekf-audit serve: --workers must be >= 1 and --max-upload-mb > 0", file=sys.stderr)
-        return 2
+        say(err, "ekf-audit serve: --workers must be >= 1 and --max-upload-mb > 0")
+        return ExitCode.BAD_INPUT
     family = socket.AF_INET6 if ":" in args.host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         sock.bind((args.host, args.port))
     except OSError as exc:
-        print(f"ekf-audit serve: cannot listen on {args.host}:{args.port} ({exc.strerror or exc})", file=sys.stderr)
-        return 2
+        say(err, f"ekf-audit serve: cannot listen on {args.host}:{args.port} ({exc.strerror or exc})")
+        return ExitCode.BAD_INPUT
     sock.listen(128)
     port = sock.getsockname()[1]
     shown = f"[{args.host}]" if family == socket.AF_INET6 else args.host
     url = f"http://{shown}:{port}/"
-    print(url, flush=True)   # the first line on stdout: scripts and tests read it
+    say(out, url)            # the first line on stdout: scripts and tests read it
+    out.flush()
     warning = host_warning(args.host)
     if warning:
-        print(warning, file=sys.stderr)
+        say(err, warning)
 
     import uvicorn
 
@@ -73,4 +76,4 @@ def run(args) -> int:
         server.run(sockets=[sock])
     finally:
         sock.close()
-    return 0
+    return ExitCode.OK

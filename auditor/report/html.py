@@ -83,14 +83,14 @@ def report_csp(html: str) -> str:
     return html[start:html.index('"', start)].replace("&#39;", "'")
 
 
-def write_report(log, result: AuditResult | dict, path: str | os.PathLike) -> int:
-    """Write the HTML report of ``log`` audited as ``result`` to ``path`` (atomically); bytes."""
+def write_report(log, audited, path: str | os.PathLike) -> int:
+    """Write the HTML report of ``log`` to ``path`` (atomically); returns its size in bytes.
+    ``audited``: the engine's Evaluation of the log (or its AuditResult, then re-evaluated)."""
     from ..atomic import atomic_write
     from .series import plot_series
 
-    if isinstance(result, dict):
-        result = AuditResult.from_dict(result)
-    html = render_report(view_payload(result, plot_series(log, result)))
+    result = getattr(audited, "result", audited)
+    html = render_report(view_payload(result, plot_series(log, audited)))
     with atomic_write(path) as fh:
         fh.write(html)
     return len(html.encode("utf-8"))

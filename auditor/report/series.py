@@ -26,28 +26,20 @@ BUCKETS = 1000
 MAX_EVENTS = 500
 
 
-def _evaluations(log: FlightLog, result: AuditResult) -> dict:
-    """The engine's per-stream evaluation (usable rows, per-sample NIS, windows and each window's
-    band), keyed by ``(instance, sensor)``, under the configuration the result was made with.
-    The one place this module reaches into the engine."""
+def _evaluation(log: FlightLog, source) -> "Evaluation":
+    """The engine's :class:`~auditor.engine.Evaluation` (per-stream used rows, windows and each
+    window's band): ``source`` itself, or, for a result, the log evaluated again under the
+    configuration that result was made with. The one place this module reaches the engine."""
     from dataclasses import fields
 
-    from auditor import AuditConfig
+    from auditor import AuditConfig, evaluate
+    from auditor.engine import Evaluation
 
+    if isinstance(source, Evaluation):
+        return source
+    result = AuditResult.from_dict(source) if isinstance(source, dict) else source
     known = {f.name for f in fields(AuditConfig)}
-    cfg = AuditConfig(**{k: v for k, v in (result.config or {}).items() if k in known})
-    try:
-        from auditor import evaluate      # the engine's public API (issue 10, ENGINE_API.md)
-    except ImportError:                   # before that restructure: the old module's function
-        from auditor.audit import evaluate_stream
-        return {(s.instance, s.sensor): evaluate_stream(log, s, cfg) for s in log.streams}
-    return {(e.stream.instance, e.stream.sensor): e for e in evaluate(log, cfg).streams}
-
-
-def _dof(ev, stream: InnovationStream) -> int:
-    rec = ev.record
-    dof = rec.get("dof") if isinstance(rec, dict) else getattr(rec, "dof", None)
-    return int(dof or stream.dim)
+    return evaluate(log, AuditConfig(**{k: v for k, v in (result.config or {}).items() if k in known}))
 
 
 def envelope_indices(t: np.ndarray, y: np.ndarray, t0: float, t1: float, buckets: int = BUCKETS,
@@ -146,18 +138,17 @@ def _stream_series(stream: InnovationStream, ev, t0: float, t1: float, buckets: 
             w_idx = envelope_indices(a, mean, t0, t1, buckets, keep=keep)
         else:
             w_idx = np.arange(len(mean))
-        out["nis"] = {"dof": _dof(ev, stream), "window": int(ev.window),
+        out["nis"] = {"dof": int(ev.record.dof or stream.dim), "window": int(ev.window),
                       "t_start": _times(a[w_idx]), "t_end": _times(b[w_idx]), "mean": _num(mean[w_idx]),
                       "low": _num(ev.win_low[w_idx]), "high": _num(ev.win_high[w_idx]),
                       "windows": int(len(mean)), "outside": int(outside.sum())}
     return out
 
 
-def plot_series(log: FlightLog, result: AuditResult | dict, buckets: int = BUCKETS) -> dict:
-    """The plot payload of one audited log (see module docstring); JSON-ready."""
-    if isinstance(result, dict):
-        result = AuditResult.from_dict(result)
-    evals = _evaluations(log, result)
+def plot_series(log: FlightLog, audited, buckets: int = BUCKETS) -> dict:
+    """The plot payload of one audited log (see module docstring); JSON-ready. ``audited``: the
+    engine's Evaluation of ``log`` (preferred: nothing is recomputed), or its AuditResult / dict."""
+    evals = {(e.stream.instance, e.stream.sensor): e for e in _evaluation(log, audited).streams}
     t0, t1 = log.start_us * 1e-6, log.end_us * 1e-6
     streams = [_stream_series(s, evals.get((s.instance, s.sensor)), t0, t1, buckets)
                for s in log.streams if s.n]

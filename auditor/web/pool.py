@@ -38,7 +38,7 @@ def run_audit(job_id: str, log_path: str, out_dir: str, filename: str) -> dict:
     file name in place of the server's temporary path)."""
     from parsers import LogError, open_log
 
-    from .. import audit
+    from .. import evaluate
     from ..report.series import plot_series
 
     _phase(job_id, "parsing")
@@ -47,19 +47,20 @@ def run_audit(job_id: str, log_path: str, out_dir: str, filename: str) -> dict:
     except LogError as exc:
         return {"error": f"{filename}: {exc.problem}"}
     _phase(job_id, "auditing")
-    result = audit(log)
+    evaluation = evaluate(log)
+    result = evaluation.result
     result.log.path = filename          # never the server's temporary path
     report = json.loads(result.to_json(indent=None))   # the CLI's JSON exactly (NaN -> null)
     _phase(job_id, "rendering")
     out = Path(out_dir)
-    series = plot_series(log, result)
+    series = plot_series(log, evaluation)
     from ..report.html import json_for_script
     (out / "series.json").write_text(json_for_script(series), encoding="utf-8")
     rrd = False
     try:
         from ..timeline import TimelineError, write_rrd
         log.path = filename
-        write_rrd(log, report, out / "recording.rrd")
+        write_rrd(log, evaluation, out / "recording.rrd")
         rrd = True
     except (TimelineError, OSError):
         rrd = False

@@ -19,11 +19,14 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import struct
 
 import numpy as np
 
-from .model import (
-    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, StateHistory, Truth, hold_onto,
+from ..intervals import time_intervals
+from ..model import (
+    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, SensorHeight, StateHistory, Truth, hold_onto,
+    printable,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -137,7 +140,7 @@ CONTEXT_TOPICS = [
     "estimator_status", "estimator_status_flags", "estimator_selector_status", "estimator_states",
     "estimator_event_flags", "vehicle_land_detected", "vehicle_local_position",
     "vehicle_angular_velocity", "vehicle_local_position_groundtruth", "vehicle_status",
-    "yaw_estimator_status",
+    "yaw_estimator_status", "vehicle_gps_position", "vehicle_air_data", "distance_sensor",
 ]
 INNOVATION_TOPICS = (["estimator_aid_src_" + s for s in AID_SRC_SENSOR]
                      + ["estimator_innovations", "estimator_innovation_variances",
@@ -157,11 +160,14 @@ MAV_TYPES = {1: "fixed wing", 2: "quadrotor", 3: "coaxial", 4: "helicopter", 10:
 def _load(path: str):
     """Read only the needed topics: the lean numpy reader, or pyulog where the reader declines.
 
-    The lean reader (parsers/ulog_reader.py) gives pyulog's exact fields and rows several times
-    faster; pyulog stays the fallback for layouts it refuses (appended data, duplicate subscriptions).
-    pyulog prints its warnings to stdout, so they are captured (``--json -`` must stay clean).
+    The lean reader (parsers/ulog/reader.py) gives pyulog's exact fields and rows several times
+    faster.  pyulog is used only where the reader declares a layout unsupported
+    (:class:`ULogReaderUnsupported`: appended data, a message id subscribed twice), and a note says
+    so.  Any other exception from the reader is a reader bug: it is reported as one, not hidden
+    behind a silent (and slow) fallback.  pyulog prints its warnings to stdout, so they are
+    captured (``--json -`` must stay clean).
     """
-    from .ulog_reader import ULogReaderError, ULogReaderUnsupported, read_ulog_topics
+    from .reader import ULogReaderError, ULogReaderUnsupported, read_ulog_topics
 
     try:
         ulog = read_ulog_topics(path, TOPICS)
@@ -169,21 +175,30 @@ def _load(path: str):
         notes = [f"data messages with unsubscribed message id(s) {', '.join(map(str, missing[:5]))} were skipped"] \
             if missing else []
         return ulog, notes
-    except ULogReaderUnsupported:
-        pass
+    except ULogReaderUnsupported as exc:
+        unsupported = str(exc)
     except ULogReaderError as exc:
-        raise LogError(path, f"corrupt ULog ({exc})")
-    except Exception:  # noqa: BLE001 - safety net: a reader bug must not lose a log pyulog can read
-        pass
+        raise LogError(path, f"corrupt ULog ({exc})") from exc
+    except MemoryError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a reader bug: say so, in one line
+        raise LogError(path, f"internal error in the ULog reader ({type(exc).__name__}: {exc}); "
+                             "please report it with this log") from exc
+    return _load_pyulog(path, unsupported)
+
+
+def _load_pyulog(path: str, why: str):
+    """pyulog's filtered parse, for the layouts the lean reader declines (``why``)."""
     from pyulog import ULog
 
     captured = io.StringIO()
     with contextlib.redirect_stdout(captured):
         try:
             ulog = ULog(path, message_name_filter_list=TOPICS, disable_str_exceptions=True)
-        except (IndexError, ValueError, KeyError, TypeError, AssertionError, EOFError) as exc:
-            raise LogError(path, f"corrupt ULog header or definitions ({type(exc).__name__}: {exc})")
-    notes = [line.strip() for line in captured.getvalue().splitlines() if line.strip()]
+        except (IndexError, ValueError, KeyError, TypeError, AssertionError, EOFError, struct.error) as exc:
+            raise LogError(path, f"corrupt ULog header or definitions ({type(exc).__name__}: {exc})") from exc
+    notes = [f"read with pyulog: the fast reader does not reproduce this layout ({why})"]
+    notes += [line.strip() for line in captured.getvalue().splitlines() if line.strip()]
     return ulog, notes
 
 
@@ -191,7 +206,7 @@ def read_ulog(path: str) -> FlightLog:
     """Read a PX4 ULog into the normalised model (see module docstring for the source ladder)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from . import file_sha256
+    from .. import file_sha256
 
     # hashlib releases the GIL: hash the file on the second core while the reader parses it
     with ThreadPoolExecutor(max_workers=1) as pool:
@@ -201,10 +216,18 @@ def read_ulog(path: str) -> FlightLog:
     topics: dict[tuple[str, int], dict[str, np.ndarray]] = {}
     for d in ulog.data_list:
         topics[(d.name, d.multi_id)] = d.data
-    params = {k: float(v) for k, v in ulog.initial_parameters.items()}
+    params, bad_params = _parameters(ulog.initial_parameters)
     warnings: list[str] = []
     if ulog.file_corruption:
         warnings.append("the ULog is corrupt (bad message sizes or ids); data in corrupted sections is missing")
+    damaged = getattr(ulog, "damaged_records", [])
+    if damaged:
+        at, typ, problem = damaged[0]
+        warnings.append(printable(f"{ulog.n_damaged} damaged record(s) skipped, the first at byte {at} "
+                                  f"(message type {typ!r}: {problem})"))
+    if bad_params:
+        warnings.append(printable(f"{len(bad_params)} parameter(s) with a value that is not a number skipped "
+                                  f"({', '.join(bad_params[:3])})"))
     for n in parser_notes[:3]:
         warnings.append(f"ULog reader: {n}")
     changed = [(t, n, v) for t, n, v in ulog.changed_parameters if n.startswith("EKF2_")]
@@ -239,12 +262,59 @@ def read_ulog(path: str) -> FlightLog:
         primary=_primary(topics, start_us), motion=_motion(topics), states=_states(topics),
         truth=_truth(topics), events=_events(topics, ulog), warnings=warnings, estimator="EKF2",
         metadata={k: str(v) for k, v in info.items() if k.startswith(("ver_", "sys_", "time_ref"))},
+        heights=_heights(topics),
     )
+
+
+def _heights(topics) -> list[SensorHeight]:
+    """Raw height sensors: GNSS ``vehicle_gps_position.altitude_msl_m`` (3-D fixes, ``epv``),
+    baro ``vehicle_air_data.baro_alt_meter``, downward range finders ``distance_sensor``
+    (orientation 25, valid readings: inside [min, max] distance and signal quality not 0)."""
+    out = []
+    g = topics.get(("vehicle_gps_position", 0))
+    alt = None if g is None else g.get("altitude_msl_m", g.get("alt"))
+    if alt is not None and len(alt):
+        alt = np.asarray(alt, dtype=float) * (1e-3 if "altitude_msl_m" not in g else 1.0)   # <= v1.13: mm
+        ok = np.isfinite(alt) & (np.asarray(g["fix_type"]) >= 3 if "fix_type" in g else np.isfinite(alt))
+        epv = np.asarray(g["epv"], dtype=float) if "epv" in g else np.full(len(alt), np.nan)
+        out.append(SensorHeight("gnss_hgt", np.asarray(g["timestamp"], dtype=np.int64)[ok], alt[ok], epv[ok] ** 2,
+                                "vehicle_gps_position.altitude_msl_m"))
+    a = topics.get(("vehicle_air_data", 0))
+    if a is not None and "baro_alt_meter" in a and len(a["baro_alt_meter"]):
+        h = np.asarray(a["baro_alt_meter"], dtype=float)
+        ok = np.isfinite(h)
+        out.append(SensorHeight("baro_hgt", np.asarray(a.get("timestamp_sample", a["timestamp"]), dtype=np.int64)[ok],
+                                h[ok], np.full(int(ok.sum()), np.nan), "vehicle_air_data.baro_alt_meter"))
+    d = topics.get(("distance_sensor", 0))
+    if d is not None and "current_distance" in d and len(d["current_distance"]):
+        h = np.asarray(d["current_distance"], dtype=float)
+        ok = np.isfinite(h)
+        if "orientation" in d:
+            ok &= np.asarray(d["orientation"]) == 25
+        if "min_distance" in d and "max_distance" in d:
+            ok &= (h >= np.asarray(d["min_distance"], float)) & (h <= np.asarray(d["max_distance"], float))
+        if "signal_quality" in d:
+            ok &= np.asarray(d["signal_quality"]) != 0
+        if ok.sum():
+            out.append(SensorHeight("rng_hgt", np.asarray(d["timestamp"], dtype=np.int64)[ok], h[ok],
+                                    np.full(int(ok.sum()), np.nan), "distance_sensor.current_distance"))
+    return out
+
+
+def _parameters(raw: dict) -> tuple[dict[str, float], list[str]]:
+    """Numeric parameters, and the names of those whose (damaged) value is no number."""
+    params, bad = {}, []
+    for k, v in raw.items():
+        try:
+            params[k] = float(v)
+        except (TypeError, ValueError):
+            bad.append(str(k))
+    return params, bad
 
 
 def _firmware(info: dict) -> str:
     release = info.get("ver_sw_release")
-    if release:
+    if isinstance(release, (int, np.integer)) and release:
         r = int(release)
         major, minor, patch, kind = (r >> 24) & 0xFF, (r >> 16) & 0xFF, (r >> 8) & 0xFF, r & 0xFF
         suffix = {255: "", 192: "-rc", 128: "-beta", 64: "-alpha", 0: "-dev"}.get(kind, f"-{kind}")
@@ -252,7 +322,7 @@ def _firmware(info: dict) -> str:
     else:
         text = "PX4 (version unknown)"
     if info.get("ver_sw"):
-        text += f" ({str(info['ver_sw'])[:8]})"
+        text += f" ({printable(str(info['ver_sw'])[:8])})"
     return text
 
 
@@ -542,34 +612,18 @@ def _streams(topics, params) -> tuple[list[InnovationStream], list[str]]:
 # Context: in-air, primary, motion, states, truth, events
 
 
-def _edges_to_intervals(t: np.ndarray, flying: np.ndarray, start_us: int, end_us: int):
-    intervals = []
-    if len(t) == 0:
-        return intervals
-    current = None
-    for ti, f in zip(t, flying):
-        if f and current is None:
-            current = int(ti)
-        elif not f and current is not None:
-            intervals.append((current, int(ti)))
-            current = None
-    if current is not None:
-        intervals.append((current, int(end_us)))
-    return intervals
-
-
 def _in_air(topics, start_us, end_us) -> tuple[list[tuple[int, int]], str]:
     """In-air intervals from ``vehicle_land_detected.landed``; fallbacks documented in the source."""
     land = topics.get(("vehicle_land_detected", 0))
     if land is not None and "landed" in land and len(land["landed"]):
         t = np.asarray(land["timestamp"], dtype=np.int64)
         flying = ~np.asarray(land["landed"], dtype=bool)
-        return _edges_to_intervals(t, flying, start_us, end_us), "vehicle_land_detected.landed"
+        return time_intervals(t, flying, end=end_us), "vehicle_land_detected.landed"
     # Fallback 1: the estimator's own in-air flag.
     flags = topics.get(("estimator_status_flags", 0))
     if flags is not None and "cs_in_air" in flags:
         t = np.asarray(flags["timestamp"], dtype=np.int64)
-        return (_edges_to_intervals(t, np.asarray(flags["cs_in_air"], bool), start_us, end_us),
+        return (time_intervals(t, np.asarray(flags["cs_in_air"], bool), end=end_us),
                 "estimator_status_flags.cs_in_air (no vehicle_land_detected)")
     # Fallback 2: control_mode_flags bit 7 (CS_IN_AIR) of estimator_status.
     status = topics.get(("estimator_status", 0))
@@ -577,7 +631,7 @@ def _in_air(topics, start_us, end_us) -> tuple[list[tuple[int, int]], str]:
         t = np.asarray(status["timestamp"], dtype=np.int64)
         bits = np.asarray(status["control_mode_flags"]).astype(np.uint64)
         flying = (bits >> np.uint64(7)) & np.uint64(1) == 1
-        return (_edges_to_intervals(t, flying, start_us, end_us),
+        return (time_intervals(t, flying, end=end_us),
                 "estimator_status.control_mode_flags bit 7 (no vehicle_land_detected)")
     return [], "unknown: no vehicle_land_detected, estimator_status_flags or control_mode_flags"
 
