@@ -6,7 +6,9 @@ pool is then replaced (``BrokenProcessPool``) and the audit retried once on the 
 ``workers`` logs are in memory at once, whatever the number of uploads.
 
 Workers report their phase (``parsing``, ``auditing``, ``rendering``) through a queue that a
-thread of the server drains into :attr:`AuditPool.phases`.
+thread of the server drains into :attr:`AuditPool.phases`; the same queue carries the report as
+soon as it and the plot series are ready, so the page draws while the worker still writes the
+.rrd recording (the slowest step on a large log).
 """
 
 from __future__ import annotations
@@ -27,9 +29,9 @@ def _init(queue) -> None:
     _phase_queue = queue
 
 
-def _phase(job_id: str, phase: str) -> None:
+def _phase(job_id: str, phase: str, payload=None) -> None:
     if _phase_queue is not None:
-        _phase_queue.put((job_id, phase))
+        _phase_queue.put((job_id, phase, payload))
 
 
 def run_audit(job_id: str, log_path: str, out_dir: str, filename: str) -> dict:
@@ -56,6 +58,7 @@ def run_audit(job_id: str, log_path: str, out_dir: str, filename: str) -> dict:
     series = plot_series(log, evaluation)
     from ..report.html import json_for_script
     (out / "series.json").write_text(json_for_script(series), encoding="utf-8")
+    _phase(job_id, "result", report)     # the page can draw now; the recording follows
     rrd = False
     try:
         from ..timeline import TimelineError, write_rrd
@@ -73,6 +76,7 @@ class AuditPool:
     def __init__(self, workers: int):
         self.workers = max(1, int(workers))
         self.phases: dict[str, str] = {}
+        self._on_result: dict = {}
         self.replacements = 0
         self._ctx = multiprocessing.get_context("spawn")   # no fork of a threaded server
         self._lock = threading.Lock()
@@ -92,8 +96,12 @@ class AuditPool:
                 return
             if item is None:
                 return
-            job_id, phase = item
-            if job_id in self.phases:
+            job_id, phase, payload = item
+            if phase == "result":
+                callback = self._on_result.get(job_id)
+                if callback is not None:
+                    callback(payload)
+            elif job_id in self.phases:
                 self.phases[job_id] = phase
 
     def _replace(self, broken) -> None:
@@ -115,9 +123,14 @@ class AuditPool:
         procs = getattr(self._executor, "_processes", None) or {}
         return [p.pid for p in procs.values() if p.is_alive()]
 
-    async def audit(self, job_id: str, log_path: str, out_dir: str, filename: str) -> dict:
-        """Run :func:`run_audit` in a worker; one retry on a fresh pool if a worker dies."""
+    async def audit(self, job_id: str, log_path: str, out_dir: str, filename: str, on_result=None) -> dict:
+        """Run :func:`run_audit` in a worker; one retry on a fresh pool if a worker dies.
+        ``on_result(report)`` is called on this event loop as soon as the worker has the report
+        (before it writes the recording)."""
         self.phases[job_id] = "queued"
+        if on_result is not None:
+            loop = asyncio.get_running_loop()
+            self._on_result[job_id] = lambda report: loop.call_soon_threadsafe(on_result, report)
         try:
             for attempt in (1, 2):
                 executor = self._executor
@@ -131,6 +144,7 @@ class AuditPool:
                                 "crash": True}
         finally:
             self.phases.pop(job_id, None)
+            self._on_result.pop(job_id, None)
         raise AssertionError("unreachable")
 
     def shutdown(self) -> None:

@@ -59,7 +59,8 @@ class Audit:
     status_code: int = 200
     rrd: bool = False
     created: float = field(default_factory=time.time)
-    done: asyncio.Event = field(default_factory=asyncio.Event)
+    done: asyncio.Event = field(default_factory=asyncio.Event)       # report or error known
+    finished: asyncio.Event = field(default_factory=asyncio.Event)   # the worker is done (.rrd too)
 
     def links(self, origin: str = "") -> dict:
         """Download links; the timeline link gives rerun's viewer the absolute .rrd URL it needs."""
@@ -68,7 +69,7 @@ class Audit:
             return {}
         links = {"self": base, "json": f"{base}/report.json", "html": f"{base}/report.html",
                  "series": f"{base}/series", "params": f"{base}/params"}
-        if self.rrd:
+        if self.rrd or not self.finished.is_set():    # being written: the download waits for it
             links["rrd"] = f"{base}/recording.rrd"
             links["timeline"] = "/viewer/?url=" + urllib.parse.quote(f"{origin}{base}/recording.rrd", safe="")
         return links
@@ -129,8 +130,13 @@ def create_app(*, max_upload_mb: float = 2048, workers: int = 2, data_dir: str |
                 "links": a.links(str(request.base_url).rstrip("/")), "params": params_file(a.report) if a.report else None}
 
     async def run(a: Audit, path: str) -> None:
+        def early(report: dict) -> None:   # the report before the recording: the page can draw
+            if a.report is None and a.id in state["audits"]:
+                a.report, a.phase = report, "done"
+                a.done.set()
+
         try:
-            out = await state["pool"].audit(a.id, path, str(a.directory), a.filename)
+            out = await state["pool"].audit(a.id, path, str(a.directory), a.filename, on_result=early)
         except Exception as exc:  # an engine bug: one line, the server keeps serving
             out = {"error": f"{a.filename}: internal error while auditing ({type(exc).__name__}: {exc})",
                    "crash": True}
@@ -142,11 +148,14 @@ def create_app(*, max_upload_mb: float = 2048, workers: int = 2, data_dir: str |
         if a.id not in state["audits"]:       # deleted while running
             shutil.rmtree(a.directory, ignore_errors=True)
         elif "report" in out:
-            a.report, a.rrd, a.phase = out["report"], out["rrd"], "done"
+            a.report, a.rrd, a.phase = a.report or out["report"], out["rrd"], "done"
+        elif a.report is not None:            # the worker died writing the recording: keep the report
+            a.rrd = False
         else:
             a.error, a.phase = out["error"], "error"
             a.status_code = 500 if out.get("crash") else 422
             shutil.rmtree(a.directory, ignore_errors=True)
+        a.finished.set()
         a.done.set()
 
     @app.post("/api/audits")
@@ -193,9 +202,9 @@ def create_app(*, max_upload_mb: float = 2048, workers: int = 2, data_dir: str |
         a = state["audits"].pop(audit_id, None)
         if a is None:
             return JSONResponse({"error": f"no audit {audit_id}"}, status_code=404)
-        if a.done.is_set():
+        if a.finished.is_set():
             shutil.rmtree(a.directory, ignore_errors=True)
-        # a running audit's directory is removed when it finishes (see run)
+        # a running audit's directory is removed when its worker finishes (see run)
         return Response(status_code=204)
 
     def finished(audit_id: str) -> Audit | JSONResponse:
@@ -247,6 +256,7 @@ def create_app(*, max_upload_mb: float = 2048, workers: int = 2, data_dir: str |
         a = finished(audit_id)
         if isinstance(a, JSONResponse):
             return a
+        await a.finished.wait()               # the worker may still be writing it
         if not a.rrd:
             return JSONResponse({"error": f"{a.filename}: no recording could be written"}, status_code=404)
         return FileResponse(a.directory / "recording.rrd", media_type="application/octet-stream",

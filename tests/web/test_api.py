@@ -103,7 +103,7 @@ def test_upload_gives_the_cli_report_and_the_injected_fault(server):
 
     # DELETE removes the audit and every file kept for it
     kept = server.data_dir / body["id"]
-    assert (kept / "recording.rrd").exists()
+    assert (kept / "recording.rrd").exists() and (kept / "series.json").exists()
     status, _, _ = request(server.url + f"api/audits/{body['id']}", "DELETE")
     assert status == 204
     assert not kept.exists()
