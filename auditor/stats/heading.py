@@ -45,7 +45,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+
+from . import distributions as dist
 
 from .bias import huber_location
 from .delay import estimate_delay, integrate
@@ -81,7 +82,7 @@ class YawError:
 
     def interval(self, alpha: float) -> tuple[float, float]:
         """Two-sided ``1 - alpha`` interval, Student's t with ``dof`` (normal when dof is inf)."""
-        q = float(stats.t.ppf(1 - alpha / 2, self.dof)) if np.isfinite(self.dof) else float(stats.norm.ppf(1 - alpha / 2))
+        q = float(dist.t_ppf(1 - alpha / 2, self.dof)) if np.isfinite(self.dof) else float(dist.norm_ppf(1 - alpha / 2))
         return self.value - q * self.sd, self.value + q * self.sd
 
     def p_value(self) -> float:
@@ -89,7 +90,7 @@ class YawError:
         if not self.ok:
             return float("nan")
         z = abs(self.value) / self.sd
-        return float(2 * (stats.t.sf(z, self.dof) if np.isfinite(self.dof) else stats.norm.sf(z)))
+        return float(2 * (dist.t_sf(z, self.dof) if np.isfinite(self.dof) else dist.norm_sf(z)))
 
 
 _NAN = float("nan")

@@ -1,7 +1,8 @@
 """Fixtures for the web tests: a real ``ekf-audit serve`` on 127.0.0.1, headless Chromium, and a
 crafted log whose strings hold HTML.
 
-With ``CI=true`` a missing Chromium or chromedriver fails the run instead of skipping it.
+The browser comes from ``tests/conftest.py``'s ``chromium_paths()`` (with ``CI=true`` a missing
+Chromium or chromedriver fails the run instead of skipping it).
 """
 
 from __future__ import annotations
@@ -15,27 +16,15 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from conftest import chromium_paths   # tests/conftest.py: skips without a browser, fails under CI=true
 
 REPO = Path(__file__).resolve().parents[2]
 SAMPLES = REPO / "sample_logs"
 ARTIFACTS = REPO / "tests" / "artifacts"
-CHROMIUM = os.environ.get("EKF_AUDITOR_CHROMIUM", "/usr/bin/chromium")
-CHROMEDRIVER = os.environ.get("EKF_AUDITOR_CHROMEDRIVER", "/usr/bin/chromedriver")
 MAX_UPLOAD_MB = 8
 #: the injected strings of the crafted log (see ``crafted_log``)
 XSS_SCENARIO = '<script>window.__xss=1</script><img src=x onerror="window.__xss=2">'
 XSS_NAME = '<img src=x onerror="window.__xss=3">flight.ulg'
-
-
-def chromium_paths() -> tuple[str, str]:
-    """Chromium and chromedriver; skip without them, but fail under CI=true."""
-    missing = [p for p in (CHROMIUM, CHROMEDRIVER) if not os.access(p, os.X_OK)]
-    if missing:
-        message = f"headless browser tests need {', '.join(missing)} (Debian: apt-get install chromium chromium-driver)"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(message)
-        pytest.skip(message)
-    return CHROMIUM, CHROMEDRIVER
 
 
 class Server:
