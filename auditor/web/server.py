@@ -38,6 +38,7 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 
 from .. import __version__
 from ..report.html import STATIC, environment, render_report, report_csp, view_payload
+from ..report.params import params_file
 from .pool import AuditPool, read_series
 from .upload import UploadError, receive_upload
 
@@ -124,8 +125,6 @@ def create_app(*, max_upload_mb: float = 2048, workers: int = 2, data_dir: str |
 
     def body(a: Audit, request: Request) -> dict:
         phase = state["pool"].phases.get(a.id, a.phase) if a.phase == "running" else a.phase
-        from ..report.params import params_file
-
         return {"id": a.id, "filename": a.filename, "phase": phase, "report": a.report, "error": a.error,
                 "links": a.links(str(request.base_url).rstrip("/")), "params": params_file(a.report) if a.report else None}
 
@@ -241,8 +240,6 @@ def create_app(*, max_upload_mb: float = 2048, workers: int = 2, data_dir: str |
 
     @app.get("/api/audits/{audit_id}/params")
     async def params(audit_id: str):
-        from ..report.params import params_file
-
         a = finished(audit_id)
         if isinstance(a, JSONResponse):
             return a
