@@ -21,6 +21,8 @@ def test_every_code_has_its_section_and_table_row():
     text = RULES_MD.read_text(encoding="utf-8")
     codes = re.findall(r"^## ([A-Z]{3}\d{3}) ", text, flags=re.M)
     assert codes == sorted(REGISTRY)
+    assert {"LOG001", "LOG002", "LOG003", "LOG004", "EKF101", "EKF102", "EKF103", "EKF201", "EKF301", "EKF302",
+            "EKF401", "EKF402", "EKF501", "EKF502", "EKF601"} <= set(codes)
     for code, cls in REGISTRY.items():
         assert f"| [{code}](#{code.lower()}-{cls.name}) | `{cls.name}` | {cls.scope} |" in text
         doc = cls.__doc__
