@@ -76,7 +76,7 @@ class ViewerAssets:
         exe = find_viewer()
         if exe is None:
             raise TimelineError("the rerun binary (which holds the web viewer) was not found")
-        self.dir = Path(tempfile.mkdtemp(prefix="ekf-audit-viewer-"))
+        self.dir = Path(tempfile.mkdtemp(prefix="ekf-audit-webviewer-"))
         env = _private_env(self.dir, exe)
         self.port, grpc = free_port(), free_port()
         self.proc = subprocess.Popen(
