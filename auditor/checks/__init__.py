@@ -16,7 +16,9 @@ keeps it in sync.
 Code families, one module each: ``LOG0xx`` :mod:`.data_quality` (what the log cannot tell),
 ``EKF1xx`` :mod:`.consistency` (NIS), ``EKF2xx`` :mod:`.whiteness`, ``EKF3xx`` :mod:`.bias`
 (bias and drift), ``EKF4xx`` :mod:`.gating` (rejected fixes, glitches), ``EKF5xx``
-:mod:`.timing` (delays, lever arms), ``EKF6xx`` :mod:`.nees` (NEES against ground truth).
+:mod:`.timing` (delays, lever arms), ``EKF6xx`` :mod:`.nees` (NEES against ground truth),
+``EKF7xx`` :mod:`.selection` (EKF instance selection, lane switches); streams holding only test
+ratios: :mod:`.ratios_only` (``LOG005``, ``EKF403``).
 Shared helpers: :mod:`.rows` (the rows the statistics use), :mod:`.common`.
 """
 
@@ -24,7 +26,8 @@ from __future__ import annotations
 
 # importing the family modules registers their checks and evidence
 from . import (  # noqa: F401
-    bias, consistency, data_quality, gating, heading, height, nees, root_cause, rows, timing, whiteness,
+    bias, consistency, data_quality, gating, heading, height, nees, ratios_only, root_cause, rows, selection,
+    timing, whiteness,
 )
 from ..engine import Evidence
 from .base import EVIDENCE, REGISTRY, Check, Finding, Fix, evidence, register  # noqa: F401

@@ -40,7 +40,7 @@ def test_docstrings_quote_the_threshold_table():
 
 
 def test_every_check_declares_known_evidence():
-    known = {e.name for e in all_evidence()} | {"nees"}
+    known = {e.name for e in all_evidence()} | {"nees", "selection"}   # the engine's own evidence
     for check in all_checks():
         assert set(check.needs) <= known, (check.code, check.needs)
         assert check.scope in ("stream", "log", "post")
