@@ -49,6 +49,16 @@ def _ekf_height(log):
     return st.time_us[ok] * 1e-6, h[ok], inst
 
 
+def _v_up(log, t_s):
+    """The vertical velocity (up positive) at ``t_s`` from the logged motion, or None: the nuisance
+    term that absorbs a timing error between two height sensors."""
+    mo = log.motion
+    if mo is None or len(mo.time_us) < 2:
+        return None
+    v = -np.interp(t_s, mo.time_us * 1e-6, np.nan_to_num(mo.velocity_ned[:, 2]), left=np.nan, right=np.nan)
+    return v if np.isfinite(v).mean() > 0.9 else None
+
+
 def _record(d: HeightDrift, vs: str) -> dict:
     r = (lambda x, k=5: None if x is None or not np.isfinite(x) else round(float(x), k))
     return {"against": vs, "rate_m_s": r(d.rate), "interval_m_s": [r(d.interval[0]), r(d.interval[1])],
@@ -71,7 +81,7 @@ def height_drifts(log, cfg, alpha: float) -> dict[str, dict[str, HeightDrift]]:
             (t1, h1, v1, n1), (t2, h2, v2, n2) = ((tb, hb, vb, b), (ta, ha, va, a)) if swap else \
                 ((ta, ha, va, a), (tb, hb, vb, b))
             seg = segments((t1 * 1e6).astype(np.int64), log.in_air, cfg.gap_factor)
-            d = relative_drift(t1, h1, t2, h2, v1, v2, segment=seg, alpha=alpha)
+            d = relative_drift(t1, h1, t2, h2, v1, v2, segment=seg, alpha=alpha, v_up=_v_up(log, t1))
             out.setdefault(n1, {})[n2] = d
             out.setdefault(n2, {})[n1] = HeightDrift(-d.rate, (-d.interval[1], -d.interval[0]), -d.change_m,
                                                       d.p_value, d.n, d.n_eff, d.span_s)
@@ -99,7 +109,9 @@ class HeightSourceDrift(Check):
     own readings, whether fused or not) are compared pairwise and with the filter's height over the
     in-air time. For each pair the difference ``h_a - h_b = c + r t + e`` gives the drift rate r
     (Huber fit, N_eff-inflated interval; math in ``auditor/stats/height.py``); GNSS fixes are
-    placed at their arrival time minus the configured receiver delay. A sensor is
+    placed at their arrival time minus the configured receiver delay, and a term in the vertical
+    velocity absorbs what timing error is left (an uncompensated delay would otherwise read as a
+    drift between the climb and the descent). A sensor is
     ``drifting`` when its drift against a reference is significant at the per-flight alpha split
     over the pairs, **and** at least ${MIN_HEIGHT_DRIFT_M_S} m/s **and** ${MIN_HEIGHT_CHANGE_M} m over the flight. When baro and GNSS
     disagree the barometer is named (thermal drift; GNSS height has no drift mechanism), unless a

@@ -48,6 +48,8 @@ MAX_DELAY_SHIFT_S = 0.6  # delays searched in [-this, +this]
 DELAY_STEP_S = 0.02      # search grid of the delay
 HIGHPASS_S = {"velocity": 6.0, "yaw": 12.0}   # moving average removed before the delay alignment
 DELAY_BOOTSTRAP = 200    # bootstrap replicates of the delay interval
+DELAY_BLOCK_S = 4.0      # bootstrap block length of the delay interval: residuals decorrelate within 1-2 s
+MIN_YAW_DELAY_RATE_HZ = 5.0   # heading logged slower than this: its delay is not estimable (samples 200+ ms apart)
 MIN_LEVER_M = 0.2        # smallest antenna offset reported
 
 # EKF9xx root cause
@@ -69,6 +71,7 @@ QUOTED = {
     "MIN_DELAY_MS": f"{1000 * MIN_DELAY_S:g}", "MAX_DELAY_SHIFT_S": f"{MAX_DELAY_SHIFT_S:g}",
     "HIGHPASS_VELOCITY_S": f"{HIGHPASS_S['velocity']:g}", "HIGHPASS_YAW_S": f"{HIGHPASS_S['yaw']:g}",
     "MIN_LEVER_M": f"{MIN_LEVER_M:g}", "NEES_UNSEEN_FACTOR": f"{NEES_UNSEEN_FACTOR:g}",
+    "DELAY_BLOCK_S": f"{DELAY_BLOCK_S:g}", "MIN_YAW_DELAY_RATE_HZ": f"{MIN_YAW_DELAY_RATE_HZ:g}",
     "MIN_HEADING_ERROR_DEG": f"{MIN_HEADING_ERROR_DEG:g}", "ORIENTATION_ERROR_DEG": f"{ORIENTATION_ERROR_DEG:g}",
     "HEADING_HIGHPASS_S": f"{HEADING_HIGHPASS_S:g}", "GSF_BLOCK_S": f"{GSF_BLOCK_S:g}",
     "MIN_HEIGHT_DRIFT_M_S": f"{MIN_HEIGHT_DRIFT_M_S:g}", "MIN_HEIGHT_CHANGE_M": f"{MIN_HEIGHT_CHANGE_M:g}",

@@ -13,7 +13,8 @@ from ..stats.whiteness import dist
 from .base import Check, Fix, evidence, register
 from .common import ANGLE_SENSORS, diagnose, family_alpha, is_px4, param, rounded
 from .thresholds import (
-    DELAY_BOOTSTRAP, DELAY_STEP_S, HIGHPASS_S, MAX_DELAY_SHIFT_S, MIN_DELAY_S, MIN_LEVER_M,
+    DELAY_BLOCK_S, DELAY_BOOTSTRAP, DELAY_STEP_S, HIGHPASS_S, MAX_DELAY_SHIFT_S, MIN_DELAY_S, MIN_LEVER_M,
+    MIN_YAW_DELAY_RATE_HZ,
 )
 
 #: delay-parameter units per second: every known delay parameter (PX4 ``EKF2_*_DELAY``, ArduPilot
@@ -41,6 +42,11 @@ def _observation(ctx, dims):
         return None, "no observation and no state history"
     t = s.time_us[m] * 1e-6
     ts = st.time_us * 1e-6
+    dts = float(np.median(np.diff(ts))) if len(ts) > 1 else 1.0
+    if dts <= 0.02:
+        # states at the filter rate are logged after the step's fusion: the prediction the
+        # innovation was formed against is the state one step earlier
+        t = t - dts
     if s.sensor == "gnss_vel":
         pred = interp_columns(ts, st.velocity_ned, t)[:, dims]
     elif s.sensor in ANGLE_SENSORS and st.yaw is not None:
@@ -128,7 +134,7 @@ def stream_delay(ctx) -> StreamDelay | None:
     w = 1.0 / rows.S[:, dims]
     est = estimate_delay(rows.t, z, tr, xr, max_shift_s=MAX_DELAY_SHIFT_S, step_s=DELAY_STEP_S,
                          highpass_s=HIGHPASS_S[kind], segment=rows.seg, weights=w, bootstrap=DELAY_BOOTSTRAP,
-                         reference=rname, nuisance=F)
+                         reference=rname, nuisance=F, block_s=DELAY_BLOCK_S)
     return StreamDelay(est, zsrc, unbiased)
 
 
@@ -202,7 +208,8 @@ class TimeDelay(Check):
     because the filter absorbs part of it. Where only the filter's corrected velocity is logged
     (ArduPilot), the estimate is biased and says so (simulated: -50 ms at 50 ms, +50 ms at 300 ms;
     only positive delays are then diagnosed). The confidence interval is a block
-    bootstrap over 10 s blocks. A delay is reported when its interval at the stream's alpha
+    bootstrap over ${DELAY_BLOCK_S} s blocks. A heading logged slower than ${MIN_YAW_DELAY_RATE_HZ} Hz gets no
+    delay estimate: the record says "not estimable at this rate". A delay is reported when its interval at the stream's alpha
     excludes zero **and** |delay| >= ${MIN_DELAY_MS} ms. GNSS position shares the receiver's delay: its record
     carries the velocity stream's estimate. The naive Huber regression of the innovation on
     acceleration (GNSS) or yaw rate (heading) is kept as ``motion.correlated``.
@@ -258,6 +265,16 @@ class TimeDelay(Check):
                 [] if unbiased else ["reference is the filter's own corrected output (no NED acceleration logged): "
                                      "the delay estimate is biased (simulated: -50 ms at 50 ms, +50 ms at 300 ms)"]),
         })
+        if s.sensor in ANGLE_SENSORS and (rec.rate_hz or 0.0) < MIN_YAW_DELAY_RATE_HZ:
+            # a compass delay of tens of ms moves the heading by a fraction of a degree between
+            # samples 500 ms apart: what the alignment finds at this rate is noise, not a delay
+            rec.evidence["motion"].update({
+                "delay_s": None, "delay_interval_s": [None, None], "time_delay": False, "estimable": False,
+                "reason": f"not estimable at this rate: {s.sensor} logged at {rec.rate_hz:g} Hz (needs "
+                          f">= {MIN_YAW_DELAY_RATE_HZ:g} Hz; the logged samples are too far apart to resolve "
+                          "a delay of tens of ms)"})
+            return []
+        rec.evidence["motion"]["estimable"] = True
         if not delay_ok:
             return []
         diagnose(rec, "time_delay")

@@ -9,10 +9,14 @@ readings. For two sensors a and b measuring the same height on their own datums:
     d_t = h_a(t) - h_b(t) = c + r t + e_t
 
 ``c`` is the difference of the datums (AMSL against a ground calibration) and ``r`` the drift rate
-of a relative to b. ``r`` is fitted by :func:`auditor.stats.bias.trend_test` (Huber IRLS, the
-slope's standard error inflated by ``N / N_eff`` of the residuals: GNSS height errors are
-correlated over seconds to minutes), on b interpolated linearly onto a's sample times wherever b
-has samples on both sides within ``max_gap_s``. When both sensors report their accuracy the
+of a relative to b. A timing error between the two (an uncompensated GNSS delay ``tau``) adds
+``tau * v_up(t)``: in a climb at the start and a descent at the end it would read as a drift, so
+where the vertical velocity is given it enters as a nuisance regressor,
+``d_t = c + r t + k v_up(t) + e_t`` (``k`` is the relative lag, s). The fit is Huber IRLS
+(:func:`auditor.stats.bias.huber_regression`), the slope's standard error inflated by
+``sqrt(N / N_eff)`` of the normalised residuals (GNSS height errors are correlated over seconds to
+minutes), on b interpolated linearly onto a's sample times wherever b has samples on both sides
+within ``max_gap_s``. When both sensors report their accuracy the
 per-sample variance is ``var_a + var_b``; otherwise the samples are equally weighted and the
 robust scale of the residuals is the noise.
 
@@ -28,7 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .bias import TrendTest, trend_test
+from scipy import stats
+
+from .bias import TrendTest, effective_sample_size, huber_regression, trend_test
 
 __all__ = ["HeightDrift", "on_times", "relative_drift"]
 
@@ -74,10 +80,12 @@ def on_times(t_from: np.ndarray, x: np.ndarray, t_to: np.ndarray, max_gap_s: flo
 
 def relative_drift(t_a: np.ndarray, h_a: np.ndarray, t_b: np.ndarray, h_b: np.ndarray,
                    var_a: np.ndarray | None = None, var_b: np.ndarray | None = None,
-                   segment: np.ndarray | None = None, alpha: float = 0.05, max_gap_s: float = 1.0) -> HeightDrift:
+                   segment: np.ndarray | None = None, alpha: float = 0.05, max_gap_s: float = 1.0,
+                   v_up: np.ndarray | None = None) -> HeightDrift:
     """Drift rate of height a relative to height b (module docstring), on a's sample times.
 
-    ``segment`` (ids per a-sample) keeps the autocorrelation estimate from spanning a gap.
+    ``segment`` (ids per a-sample) keeps the autocorrelation estimate from spanning a gap;
+    ``v_up`` (m/s per a-sample, up positive) adds the relative-lag nuisance term.
 
     >>> rng = np.random.default_rng(0); ta = np.arange(0, 120, 0.05); tb = np.arange(0, 120, 0.2)
     >>> h = 30 * np.sin(ta / 20)
@@ -95,6 +103,29 @@ def relative_drift(t_a: np.ndarray, h_a: np.ndarray, t_b: np.ndarray, h_b: np.nd
             var = None
     d = np.asarray(h_a, float) - hb
     ok = np.isfinite(d) & (np.isfinite(var) if var is not None else True)
+    if v_up is not None:
+        ok &= np.isfinite(np.asarray(v_up, float))
     seg = None if segment is None else np.asarray(segment)[ok]
-    tt = trend_test(t_a[ok], d[ok], None if var is None else var[ok], seg, alpha=alpha)
-    return HeightDrift.from_trend(tt, int(ok.sum()))
+    if v_up is None:
+        tt = trend_test(t_a[ok], d[ok], None if var is None else var[ok], seg, alpha=alpha)
+        return HeightDrift.from_trend(tt, int(ok.sum()))
+    return _drift_with_lag(t_a[ok], d[ok], None if var is None else var[ok], np.asarray(v_up, float)[ok], seg, alpha)
+
+
+def _drift_with_lag(t, d, var, v, seg, alpha) -> HeightDrift:
+    """Huber fit of ``d = c + r t + k v`` with an N_eff-inflated standard error of ``r``."""
+    n = len(t)
+    nan = float("nan")
+    if n < 10 or np.ptp(t) <= 0:
+        return HeightDrift(nan, (nan, nan), nan, nan, n, float(n), 0.0)
+    X = np.column_stack([np.ones(n), t - t.mean(), v])
+    sd = np.ones(n) if var is None else np.sqrt(var)
+    beta, cov, _, _ = huber_regression(d, X, sd)
+    n_eff, _ = effective_sample_size((d - X @ beta) / sd, seg)
+    se = float(np.sqrt(cov[1, 1] * n / n_eff)) if np.isfinite(cov[1, 1]) else nan
+    r = float(beta[1])
+    z = float(stats.norm.ppf(1 - alpha / 2))
+    p = float(2 * stats.norm.sf(abs(r) / se)) if se and se > 0 else nan
+    span = float(np.ptp(t))
+    return HeightDrift(rate=r, interval=(r - z * se, r + z * se), change_m=r * span, p_value=p, n=n,
+                       n_eff=float(n_eff), span_s=span)
