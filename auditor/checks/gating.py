@@ -14,7 +14,7 @@ from .base import Check, Fix, evidence, register
 from .common import diagnose, family_alpha
 from .rows import runs
 from .thresholds import (
-    BURST_MERGE_S, MAX_GLITCH_FRACTION, MAX_LISTED_REJECTIONS, MIN_REJECTION_EXCESS, MIN_REJECTION_FRACTION,
+    BURST_MERGE_S, MAX_DECIMATED_HZ, MAX_GLITCH_FRACTION, MAX_LISTED_REJECTIONS, MIN_REJECTION_EXCESS, MIN_REJECTION_FRACTION,
     REJECTION_MERGE_S,
 )
 
@@ -139,9 +139,13 @@ def glitch_bursts(ctx) -> GlitchBursts | None:
     for a, b in bursts:
         guard |= (t >= t[a] - BURST_MERGE_S) & (t <= t[b] + BURST_MERGE_S)
     outside = ~guard
-    if outside.sum() < 5 * max(ev.window, 10):
+    # windows as the stream's own, shortened (to the audit's floor) when the bursts leave fewer rows:
+    # a 2 Hz log's window is a fifth of the stream, which no stream with a burst has left over
+    cfg = ctx.config
+    w_len = max(cfg.min_window, min(max(ev.window, cfg.min_window), int(outside.sum()) // 5))
+    if outside.sum() < cfg.min_windows * w_len:
         return None
-    w = windowed_means(ev.nis[outside], max(ev.window, 10), seg[outside])
+    w = windowed_means(ev.nis[outside], w_len, seg[outside])
     if not len(w.mean):
         return None
     ratio = float(median(w.mean) / rec.dof)
@@ -275,6 +279,10 @@ class Glitches(Check):
         rec.evidence["glitches"] = {"bursts": len(bursts), "samples": int(out.sum()), "fused": fused,
                                     "clean_nis_ratio": round(ratio, 3),
                                     "intervals": [[round(float(t[a]), 3), round(float(t[b]), 3)] for a, b in bursts]}
+        if rec.rate_hz and rec.rate_hz < MAX_DECIMATED_HZ:
+            rec.evidence["glitches"]["rate_note"] = (
+                f"logged at {rec.rate_hz:g} Hz: bursts shorter than {1 / rec.rate_hz:.1f} s can fall between logged "
+                "samples, and the logged samples of a burst are a subset of the fixes; counts are lower bounds")
         worst = float(np.nanmax(ev.nis[out]) / rec.dof) if out.any() else float("nan")
         msg = (f"{s.sensor} (EKF {s.instance}): {len(bursts)} glitch burst(s), {int(out.sum())} samples "
                f"({100 * out.mean():.1f} %, {fused} of them fused), NIS up to {worst:.0f} x dim; outside the "
