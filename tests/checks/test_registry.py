@@ -20,7 +20,7 @@ def test_rules_md_is_generated_from_the_docstrings():
 def test_every_code_has_its_section_and_table_row():
     text = RULES_MD.read_text(encoding="utf-8")
     codes = re.findall(r"^## ([A-Z]{3}\d{3}) ", text, flags=re.M)
-    assert codes == sorted(REGISTRY) and len(codes) == 15
+    assert codes == sorted(REGISTRY) and len(codes) == 18
     for code, cls in REGISTRY.items():
         assert f"| [{code}](#{code.lower()}-{cls.name}) | `{cls.name}` | {cls.scope} |" in text
         doc = cls.__doc__
@@ -41,7 +41,7 @@ def test_every_check_declares_known_evidence():
     known = {e.name for e in all_evidence()} | {"nees"}
     for check in all_checks():
         assert set(check.needs) <= known, (check.code, check.needs)
-        assert check.scope in ("stream", "log")
+        assert check.scope in ("stream", "log", "post")
 
 
 def test_diagnosis_vocabulary():
