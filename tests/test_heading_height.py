@@ -99,7 +99,8 @@ def test_healthy_flight_has_no_heading_error_height_drift_or_root(tmp_path_facto
     he = _rec(report, "heading").get("heading_error")
     assert he is not None and not he["biased"] and abs(he["compass_error_deg"]) < 2.5
     drift = {x["against"]: x for x in _rec(report, "baro_hgt")["height_sources"]["drift"]}
-    assert abs(drift["gnss_hgt"]["rate_m_s"]) < 0.01
+    lo, hi = drift["gnss_hgt"]["interval_m_s"]
+    assert lo <= 0.0 <= hi                                  # the true drift is 0
 
 
 def test_raw_heights_are_read_from_both_formats(tmp_path):
