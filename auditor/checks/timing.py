@@ -8,8 +8,8 @@ import numpy as np
 
 from ..engine import interp_columns
 from ..stats.delay import DelayEstimate, estimate_delay, integrate, motion_regression, unwrap_angle
+from ..stats import distributions as dist
 from ..stats.heading import euler_yaw_rate
-from ..stats.whiteness import dist
 from .base import Check, Fix, evidence, register
 from .common import ANGLE_SENSORS, diagnose, family_alpha, is_px4, param, rounded
 from .thresholds import (

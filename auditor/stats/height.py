@@ -32,8 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scipy import stats
-
+from . import distributions as dist
 from .bias import TrendTest, effective_sample_size, huber_regression, trend_test
 
 __all__ = ["HeightDrift", "on_times", "relative_drift"]
@@ -124,8 +123,8 @@ def _drift_with_lag(t, d, var, v, seg, alpha) -> HeightDrift:
     n_eff, _ = effective_sample_size((d - X @ beta) / sd, seg)
     se = float(np.sqrt(cov[1, 1] * n / n_eff)) if np.isfinite(cov[1, 1]) else nan
     r = float(beta[1])
-    z = float(stats.norm.ppf(1 - alpha / 2))
-    p = float(2 * stats.norm.sf(abs(r) / se)) if se and se > 0 else nan
+    z = float(dist.norm_ppf(1 - alpha / 2))
+    p = float(2 * dist.norm_sf(abs(r) / se)) if se and se > 0 else nan
     span = float(np.ptp(t))
     return HeightDrift(rate=r, interval=(r - z * se, r + z * se), change_m=r * span, p_value=p, n=n,
                        n_eff=float(n_eff), span_s=span)
