@@ -3,12 +3,14 @@
 Every file the auditor writes for a user (``--json``, ``--rrd``, ``--html``, the fleet's Parquet
 tables and pages) goes through :func:`atomic_write` or :func:`atomic_path`: the data is written to
 a temporary name in the same folder, flushed to disk, then renamed over the final name (``rename``
-is atomic within one file system).
+is atomic within one file system). The file gets the permissions ``open()`` would give it (the
+existing file's mode, else 0666 less the umask), not ``mkstemp``'s private 0600.
 """
 
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -27,6 +29,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         yield Path(tmp)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
+            os.fchmod(fh.fileno(), _mode_for(final))
         os.replace(tmp, final)
     except BaseException:
         with _ignore_missing():
@@ -41,6 +44,28 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", encoding: str | None 
         encoding = None
     with atomic_path(path) as tmp, open(tmp, mode, encoding=encoding) as fh:
         yield fh
+
+
+def _mode_for(final: Path) -> int:
+    """The permission bits ``open(final, "w")`` would leave: the existing file's, else 0666 & ~umask."""
+    try:
+        return stat.S_IMODE(final.stat().st_mode)
+    except FileNotFoundError:
+        return 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where Linux shows it (os.umask can only set it)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 @contextmanager
