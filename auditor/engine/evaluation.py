@@ -142,18 +142,24 @@ def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> St
     low, high = window_bands(w.size, dof, cfg.alpha)
     ev.window, ev.win_start, ev.win_stop, ev.win_mean = window, w.start, w.stop, w.mean
     ev.win_low, ev.win_high = low, high
-    rec.nis_mean = round(float(np.mean(ev.nis)), 4)
-    rec.nis_ratio = round(float(np.mean(ev.nis) / dof), 4)
+    rec.nis_mean = _round4(float(np.mean(ev.nis)))
+    rec.nis_ratio = _round4(float(np.mean(ev.nis) / dof))
     # the effect size the verdict uses: median NIS over the median of chi2(dof), a robust estimate of
     # the factor S is off by, so glitch bursts cannot make a stream "overconfident" (nor hide that
     # most of it is underconfident); the gating checks report the bursts instead
-    rec.effect = round(float(median(ev.nis) / chi2_median(dof)), 4)
+    rec.effect = _round4(float(median(ev.nis) / chi2_median(dof)))
     rec.nis_band = [round(band.low, 4), round(band.high, 4)]
     rec.window, rec.windows = window, int(len(w.mean))
     rec.windows_high, rec.windows_low = int(np.sum(w.mean > high)), int(np.sum(w.mean < low))
     rec.p_high = binomial_excess_pvalue(rec.windows_high, rec.windows, cfg.alpha / 2)
     rec.p_low = binomial_excess_pvalue(rec.windows_low, rec.windows, cfg.alpha / 2)
     return ev
+
+
+def _round4(x: float) -> float:
+    """``round(x, 4)``, but 4 significant digits below 1e-3: an S over-claimed a million times (SITL
+    telemetry ratios) must keep its effect, not read as 0 ("S too large by 1e9x")."""
+    return round(x, 4) if abs(x) >= 1e-3 or x == 0 else float(f"{x:.4g}")
 
 
 def decide_verdict(rec: SensorRecord, stream_alpha: float, cfg: AuditConfig) -> None:
