@@ -9,7 +9,7 @@ def register(sub) -> None:
     p = sub.add_parser("report", help="write the self-contained HTML report of one log",
                        description="Audit one log and write the result view (table, findings, parameter "
                                    "changes, plots) as one HTML file that opens with no network.")
-    p.add_argument("log", metavar="LOG", help="log file (PX4 .ulg, ArduPilot .bin)")
+    p.add_argument("log", metavar="LOG", help="log file (PX4 .ulg, ArduPilot .bin, MAVLink .tlog)")
     p.add_argument("-o", "--output", metavar="FILE", help="HTML file to write (default: LOG with .html)")
     p.add_argument("--include-ground", action="store_true", help="evaluate on-ground samples too")
     p.set_defaults(func=run)

@@ -117,9 +117,6 @@ class Band:
     dof: int          # k degrees of freedom per sample
     alpha: float      # total two-sided false-alarm probability
 
-    def as_list(self) -> list[float]:
-        return [self.low, self.high]
-
 
 def chi2_band(samples: int, dof: int, alpha: float = 0.05) -> Band:
     """Two-sided band for the mean of N independent chi-square(k) values.
