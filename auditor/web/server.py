@@ -124,7 +124,8 @@ def create_app(*, max_upload_mb: float = 2048, workers: int = 2, data_dir: str |
         return a if a is not None else JSONResponse({"error": f"no audit {audit_id}"}, status_code=404)
 
     def body(a: Audit, request: Request) -> dict:
-        phase = state["pool"].phases.get(a.id, a.phase) if a.phase == "running" else a.phase
+        # "running" is this server's own marker; until the pool takes the job its phase is "queued"
+        phase = state["pool"].phases.get(a.id, "queued") if a.phase == "running" else a.phase
         return {"id": a.id, "filename": a.filename, "phase": phase, "report": a.report, "error": a.error,
                 "links": a.links(str(request.base_url).rstrip("/")), "params": params_file(a.report) if a.report else None}
 

@@ -274,7 +274,7 @@ def test_killed_workers_are_replaced_and_the_server_keeps_serving(server):
 def test_wait_zero_returns_at_once_and_polls_to_done(server):
     status, body = upload(server, PX4_LOG, query="?wait=0")
     assert status == 202 and body["report"] is None
-    assert body["phase"] in ("queued", "parsing", "auditing", "rendering", "done", "running")
+    assert body["phase"] in ("queued", "parsing", "auditing", "rendering", "done")   # the README's phases
     deadline = time.monotonic() + 120
     while body["phase"] != "done" and time.monotonic() < deadline:
         time.sleep(0.1)
