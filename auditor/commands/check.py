@@ -66,8 +66,11 @@ def run(args, out=None, err=None) -> ExitCode:
             try:
                 write_rrd(log, evaluation, args.rrd)
                 say(err, f"wrote {args.rrd}")
-            except (TimelineError, OSError) as exc:
-                say(err, f"error: {args.rrd}: cannot write the recording ({exc})")
+            except TimelineError as exc:   # names the file and the problem
+                say(err, f"error: {exc}")
+                bad = True
+            except OSError as exc:
+                say(err, f"error: {args.rrd}: cannot write the recording ({exc.strerror or exc})")
                 bad = True
         if args.html:
             from ..report.html import write_report
@@ -83,8 +86,12 @@ def run(args, out=None, err=None) -> ExitCode:
             out.write(text + "\n")
         else:
             from ..atomic import atomic_write
-            with atomic_write(args.json) as fh:
-                fh.write(text + "\n")
+            try:
+                with atomic_write(args.json) as fh:
+                    fh.write(text + "\n")
+            except OSError as exc:
+                say(err, f"error: {args.json}: cannot write the report ({exc.strerror or exc})")
+                bad = True
     if bad:
         return ExitCode.BAD_INPUT
     if args.fail_on and worst >= RANK[args.fail_on]:

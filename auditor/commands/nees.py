@@ -134,6 +134,10 @@ def run(args, out=None, err=None) -> ExitCode:
         say(out, "note: one run - the band needs M >= 2 runs per step; pass several seeds of the same scenario")
     if args.json:
         from ..atomic import atomic_write
-        with atomic_write(args.json) as fh:
-            fh.write(text)
+        try:
+            with atomic_write(args.json) as fh:
+                fh.write(text)
+        except OSError as exc:
+            say(err, f"ekf-audit nees: {args.json}: cannot write the summary ({exc.strerror or exc})")
+            return ExitCode.BAD_INPUT
     return ExitCode.OK

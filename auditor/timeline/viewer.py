@@ -25,6 +25,7 @@ from pathlib import Path
 from auditor.engine import Evaluation
 from parsers.model import FlightLog
 
+from ..atomic import atomic_path
 from .recording import TimelineError, build_recording, rerun_disabled_by_env
 
 #: How long a freshly started viewer must stay alive before we trust it with the data.
@@ -37,19 +38,26 @@ def write_rrd(log: FlightLog, evaluation: Evaluation | None, path: str | os.Path
     """Write the recording (blueprint included) to ``path`` headlessly and return the path.
 
     An explicit file is an explicit request for data, so ``RERUN=off`` is lifted for it.
-    Raises :class:`TimelineError` if the file could not be written or came out empty.
+    Raises :class:`TimelineError` (naming ``path``) if the file could not be written or came out empty;
+    the file appears under ``path`` only once complete.
     """
     path = Path(path)
-    if path.parent and not path.parent.exists():
-        raise TimelineError(f"{path}: directory {path.parent} does not exist")
+    if path.parent and not path.parent.is_dir():
+        raise TimelineError(f"{path}: cannot write the recording: no directory {path.parent}")
     rec = build_recording(log, evaluation, application_id=application_id, force_enable=True)
     try:
-        rec.save(str(path))
-        rec.flush(timeout_sec=120)
-    finally:
-        rec.disconnect()
-    if not path.exists() or path.stat().st_size == 0:
-        raise TimelineError(f"{path}: rerun wrote no data")
+        with atomic_path(path) as tmp:     # a run killed mid-write leaves no half recording under the name
+            try:
+                rec.save(str(tmp))
+                rec.flush(timeout_sec=120)
+            except RuntimeError as exc:    # rerun's own I/O errors ("Failed to create file: ...")
+                raise TimelineError(f"{path}: cannot write the recording ({exc})") from None
+            finally:
+                rec.disconnect()
+            if tmp.stat().st_size == 0:
+                raise TimelineError(f"{path}: cannot write the recording: rerun wrote no data")
+    except OSError as exc:                 # the temporary file beside it could not be made or renamed
+        raise TimelineError(f"{path}: cannot write the recording ({exc.strerror or exc})") from None
     return path
 
 

@@ -59,3 +59,25 @@ def test_explain_and_simulate_list_write_to_out():
     assert code == ExitCode.BAD_INPUT and out == "" and "unknown rule 'NOPE999'" in err
     code, out, err = _run("simulate", "--list")
     assert code == ExitCode.OK and "gnss_delay" in out and err == ""
+
+
+def test_an_output_that_cannot_be_written_is_one_line_and_exit_2(tmp_path):
+    # a path below a regular file: no directory can be made there, whoever runs the test (root included)
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    log = str(SAMPLES / "sim_healthy.ulg")
+    cases = {
+        ("check", log, "--json", str(blocker / "r.json"), "-q"): blocker / "r.json",
+        ("check", log, "--rrd", str(blocker / "r.rrd"), "-q"): blocker / "r.rrd",
+        ("check", log, "--html", str(blocker / "r.html"), "-q"): blocker / "r.html",
+        ("report", log, "-o", str(blocker / "r.html")): blocker / "r.html",
+        ("view", log, "--rrd", str(blocker / "v.rrd")): blocker / "v.rrd",
+        ("diff", log, log, "--json", str(blocker / "d.json")): blocker / "d.json",
+        ("nees", log, "--json", str(blocker / "n.json")): blocker / "n.json",
+    }
+    for argv, target in cases.items():
+        code, _out, err = _run(*argv)
+        lines = err.strip().splitlines()
+        assert code == ExitCode.BAD_INPUT, (argv, err)
+        assert "Traceback" not in err and str(target) in lines[-1] and "cannot" in lines[-1], (argv, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]     # no partial file left anywhere
