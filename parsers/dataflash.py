@@ -38,7 +38,10 @@ import numpy as np
 
 from .dataflash_ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
 from .dataflash_io import DataFlash, Table, text
-from .model import Event, FlightLog, LogError, Motion, StateHistory, Truth, hold_onto
+from .model import (
+    GPS_EPOCH_UNIX_S, GPS_UTC_LEAP_S, Event, FlightLog, LogError, Motion, StateHistory, Truth, hold_onto,
+    utc_iso,
+)
 
 LOCATION_SCALING_FACTOR = 0.011131884502145034  # m per 1e-7 deg of latitude (AP_Common)
 
@@ -59,7 +62,7 @@ WANTED: dict[str, list[str] | None] = {
     "IMU": ["TimeUS", "I", "GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ"], "RATE": ["TimeUS", "R", "P", "Y"],
     "ATT": ["TimeUS", "Roll", "Pitch", "Yaw"],
     "SIM": ["TimeUS", "Lat", "Lng", "Alt", "Yaw"], "SIM2": ["TimeUS", "VN", "VE", "VD"],
-    "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status"],
+    "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status", "GMS", "GWk"],
     "PARM": None, "MSG": None, "EV": None, "ERR": None, "MODE": None, "VER": None,
 }
 #: Types decoded only around another type's records: SIM2 is read at SIM's bracketing samples.
@@ -97,6 +100,9 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     warnings += est_notes
     metadata = {"vehicle_type": vehicle,
                 "AHRS_EKF_TYPE": f"{params.get('AHRS_EKF_TYPE', float('nan')):g}"}
+    utc = _utc_start(df, start_us)
+    if utc:
+        metadata["utc_start"] = utc
     log = FlightLog(path=path, format="dataflash", autopilot="ArduPilot", firmware=firmware,
                     vehicle=vehicle, start_us=start_us, end_us=end_us, sha256=sha, streams=[],
                     in_air=[], in_air_source="", parameters=params, primary=[], events=events,
@@ -323,6 +329,19 @@ def _gps_fixes(df: DataFlash) -> np.ndarray | None:
     if "I" in gps:
         sel &= gps["I"] == 0
     return _distinct(gps["TimeUS"][sel].astype(np.int64))
+
+
+def _utc_start(df: DataFlash, start_us: int) -> str | None:
+    """UTC of the log's first time stamp, from the first 3-D fix's GPS week and time of week."""
+    gps = df.decode("GPS")   # not take(): _gps_fixes reads it again
+    if gps is None or not all(c in gps for c in ("GMS", "GWk", "Status")):
+        return None
+    ok = np.flatnonzero((gps["Status"] >= 3) & (gps["GWk"] > 0))
+    if not len(ok):
+        return None
+    i = ok[0]
+    gps_s = float(gps["GWk"][i]) * 604800.0 + float(gps["GMS"][i]) * 1e-3
+    return utc_iso(GPS_EPOCH_UNIX_S + gps_s - GPS_UTC_LEAP_S - (int(gps["TimeUS"][i]) - start_us) * 1e-6)
 
 
 def _gnss_fusion_notes(fixes: np.ndarray | None, streams) -> None:

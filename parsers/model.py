@@ -248,6 +248,22 @@ def hold_onto(t_from: np.ndarray, values: np.ndarray, t_to: np.ndarray, max_age_
     return out
 
 
+#: GPS time: 1980-01-06 00:00:00 UTC in Unix seconds, and GPS - UTC (leap seconds since 2017-01-01;
+#: a log from before 2017 comes out at most 2 s late)
+GPS_EPOCH_UNIX_S = 315964800.0
+GPS_UTC_LEAP_S = 18.0
+
+
+def utc_iso(unix_s: float) -> str | None:
+    """ISO-8601 UTC text (``2026-12-17T03:48:19.250000Z``) for ``FlightLog.metadata["utc_start"]``;
+    None for a time before 2000 (an unset clock)."""
+    import datetime as dt
+
+    if not unix_s or unix_s < 946684800.0:
+        return None
+    return dt.datetime.fromtimestamp(unix_s, dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
 class LogError(Exception):
     """A log that cannot be read; the message is one line naming the file and the problem."""
 

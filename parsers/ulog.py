@@ -23,7 +23,7 @@ import os
 import numpy as np
 
 from .model import (
-    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, StateHistory, Truth, hold_onto,
+    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, StateHistory, Truth, hold_onto, utc_iso,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -137,7 +137,7 @@ CONTEXT_TOPICS = [
     "estimator_status", "estimator_status_flags", "estimator_selector_status", "estimator_states",
     "estimator_event_flags", "vehicle_land_detected", "vehicle_local_position",
     "vehicle_angular_velocity", "vehicle_local_position_groundtruth", "vehicle_status",
-    "yaw_estimator_status",
+    "yaw_estimator_status", "vehicle_gps_position", "sensor_gps",
 ]
 INNOVATION_TOPICS = (["estimator_aid_src_" + s for s in AID_SRC_SENSOR]
                      + ["estimator_innovations", "estimator_innovation_variances",
@@ -238,8 +238,24 @@ def read_ulog(path: str) -> FlightLog:
         streams=streams, in_air=in_air, in_air_source=in_air_source, parameters=params,
         primary=_primary(topics, start_us), motion=_motion(topics), states=_states(topics),
         truth=_truth(topics), events=_events(topics, ulog), warnings=warnings, estimator="EKF2",
-        metadata={k: str(v) for k, v in info.items() if k.startswith(("ver_", "sys_", "time_ref"))},
+        metadata=_metadata(info, topics, start_us),
     )
+
+
+def _metadata(info: dict, topics, start_us: int) -> dict[str, str]:
+    """The info fields that say what and whose the log is, plus ``utc_start`` from the GPS clock."""
+    md = {k: str(v) for k, v in info.items() if k.startswith(("ver_", "sys_", "time_ref"))}
+    for name in ("vehicle_gps_position", "sensor_gps"):
+        gps = topics.get((name, 0))
+        if gps is not None and "time_utc_usec" in gps:
+            ok = np.flatnonzero(np.asarray(gps["time_utc_usec"]) > 0)
+            if len(ok):
+                i = ok[0]
+                utc = utc_iso(float(gps["time_utc_usec"][i]) * 1e-6 - (int(gps["timestamp"][i]) - start_us) * 1e-6)
+                if utc:
+                    md["utc_start"] = utc
+                    break
+    return md
 
 
 def _firmware(info: dict) -> str:
