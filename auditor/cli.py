@@ -14,7 +14,7 @@ import sys
 #: subcommand -> the module that registers it, in help order
 SUBCOMMANDS = {"check": "auditor.commands.check", "simulate": "auditor.sim.command",
                "nees": "auditor.commands.nees", "view": "auditor.timeline.command",
-               "explain": "auditor.commands.explain"}
+               "explain": "auditor.commands.explain", "fleet": "auditor.commands.fleet"}
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

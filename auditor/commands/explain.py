@@ -18,6 +18,9 @@ def run(args) -> int:
         return 0
     text = explain(args.code)
     if text is None:
+        from ..fleet.rules import explain as explain_fleet   # FLTxxx: the fleet's own rules
+        text = explain_fleet(args.code)
+    if text is None:
         print(f"ekf-audit: unknown rule {args.code!r} (see `ekf-audit explain` for the list)")
         return 2
     print(text)

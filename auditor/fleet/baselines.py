@@ -1,0 +1,162 @@
+"""Fleet baselines, outlier flights and per-vehicle trends (the FLTxxx findings, see :mod:`.rules`).
+
+Read from the store after a run: the primary EKF instance's evaluated sensor rows of every
+audited flight. Two metrics per sensor: the NIS ``effect`` (on the log scale: it is a ratio) and
+the delay estimate ``motion_delay_s`` (seconds). Results are written back to the store as whole
+files: ``baselines`` (one row per airframe x sensor x metric), ``trends`` (one row per vehicle x
+sensor x metric tested) and the fleet findings (``findings`` rows with ``origin = 'fleet'``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import rules as R
+
+METRICS = {  # column -> (label, transform, inverse, outlier rule, trend rule, least departure)
+    "effect": ("effect", np.log, np.exp, R.NisOutlier, R.NisTrend),
+    "motion_delay_s": ("delay", lambda x: x, lambda x: x, R.DelayOutlier, R.DelayTrend),
+}
+
+
+def _frames(con):
+    cols = {r[0] for r in con.execute("DESCRIBE sensors").fetchall()}
+    metrics = [m for m in METRICS if m in cols]
+    if not metrics:
+        return None, []
+    q = (f"SELECT s.sha256, s.sensor, {', '.join('s.' + m for m in metrics)}, f.vehicle_id, f.airframe, "
+         "f.start_utc, f.path FROM sensors s JOIN flights f USING (sha256) "
+         "WHERE s.\"primary\" AND s.verdict <> 'not_evaluated' AND f.status IN ('pass', 'warn', 'fail')")
+    df = con.execute(q).df()
+    if df.empty:
+        return None, metrics
+    df["airframe"] = df["airframe"].fillna("unknown")
+    # one value per flight x sensor (a flight whose primary changed has two primary rows)
+    df = df.groupby(["sha256", "sensor", "vehicle_id", "airframe", "path"], dropna=False,
+                    as_index=False).agg({**{m: "mean" for m in metrics}, "start_utc": "first"})
+    return df, metrics
+
+
+def _finding(rule, sha, row, severity, message) -> dict:
+    return {"sha256": sha, "vehicle_id": row["vehicle_id"], "airframe": row["airframe"], "origin": "fleet",
+            "code": rule.code, "name": rule.name, "severity": severity, "sensor": row["sensor"],
+            "instance": None, "t_start": None, "t_end": None, "message": message, "spans": "[]",
+            "fix_param": None, "fix_current": None, "fix_suggested": None, "fix_why": None}
+
+
+def _fmt(metric: str, v: float) -> str:
+    return f"{v:.2f}" if metric == "effect" else f"{1000 * v:+.0f} ms"
+
+
+def baselines(df, metrics) -> tuple[list[dict], list[dict]]:
+    """(baseline rows, outlier findings) per airframe x sensor x metric."""
+    from scipy.stats import median_abs_deviation
+
+    rows, findings = [], []
+    for (frame, sensor), g in df.groupby(["airframe", "sensor"]):
+        for m in metrics:
+            label, fwd, inv, rule, _ = METRICS[m]
+            ok = g[np.isfinite(g[m].astype(float)) & ((g[m] > 0) if m == "effect" else True)]
+            if len(ok) < R.MIN_BASELINE_FLIGHTS:
+                continue
+            x = fwd(ok[m].to_numpy(float))
+            med = float(np.median(x))
+            mad = float(median_abs_deviation(x, scale="normal"))
+            z = (x - med) / mad if mad > 0 else np.zeros_like(x)
+            if m == "effect":
+                big = np.abs(x - med) >= np.log(R.OUTLIER_MIN_RATIO)
+            else:
+                big = np.abs(x - med) >= R.OUTLIER_MIN_DELAY_S
+            out = (np.abs(z) > R.OUTLIER_Z) & big
+            rows.append({"airframe": frame, "sensor": sensor, "metric": label, "flights": int(len(ok)),
+                         "vehicles": int(ok["vehicle_id"].nunique()), "median": float(inv(med)),
+                         "mad": mad, "scale": "log" if m == "effect" else "linear",
+                         "low": float(inv(med - R.OUTLIER_Z * mad)), "high": float(inv(med + R.OUTLIER_Z * mad)),
+                         "outliers": int(out.sum()), "values": [float(v) for v in ok[m]]})
+            for (_, r), zi in zip(ok[out].iterrows(), z[out]):
+                findings.append(_finding(rule, r["sha256"], r, "warn",
+                                         f"{sensor} {label} {_fmt(m, r[m])} is an outlier among {len(ok)} {frame} "
+                                         f"flights (fleet median {_fmt(m, inv(med))}, robust z {zi:+.1f}, "
+                                         f"beyond {R.OUTLIER_Z})"))
+    return rows, findings
+
+
+def flight_order(g):
+    """A vehicle's flights in time order: UTC start where known, then the path (natural order of
+    numbered file names)."""
+    import re
+
+    def natural(p):
+        return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p)]
+    def when(t):
+        return (0, t.timestamp()) if t is not None and t == t else (1, 0.0)   # NaT != NaT
+    keys = [(when(t), natural(p)) for t, p in zip(g["start_utc"], g["path"])]
+    return g.iloc[sorted(range(len(g)), key=keys.__getitem__)]
+
+
+def trends(df, metrics) -> tuple[list[dict], list[dict]]:
+    """(trend rows, trend findings): Mann-Kendall per vehicle x sensor x metric, BH over all."""
+    from scipy.stats import false_discovery_control, kendalltau, theilslopes
+
+    tests = []
+    for (vehicle, sensor), g in df.groupby(["vehicle_id", "sensor"]):
+        g = flight_order(g)
+        for m in metrics:
+            label, fwd, inv, _, rule = METRICS[m]
+            ok = g[np.isfinite(g[m].astype(float)) & ((g[m] > 0) if m == "effect" else True)]
+            if len(ok) < R.MIN_TREND_FLIGHTS:
+                continue
+            y = fwd(ok[m].to_numpy(float))
+            order = np.arange(len(y), dtype=float)
+            tau, p = kendalltau(order, y)
+            if not np.isfinite(p):
+                continue
+            slope, icpt, _, _ = theilslopes(y, order)
+            tests.append(dict(vehicle=vehicle, sensor=sensor, m=m, label=label, rule=rule, ok=ok, y=y,
+                              tau=float(tau), p=float(p), slope=float(slope), icpt=float(icpt)))
+    if not tests:
+        return [], []
+    adj = false_discovery_control([t["p"] for t in tests], method="bh")
+    rows, findings = [], []
+    for t, q in zip(tests, adj):
+        m, ok = t["m"], t["ok"]
+        first, last = t["icpt"], t["icpt"] + t["slope"] * (len(ok) - 1)
+        worse = abs(last) > abs(first)
+        significant = bool(q <= R.TREND_FDR)
+        inv = METRICS[m][2]
+        rows.append({"vehicle_id": t["vehicle"], "sensor": t["sensor"], "metric": t["label"],
+                     "flights": int(len(ok)), "kendall_tau": t["tau"], "p_value": t["p"], "p_adjusted": float(q),
+                     "tests": len(tests), "theil_sen_slope": t["slope"], "scale": "log" if m == "effect" else "linear",
+                     "fitted_first": float(inv(first)), "fitted_last": float(inv(last)), "significant": significant,
+                     "worse": worse, "latest_sha256": ok["sha256"].iloc[-1],
+                     "shas": list(ok["sha256"]), "values": [float(v) for v in ok[m]]})
+        if not significant:
+            continue
+        direction = "rising" if t["slope"] > 0 else "falling"
+        step = (f"x{np.exp(t['slope']):.2f} per flight, {inv(first):.2f} -> {inv(last):.2f}" if m == "effect"
+                else f"{1000 * t['slope']:+.1f} ms per flight")
+        row = {"vehicle_id": t["vehicle"], "airframe": ok["airframe"].iloc[-1], "sensor": t["sensor"]}
+        findings.append(_finding(t["rule"], ok["sha256"].iloc[-1], row, "warn" if worse else "info",
+                                 f"{t['sensor']} {t['label']} {direction} over the last {len(ok)} flights of vehicle "
+                                 f"{t['vehicle']} (Mann-Kendall tau {t['tau']:+.2f}, p = {t['p']:.2g}, "
+                                 f"BH-adjusted {q:.2g} over {len(tests)} tests; Theil-Sen {step})"))
+    return rows, findings
+
+
+def analyse(store) -> dict:
+    """Compute and write baselines, trends and the fleet findings; returns counts."""
+    con = store.connect()
+    try:
+        df, metrics = _frames(con)
+    finally:
+        con.close()
+    base, out_f, trend, trend_f = [], [], [], []
+    if df is not None:
+        base, out_f = baselines(df, metrics)
+        trend, trend_f = trends(df, metrics)
+    import pyarrow as pa
+
+    store.write_fleet("findings", out_f + trend_f)
+    store.write_fleet("baselines", base, {"values": pa.list_(pa.float64())})
+    store.write_fleet("trends", trend, {"values": pa.list_(pa.float64()), "shas": pa.list_(pa.string())})
+    return {"baselines": len(base), "outliers": len(out_f), "trends": len(trend), "trend_findings": len(trend_f)}

@@ -1,0 +1,285 @@
+"""The fleet run on Dask: workers audit, the client writes.
+
+One code path for a local cluster and an existing one: :func:`dask_client` gives a
+``distributed.Client`` for a ``LocalCluster`` of processes (one thread each, a memory limit per
+worker, bound to 127.0.0.1, no dashboard) or for ``--scheduler ADDR``; :func:`run_fleet` then
+
+* hashes each log on the client (the resume key is its sha256 and the result schema version) and
+  skips logs already recorded (``--force`` re-audits; logs whose last attempt timed out or killed
+  its worker are tried again);
+* keeps a bounded number of tasks in flight (twice the worker threads), so the client's memory
+  does not grow with the number of logs, and submits the largest logs first;
+* writes each finished log's Parquet files as it arrives (:class:`.store.Store`, atomic,
+  flights file last);
+* records a task that exceeds ``timeout_s`` as failed (``timeout``), cancels it and restarts its
+  worker (a Python thread cannot be stopped: the process is replaced); a task whose worker died
+  under it (a crash, the memory limit, the OS OOM killer) is retried once elsewhere, then recorded
+  as failed (``killed``, distributed's ``KilledWorker``). Every other log completes.
+
+Scheduler settings the run relies on (set for a LocalCluster; set them on a real cluster's
+scheduler and workers, see README): ``distributed.scheduler.allowed-failures = 1`` (one retry
+after a worker death), ``distributed.scheduler.worker-saturation = 1.0`` (a worker holds only
+the task it runs, so a death or a timeout restart takes no bystander with it) and
+``distributed.worker.memory.pause = False`` (a worker above 80 % memory must not stop taking
+tasks; above 95 % its nanny restarts it).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import datetime as dt
+import logging
+import os
+import shutil
+import sys
+import tempfile
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+from .discover import Candidate, discover
+from .progress import Progress
+from .store import Store
+
+ALLOWED_FAILURES = 1
+DASK_CONFIG = {
+    "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+    "distributed.scheduler.worker-saturation": 1.0,
+    "distributed.worker.memory.pause": False,
+    "distributed.worker.memory.spill": False,
+    "distributed.worker.memory.target": False,
+}
+#: status of a log whose task timed out or killed its worker: it depends on the machine, so the
+#: next run tries it again (an unreadable log is "error" and stays done)
+RETRIED_STATUS = ("failed",)
+
+
+@dataclass
+class FleetOptions:
+    out: str
+    workers: int | None = None          # LocalCluster workers (default: one per core)
+    memory_limit: str | None = None     # per worker ("3GB"); default: the machine's memory / workers, at most 4 GB
+    timeout_s: float | None = None      # per log
+    scheduler: str | None = None        # an existing cluster's scheduler address
+    force: bool = False
+    vehicle_from: str = "auto"
+    config: dict | None = None          # AuditConfig fields
+    quiet: bool = False
+    analyse: bool = True                # baselines, trends, fleet findings and the page after the run
+    reports: bool = False               # per-flight HTML reports (when the HTML report module exists)
+    max_in_flight: int | None = None
+
+
+@dataclass
+class Summary:
+    total: int = 0
+    audited: int = 0
+    skipped: int = 0
+    failed: Counter = field(default_factory=Counter)   # failure kind -> count
+    bytes: int = 0
+    wall_s: float = 0.0
+    unmatched: list[str] = field(default_factory=list)
+    workers: int = 0
+
+    @property
+    def n_failed(self) -> int:
+        return sum(self.failed.values())
+
+    def text(self, out: str) -> str:
+        fail = ", ".join(f"{k} {v}" for k, v in sorted(self.failed.items()))
+        rate = (f"{(self.audited + self.n_failed) / self.wall_s:.2f} logs/s, {self.bytes / 1e6 / self.wall_s:.1f} MB/s"
+                if self.wall_s > 0 else "")
+        return (f"fleet: {self.total} logs: {self.audited} audited, {self.skipped} skipped (already done), "
+                f"{self.n_failed} failed{f' ({fail})' if fail else ''}; {self.wall_s:.1f} s wall on "
+                f"{self.workers} worker(s){', ' + rate if rate else ''}; results in {out}")
+
+
+def _default_memory_limit(workers: int) -> str:
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError):
+        return "4GB"
+    return f"{min(4 << 30, total // max(workers, 1)) // (1 << 20)}MiB"
+
+
+@contextlib.contextmanager
+def dask_client(scheduler: str | None = None, workers: int | None = None, memory_limit: str | None = None):
+    """A ``distributed.Client``: an existing cluster's (``scheduler``) or a new LocalCluster's."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    with dask.config.set(DASK_CONFIG):
+        if scheduler:
+            client = Client(scheduler, timeout="30s")
+            try:
+                yield client
+            finally:
+                client.close()
+            return
+        n = workers or os.cpu_count() or 1
+        scratch = tempfile.mkdtemp(prefix="ekf-audit-dask-")
+        try:
+            with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                              dashboard_address=None, memory_limit=memory_limit or _default_memory_limit(n),
+                              local_directory=scratch, silence_logs=logging.ERROR) as cluster, \
+                    Client(cluster) as client:
+                yield client
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _failed_payload(c: Candidate, sha: str, kind: str, message: str) -> dict:
+    """The record of a log whose task did not return (timeout, killed worker)."""
+    from .. import __version__
+    from ..report.result import SCHEMA_VERSION
+    from .identity import folder_id
+
+    return {"flight": {"sha256": sha, "path": c.path, "size_bytes": c.size, "format": c.format,
+                       "vehicle_id": folder_id(c.path), "vehicle_id_source": "folder", "status": "failed",
+                       "findings_fail": 0, "findings_warn": 0, "findings_info": 0, "sensors_evaluated": 0,
+                       "auditor_version": __version__, "schema_version": SCHEMA_VERSION,
+                       "error": f"{c.path}: {message}", "failure": kind},
+            "result": {"schema_version": SCHEMA_VERSION, "log": {"path": c.path}, "status": "error",
+                       "error": f"{c.path}: {message}", "sensors": [], "findings": [], "recommendations": [],
+                       "warnings": []}}
+
+
+def _now():
+    return dt.datetime.now(dt.timezone.utc)
+
+
+def run_fleet(paths: list[str], opts: FleetOptions, *, task=None) -> Summary:
+    """Audit every log under ``paths`` into ``opts.out``; see the module docstring."""
+    from parsers import file_sha256
+
+    from .task import audit_one
+
+    task = task or audit_one
+    t0 = time.monotonic()
+    store = Store(opts.out)
+    store.remove_stale_parts()
+    cands, unmatched = discover(paths)
+    summary = Summary(total=len(cands), unmatched=unmatched)
+    recorded = {} if opts.force else store.recorded()
+    progress = Progress(len(cands), sum(c.size for c in cands), quiet=opts.quiet)
+    seen: set[str] = set()
+
+    def todo():
+        """(candidate, sha) of the logs to audit, hashed lazily (skipped ones counted)."""
+        for c in cands:
+            try:
+                sha = file_sha256(c.path)
+            except OSError as exc:      # vanished or unreadable since discovery: nothing to record
+                summary.failed["unreadable"] += 1
+                print(f"error: {c.path}: cannot read ({exc.strerror or exc})", file=sys.stderr)
+                continue
+            if sha in seen or (sha in recorded and recorded[sha] not in RETRIED_STATUS):
+                summary.skipped += 1
+                seen.add(sha)
+                continue
+            seen.add(sha)
+            yield c, sha
+
+    def record(c: Candidate, sha: str, payload: dict) -> None:
+        fl = payload["flight"]
+        fl["sha256"] = fl.get("sha256") or sha
+        store.write_log(payload, _now())
+        if fl.get("failure"):
+            summary.failed[fl["failure"]] += 1
+        else:
+            summary.audited += 1
+        summary.bytes += c.size
+
+    def tick() -> None:
+        progress.update(summary.audited + summary.n_failed + summary.skipped, summary.bytes, summary.n_failed)
+
+    queue = todo()
+    first = next(queue, None)           # nothing to audit (all done): no cluster is started
+    if first is not None:
+        with dask_client(opts.scheduler, opts.workers, opts.memory_limit) as client:
+            summary.workers = len(client.nthreads())
+            _drive(client, itertools.chain([first], queue), opts, task, record, tick)
+    tick()
+    progress.close()
+    summary.wall_s = time.monotonic() - t0
+    if opts.analyse:
+        from .baselines import analyse
+        from .page import write_page
+
+        analyse(store)
+        write_page(store, reports=opts.reports)
+    return summary
+
+
+
+def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
+    """Keep at most twice the worker threads in flight; record results as they arrive."""
+    from distributed import KilledWorker, wait
+
+    cap = opts.max_in_flight or 2 * max(sum(client.nthreads().values()), 1)
+    in_flight: dict = {}                          # future -> (candidate, sha)
+    started: dict[str, tuple[float, str]] = {}    # key -> (first seen running, worker)
+    exhausted = False
+    while True:
+        while not exhausted and len(in_flight) < cap:
+            item = next(queue, None)
+            if item is None:
+                exhausted = True
+                break
+            c, sha = item
+            fut = client.submit(task, c.path, opts.vehicle_from, opts.config, pure=False,
+                                key=f"audit-{sha[:20]}-{time.monotonic_ns()}")
+            in_flight[fut] = (c, sha)
+        tick()
+        if not in_flight:
+            return
+        try:
+            done, _ = wait(list(in_flight), timeout=1.0, return_when="FIRST_COMPLETED")
+        except TimeoutError:
+            done = set()
+        for fut in done:
+            c, sha = in_flight.pop(fut)
+            started.pop(fut.key, None)
+            if fut.status == "finished":
+                record(c, sha, fut.result())
+            elif fut.status == "error":
+                exc = fut.exception()
+                if isinstance(exc, KilledWorker):
+                    msg = (f"the worker process died while auditing it, {ALLOWED_FAILURES + 1} times "
+                           f"(a crash, or the memory limit of {opts.memory_limit or 'the worker'})")
+                    record(c, sha, _failed_payload(c, sha, "killed", msg))
+                else:
+                    msg = f"the task raised {type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+                    record(c, sha, _failed_payload(c, sha, "exception", msg))
+            fut.release()
+        if opts.timeout_s:
+            _expire(client, in_flight, started, opts.timeout_s, record)
+
+
+def _expire(client, in_flight: dict, started: dict, timeout_s: float, record) -> None:
+    """Record tasks running longer than ``timeout_s`` as failed, cancel them, restart their workers."""
+    now = time.monotonic()
+    running = {}
+    for worker, keys in client.processing().items():
+        for k in keys:
+            running[k] = worker
+    by_key = {f.key: f for f in in_flight}
+    restart = set()
+    for key, worker in running.items():
+        if key not in by_key:
+            continue
+        t_first, w = started.setdefault(key, (now, worker))
+        if w != worker:                       # rescheduled after a worker death: the clock restarts
+            started[key] = (now, worker)
+            continue
+        if now - t_first > timeout_s:
+            fut = by_key[key]
+            c, sha = in_flight.pop(fut)
+            started.pop(key, None)
+            fut.cancel()
+            record(c, sha, _failed_payload(c, sha, "timeout", f"no result after {timeout_s:g} s (timeout); "
+                                           "the task was cancelled and its worker restarted"))
+            restart.add(worker)
+    if restart:
+        client.restart_workers(sorted(restart), raise_for_error=False)

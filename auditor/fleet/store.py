@@ -1,0 +1,269 @@
+"""The fleet's result store: one Parquet file per log per table, DuckDB views over them.
+
+Layout under the output folder ``DIR``::
+
+    DIR/flights/<sha256>.v<S>.parquet          one row: the log, its vehicle, its status
+    DIR/sensors/<sha256>.v<S>.parquet          one row per EKF instance x sensor (every scalar)
+    DIR/findings/<sha256>.v<S>.parquet         one row per finding, with its fix
+    DIR/recommendations/<sha256>.v<S>.parquet  one row per recommended parameter value
+    DIR/results/<sha256>.v<S>.json             the ``check --json`` object of the log
+    DIR/findings/_fleet.v<S>.parquet           the fleet findings (baselines, trends), rewritten per run
+    DIR/baselines/_fleet.v<S>.parquet, DIR/trends/_fleet.v<S>.parquet
+
+``S`` is the result schema version (:data:`auditor.report.result.SCHEMA_VERSION`): a log is done
+when its flights file for the current version exists. Every file is written atomically
+(:func:`auditor.atomic.atomic_path`) and the flights file last, so it is the commit mark: a run
+killed at any moment leaves whole files only, and a log without its flights file is audited
+again (its other files are overwritten under the same names). The DuckDB views show only rows
+of logs whose flights file exists, so a half-recorded log is never visible.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+from ..atomic import atomic_path, atomic_write
+from ..report.result import SCHEMA_VERSION
+
+TABLES = ("flights", "sensors", "findings", "recommendations")
+FLEET_NAME = "_fleet"
+
+_T = None   # pyarrow types, filled on first use (pyarrow's import costs 0.1 s)
+
+
+def _types():
+    global _T
+    if _T is None:
+        import pyarrow as pa
+        s, f, i, b = pa.string(), pa.float64(), pa.int64(), pa.bool_()
+        ls = pa.list_(pa.string())
+        _T = {
+            "flights": {
+                "sha256": s, "path": s, "size_bytes": i, "format": s, "autopilot": s, "firmware": s,
+                "estimator": s, "vehicle_type": s, "hardware": s, "vehicle_id": s, "vehicle_id_source": s,
+                "airframe": s, "start_utc": pa.timestamp("us", tz="UTC"), "start_utc_source": s,
+                "duration_s": f, "in_air_s": f, "status": s, "findings_fail": i, "findings_warn": i,
+                "findings_info": i, "sensors_evaluated": i, "auditor_version": s, "schema_version": i,
+                "error": s, "failure": s, "audit_s": f, "worker_pid": i, "worker_peak_rss_mb": f,
+                "audited_at": pa.timestamp("us", tz="UTC"),
+            },
+            "sensors": {
+                "sha256": s, "vehicle_id": s, "airframe": s, "sensor": s, "instance": i, "primary": b,
+                "dim": i, "dof": i, "samples": i, "logged_samples": i, "windows": i, "windows_high": i,
+                "windows_low": i, "window": i, "verdict": s, "reason": s, "nis_kind": s, "source": s,
+                "gate_param": s, "noise_param": s, "delay_param": s, "units": s, "axes": ls, "notes": ls,
+                "diagnoses": ls, "rejected_count": i, "rejected_bursts": i,
+            },
+            "findings": {
+                "sha256": s, "vehicle_id": s, "airframe": s, "origin": s, "code": s, "name": s,
+                "severity": s, "sensor": s, "instance": i, "t_start": f, "t_end": f, "message": s,
+                "spans": s, "fix_param": s, "fix_current": f, "fix_suggested": f, "fix_why": s,
+            },
+            "recommendations": {
+                "sha256": s, "vehicle_id": s, "param": s, "current": f, "suggested": f, "why": s,
+                "sources": s,
+            },
+        }
+    return _T
+
+
+def file_key(sha256: str) -> str:
+    return f"{sha256}.v{SCHEMA_VERSION}"
+
+
+def table_file(out: str | os.PathLike, table: str, name: str) -> Path:
+    return Path(out) / table / f"{file_key(name)}.parquet"
+
+
+# --------------------------------------------------------------------------------------------
+# Rows
+
+
+def _finite(v):
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
+def _flatten(d: dict, prefix: str = ""):
+    """Every scalar of a (nested) sensor record as ``name_sub`` columns; lists of strings stay lists,
+    numeric per-axis lists stay in the JSON result."""
+    for k, v in d.items():
+        name = prefix + k
+        if isinstance(v, dict):
+            yield from _flatten(v, name + "_")
+        elif isinstance(v, (list, tuple)):
+            if name == "nis_band" and len(v) == 2:
+                yield "nis_band_low", v[0]
+                yield "nis_band_high", v[1]
+            elif all(isinstance(x, str) for x in v):
+                yield name, list(v)
+        else:
+            yield name, _finite(v)
+
+
+def sensor_rows(sha: str, flight: dict, result: dict) -> list[dict]:
+    rows = []
+    for s in result.get("sensors", []):
+        row = {"sha256": sha, "vehicle_id": flight.get("vehicle_id"), "airframe": flight.get("airframe")}
+        row.update(_flatten(s))
+        iv = (s.get("rejected") or {}).get("intervals") or []
+        row["rejected_bursts"] = len(iv)                   # derived: spans of consecutive rejected fixes
+        row["rejected_longest_s"] = max((i["t_end"] - i["t_start"] for i in iv), default=0.0)
+        rows.append(row)
+    return rows
+
+
+def finding_row(sha: str, flight: dict, f: dict, origin: str = "audit") -> dict:
+    fix = f.get("fix") or {}
+    return {"sha256": sha, "vehicle_id": flight.get("vehicle_id"), "airframe": flight.get("airframe"),
+            "origin": origin, "code": f["code"], "name": f.get("name"), "severity": f["severity"],
+            "sensor": f.get("sensor"), "instance": f.get("instance"), "t_start": _finite(f.get("t_start")),
+            "t_end": _finite(f.get("t_end")), "message": f["message"], "spans": json.dumps(f.get("spans") or []),
+            "fix_param": fix.get("param"), "fix_current": _finite(fix.get("current")),
+            "fix_suggested": _finite(fix.get("suggested")), "fix_why": fix.get("why")}
+
+
+def recommendation_rows(sha: str, flight: dict, result: dict) -> list[dict]:
+    return [{"sha256": sha, "vehicle_id": flight.get("vehicle_id"), "param": r["param"],
+             "current": _finite(r.get("current")), "suggested": _finite(r.get("suggested")),
+             "why": r.get("why"), "sources": json.dumps(r.get("from", []))}
+            for r in result.get("recommendations", [])]
+
+
+def to_table(rows: list[dict], fixed: dict):
+    """A pyarrow table: the fixed columns with their types, any other column typed by its values
+    (bool, float64 for every number, string; lists of strings; a column of nulls only is left out)."""
+    import pyarrow as pa
+
+    names: dict[str, None] = dict.fromkeys(fixed)
+    for r in rows:
+        names.update(dict.fromkeys(r))
+    arrays, fields = [], []
+    for n in names:
+        vals = [r.get(n) for r in rows]
+        typ = fixed.get(n)
+        if typ is None:
+            present = [v for v in vals if v is not None]
+            if not present:
+                continue
+            if all(isinstance(v, bool) for v in present):
+                typ = pa.bool_()
+            elif all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in present):
+                typ, vals = pa.float64(), [None if v is None else float(v) for v in vals]
+            elif all(isinstance(v, list) for v in present):
+                typ, vals = pa.list_(pa.string()), [None if v is None else [str(x) for x in v] for v in vals]
+            else:
+                typ, vals = pa.string(), [None if v is None else (v if isinstance(v, str) else json.dumps(v))
+                                          for v in vals]
+        arrays.append(pa.array(vals, type=typ))
+        fields.append(pa.field(n, typ))
+    return pa.Table.from_arrays(arrays, schema=pa.schema(fields))
+
+
+def write_table(path: Path, table) -> None:
+    import pyarrow.parquet as pq
+
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
+
+
+# --------------------------------------------------------------------------------------------
+# The store
+
+
+class Store:
+    """The output folder; the client is its only writer."""
+
+    def __init__(self, out: str | os.PathLike):
+        self.out = Path(out)
+        for t in TABLES + ("results", "baselines", "trends"):
+            (self.out / t).mkdir(parents=True, exist_ok=True)
+
+    def remove_stale_parts(self) -> int:
+        """Delete the temporary files a killed run left (``.<name>.<random>.part``; never visible to
+        the views). Only the run that owns the folder calls this: one run per folder at a time."""
+        n = 0
+        for t in TABLES + ("results", "baselines", "trends", "reports"):
+            for p in (self.out / t).glob(".*.part"):
+                p.unlink(missing_ok=True)
+                n += 1
+        return n
+
+    def has(self, sha: str) -> bool:
+        return table_file(self.out, "flights", sha).exists()
+
+    def recorded(self) -> dict[str, str]:
+        """sha256 -> status of every log recorded under the current schema version."""
+        files = list((self.out / "flights").glob(f"*.v{SCHEMA_VERSION}.parquet"))
+        if not files:
+            return {}
+        import duckdb
+
+        con = duckdb.connect()
+        rows = con.execute(f"SELECT sha256, status FROM read_parquet({_glob(self.out, 'flights')!r}, "
+                           "union_by_name=true)").fetchall()
+        con.close()
+        return dict(rows)
+
+    def write_log(self, payload: dict, audited_at) -> str:
+        """Write one log's four tables and its JSON result; the flights file last (the commit mark)."""
+        T = _types()
+        flight = dict(payload["flight"], audited_at=audited_at)
+        result = payload["result"]
+        sha = flight["sha256"]
+        write_table(table_file(self.out, "sensors", sha), to_table(sensor_rows(sha, flight, result), T["sensors"]))
+        write_table(table_file(self.out, "findings", sha),
+                    to_table([finding_row(sha, flight, f) for f in result.get("findings", [])], T["findings"]))
+        write_table(table_file(self.out, "recommendations", sha),
+                    to_table(recommendation_rows(sha, flight, result), T["recommendations"]))
+        with atomic_write(self.out / "results" / f"{file_key(sha)}.json") as fh:
+            from ..report.result import to_json
+            fh.write(to_json(result) + "\n")
+        write_table(table_file(self.out, "flights", sha), to_table([flight], T["flights"]))
+        return sha
+
+    def write_fleet(self, table: str, rows: list[dict], fixed: dict | None = None) -> None:
+        """The fleet-level rows of one table (fleet findings, baselines, trends), replaced as a whole."""
+        fixed = fixed if fixed is not None else _types().get(table, {})
+        write_table(table_file(self.out, table, FLEET_NAME), to_table(rows, fixed))
+
+    def connect(self):
+        """A DuckDB connection with the views ``flights``, ``sensors``, ``findings``,
+        ``recommendations`` (rows of recorded logs only), ``baselines`` and ``trends``."""
+        import duckdb
+
+        con = duckdb.connect()
+        flights = _glob(self.out, "flights")
+        if any((self.out / "flights").glob(f"*.v{SCHEMA_VERSION}.parquet")):
+            con.execute(f"CREATE VIEW flights AS SELECT * FROM read_parquet({flights!r}, union_by_name=true)")
+        else:
+            cols = ", ".join(f"NULL::{_duck(t)} AS {n}" for n, t in _types()["flights"].items())
+            con.execute(f"CREATE VIEW flights AS SELECT {cols} WHERE false")
+        for t in ("sensors", "findings", "recommendations", "baselines", "trends"):
+            if any((self.out / t).glob(f"*.v{SCHEMA_VERSION}.parquet")):
+                src = f"read_parquet({_glob(self.out, t)!r}, union_by_name=true)"
+                con.execute(f"CREATE VIEW {t} AS SELECT * FROM {src} "
+                            + ("" if t in ("baselines", "trends") else
+                               "WHERE sha256 IN (SELECT sha256 FROM flights)"))
+            else:
+                cols = ", ".join(f"NULL::{_duck(typ)} AS {n}" for n, typ in _types().get(t, {"sha256": None}).items())
+                con.execute(f"CREATE VIEW {t} AS SELECT {cols} WHERE false")
+        return con
+
+
+def _glob(out: Path, table: str) -> str:
+    return str(out / table / f"*.v{SCHEMA_VERSION}.parquet")
+
+
+def _duck(typ) -> str:
+    import pyarrow as pa
+
+    if typ is None or pa.types.is_string(typ):
+        return "VARCHAR"
+    if pa.types.is_timestamp(typ):
+        return "TIMESTAMPTZ"
+    if pa.types.is_list(typ):
+        return "VARCHAR[]"
+    return {"int64": "BIGINT", "double": "DOUBLE", "bool": "BOOLEAN"}[str(typ)]
