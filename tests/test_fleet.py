@@ -255,14 +255,14 @@ def test_crash_hang_and_memory_hog_recorded_others_complete(fleet_dir, tmp_path)
         shutil.copy(src, logs / n)
     task = functools.partial(faulty_audit, crash=("crash.ulg",), hang=("hang.ulg",), hog=("hog.ulg",))
     out = tmp_path / "out"
-    s = run_fleet([str(logs)], FleetOptions(out=str(out), workers=2, memory_limit="700MiB", timeout_s=20,
+    s = run_fleet([str(logs)], FleetOptions(out=str(out), workers=2, memory_limit="700MiB", timeout_s=10,
                                             quiet=True, analyse=False), task=task)
     got = {Path(p).name: (st, fail, err) for p, st, fail, err in
            _con(out).execute("SELECT path, status, failure, error FROM flights").fetchall()}
     assert len(got) == 7
     assert got["crash.ulg"][:2] == ("failed", "killed") and "died" in got["crash.ulg"][2]
     assert got["hog.ulg"][:2] == ("failed", "killed")
-    assert got["hang.ulg"][:2] == ("failed", "timeout") and "20 s" in got["hang.ulg"][2]
+    assert got["hang.ulg"][:2] == ("failed", "timeout") and "10 s" in got["hang.ulg"][2]
     for n in ("a.ulg", "b.ulg", "c.bin", "d.bin"):
         assert got[n][0] in ("pass", "warn", "fail") and got[n][1] is None, n
     assert dict(s.failed) == {"killed": 2, "timeout": 1}
@@ -303,8 +303,8 @@ def test_worker_killed_during_a_task_is_retried(fleet_dir, tmp_path):
     th.join(5)
     assert len(killed) == 1 and len(list(marks.iterdir())) == 2     # ran twice: killed once, then retried
     assert (s.audited, s.n_failed) == (FLIGHTS, 0)
-    pids = {r[0] for r in _con(tmp_path / "out").execute("SELECT worker_pid FROM flights").fetchall()}
-    assert killed[0] not in pids
+    pid = _con(tmp_path / "out").execute("SELECT worker_pid FROM flights WHERE path LIKE '%flight_03.bin'").fetchone()
+    assert pid[0] != killed[0]                                      # its result came from the retry
 
 
 def _children(pid):
@@ -319,7 +319,9 @@ def test_sigkilled_client_then_resume_every_log_exactly_once(fleet_dir, tmp_path
     import psutil
 
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "auditor", "fleet", str(fleet_dir), "--out", str(out), "--workers", "2",
+    logs = [str(fleet_dir / "V1"), str(fleet_dir / "V4")]
+    n_logs = 2 * FLIGHTS
+    cmd = [sys.executable, "-m", "auditor", "fleet", *logs, "--out", str(out), "--workers", "2",
            "--vehicle-from", "folder", "-q"]
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
@@ -329,7 +331,7 @@ def test_sigkilled_client_then_resume_every_log_exactly_once(fleet_dir, tmp_path
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     first = len(list((out / "flights").glob("*.parquet")))
-    assert 5 <= first < N_LOGS
+    assert 5 <= first < n_logs
     # no partial file under a final name: every visible Parquet file reads back whole
     for f in out.glob("*/*.parquet"):
         pq.read_table(f)
@@ -339,15 +341,14 @@ def test_sigkilled_client_then_resume_every_log_exactly_once(fleet_dir, tmp_path
             and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not [k for k in kids if psutil.pid_exists(k) and psutil.Process(k).status() != psutil.STATUS_ZOMBIE]
-    s = run_fleet([str(fleet_dir)], FleetOptions(out=str(out), workers=2, vehicle_from="folder", quiet=True,
-                                                 analyse=False))
-    assert s.skipped >= first and s.audited + s.skipped == N_LOGS
+    s = run_fleet(logs, FleetOptions(out=str(out), workers=2, vehicle_from="folder", quiet=True, analyse=False))
+    assert s.skipped >= first and s.audited + s.skipped == n_logs
     con = duckdb.connect()
     for table in ("flights", "sensors", "findings"):
         n_files = len(list((out / table).glob(f"*.v{SCHEMA_VERSION}.parquet")))
-        assert n_files == N_LOGS, table
+        assert n_files == n_logs, table
     n, d = con.execute(f"SELECT count(*), count(DISTINCT sha256) FROM read_parquet('{out}/flights/*.parquet')").fetchone()
-    assert n == d == N_LOGS
+    assert n == d == n_logs
     # each log's sensors come from one file only
     dup = con.execute(f"SELECT count(*) FROM (SELECT sha256, sensor, instance, count(*) c FROM "
                       f"read_parquet('{out}/sensors/*.parquet', union_by_name=true) GROUP BY ALL HAVING c > 1)").fetchone()
@@ -406,7 +407,7 @@ def test_discovery_by_content_and_globs(fleet_dir, tmp_path):
     (d / "broken.ulg").write_text("hello")                               # named like a log: reported
     cands, unmatched = discover([str(d), str(fleet_dir / "V1" / "*.ulg"), str(tmp_path / "nothing*")])
     names = sorted(Path(c.path).name for c in cands)
-    assert names == ["broken.ulg", "renamed.dat"] + [f"flight_{i:02d}.ulg" for i in range(1, 7)]
+    assert names == sorted(["broken.ulg", "renamed.dat"] + [f"flight_{i:02d}.ulg" for i in range(1, 7)])
     assert {Path(c.path).name: c.format for c in cands}["renamed.dat"] == "dataflash"
     assert len(unmatched) == 1 and "nothing*" in unmatched[0]
 

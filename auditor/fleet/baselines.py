@@ -154,9 +154,7 @@ def analyse(store) -> dict:
     if df is not None:
         base, out_f = baselines(df, metrics)
         trend, trend_f = trends(df, metrics)
-    import pyarrow as pa
-
     store.write_fleet("findings", out_f + trend_f)
-    store.write_fleet("baselines", base, {"values": pa.list_(pa.float64())})
-    store.write_fleet("trends", trend, {"values": pa.list_(pa.float64()), "shas": pa.list_(pa.string())})
+    store.write_fleet("baselines", base)
+    store.write_fleet("trends", trend)
     return {"baselines": len(base), "outliers": len(out_f), "trends": len(trend), "trend_findings": len(trend_f)}

@@ -25,9 +25,8 @@ def rank(store, top: int | None = None) -> list[dict]:
     con = store.connect()
     try:
         flights = con.execute("SELECT sha256, path, vehicle_id, airframe, status, error, start_utc FROM flights").df()
-        cols = {r[0] for r in con.execute("DESCRIBE sensors").fetchall()}
-        extra = ", rejected_longest_s" if "rejected_longest_s" in cols else ", 0.0 AS rejected_longest_s"
-        sensors = con.execute(f"SELECT sha256, sensor, instance, verdict, effect, diagnoses{extra} FROM sensors").df()
+        sensors = con.execute("SELECT sha256, sensor, instance, verdict, effect, diagnoses, rejected_longest_s "
+                              "FROM sensors").df()
         findings = con.execute("SELECT sha256, severity, origin, code, sensor FROM findings").df()
     finally:
         con.close()

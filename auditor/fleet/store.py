@@ -55,7 +55,9 @@ def _types():
                 "dim": i, "dof": i, "samples": i, "logged_samples": i, "windows": i, "windows_high": i,
                 "windows_low": i, "window": i, "verdict": s, "reason": s, "nis_kind": s, "source": s,
                 "gate_param": s, "noise_param": s, "delay_param": s, "units": s, "axes": ls, "notes": ls,
-                "diagnoses": ls, "rejected_count": i, "rejected_bursts": i,
+                "diagnoses": ls, "rejected_count": i, "rejected_bursts": i, "rate_hz": f, "nis_mean": f,
+                "nis_ratio": f, "nis_band_low": f, "nis_band_high": f, "effect": f, "p_high": f, "p_low": f,
+                "gate": f, "rejected_fraction": f, "rejected_longest_s": f,
             },
             "findings": {
                 "sha256": s, "vehicle_id": s, "airframe": s, "origin": s, "code": s, "name": s,
@@ -65,6 +67,16 @@ def _types():
             "recommendations": {
                 "sha256": s, "vehicle_id": s, "param": s, "current": f, "suggested": f, "why": s,
                 "sources": s,
+            },
+            "baselines": {
+                "airframe": s, "sensor": s, "metric": s, "flights": i, "vehicles": i, "median": f, "mad": f,
+                "scale": s, "low": f, "high": f, "outliers": i, "values": pa.list_(f),
+            },
+            "trends": {
+                "vehicle_id": s, "sensor": s, "metric": s, "flights": i, "kendall_tau": f, "p_value": f,
+                "p_adjusted": f, "tests": i, "theil_sen_slope": f, "scale": s, "fitted_first": f,
+                "fitted_last": f, "significant": b, "worse": b, "latest_sha256": s, "shas": ls,
+                "values": pa.list_(f),
             },
         }
     return _T
@@ -265,5 +277,5 @@ def _duck(typ) -> str:
     if pa.types.is_timestamp(typ):
         return "TIMESTAMPTZ"
     if pa.types.is_list(typ):
-        return "VARCHAR[]"
+        return "DOUBLE[]" if pa.types.is_floating(typ.value_type) else "VARCHAR[]"
     return {"int64": "BIGINT", "double": "DOUBLE", "bool": "BOOLEAN"}[str(typ)]

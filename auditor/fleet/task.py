@@ -24,7 +24,7 @@ def audit_one(path: str, vehicle_from: str = "auto", config: dict | None = None)
     from parsers import LogError, file_sha256, open_log
 
     from .. import __version__
-    from ..audit import AuditConfig, audit
+    from .. import AuditConfig, audit
     from ..report.result import AuditResult
     from .identity import airframe, start_utc, vehicle_identity, vehicle_kind
 

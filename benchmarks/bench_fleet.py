@@ -1,0 +1,173 @@
+"""Fleet benchmark (issue 12, "Benchmark"): serial in-process loop vs ``ekf-audit fleet --workers 1/2``.
+
+    /work/venv/bin/python benchmarks/bench_fleet.py [--sim 32] [--repeat 1]
+
+1. Builds benchmarks/_work/fleet/ (gitignored): ``--sim`` simulated logs of mixed sizes (PX4 ULog
+   and ArduPilot DataFlash, 60 / 120 / 240 s flights, several scenarios) plus every real log of
+   ../shared/real_logs that is a .ulg or .bin (EKF_AUDITOR_REAL_LOGS overrides): 40+ logs.
+2. Runs, each in its own subprocess (so each process's memory is its own):
+     serial     a plain loop ``for path: auditor.fleet.task.audit_one(path)`` (the worker's own
+                function, nothing else: no Dask, no Parquet);
+     fleet w=1  ``run_fleet(..., workers=1)`` into a fresh folder (LocalCluster start, hashing,
+                scheduling, Parquet writes, the analysis and the page included);
+     fleet w=2  the same with 2 workers;
+     fleet w=2 half  the same on the first half of the logs (client memory vs number of logs).
+   The parent samples the RSS of the client process and of each of its descendants (the Dask
+   workers) every 50 ms with psutil and keeps the peaks.
+3. Prints wall time, logs/s, MB/s, the speed-up over serial, the peak RSS of the client and of each
+   worker, and the per-log overhead of the fleet machinery:
+     overhead/log = (wall(w=1) - cluster start/stop - analysis+page - sum of the worker audit times) / logs
+   (the worker audit times come from flights.audit_s; cluster start/stop and analysis are timed
+   in the child).
+Targets (issue 12): w=2 at least 1.7x the serial loop; overhead under 50 ms per log; client memory
+flat in the number of logs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+WORK = ROOT / "benchmarks" / "_work" / "fleet"
+REAL_LOGS = Path(os.environ.get("EKF_AUDITOR_REAL_LOGS") or ROOT.parent / "shared" / "real_logs")
+SCENARIOS = [("healthy", {}), ("overconfident", {"sensor": "gnss_vel", "factor": 2.0}), ("glitches", {}),
+             ("gnss_delay", {}), ("heading_bias", {}), ("underconfident", {"sensor": "baro_hgt"})]
+
+
+def build(n_sim: int) -> list[str]:
+    sys.path.insert(0, str(ROOT))
+    from auditor.sim import simulate
+
+    WORK.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i in range(n_sim):
+        scen, knobs = SCENARIOS[i % len(SCENARIOS)]
+        ext = ".bin" if i % 2 else ".ulg"
+        dur = (60, 120, 240)[i % 3]
+        p = WORK / f"V{i % 4}" / f"sim_{i:03d}_{scen}_{dur}s{ext}"
+        p.parent.mkdir(exist_ok=True)
+        if not p.exists():
+            simulate(scen, str(p), fmt="dataflash" if ext == ".bin" else "ulog", duration=dur, seed=i,
+                     truth_json=False, **knobs)
+        paths.append(str(p))
+    if REAL_LOGS.is_dir():
+        paths += sorted(str(p) for p in REAL_LOGS.iterdir() if p.suffix.lower() in (".ulg", ".bin"))
+    return paths
+
+
+# ------------------------------------------------------------------------------------- child modes
+
+def child(mode: str, listfile: str, out: str, workers: int) -> None:
+    sys.path.insert(0, str(ROOT))
+    paths = Path(listfile).read_text().split("\n")
+    t0 = time.perf_counter()
+    res: dict = {"mode": mode, "logs": len(paths), "bytes": sum(os.path.getsize(p) for p in paths)}
+    if mode == "serial":
+        from auditor.fleet.task import audit_one
+        audit_s = 0.0
+        for p in paths:
+            r = audit_one(p)
+            audit_s += r["flight"]["audit_s"]
+        res["audit_s"] = audit_s
+    else:
+        from auditor.fleet.baselines import analyse
+        from auditor.fleet.page import write_page
+        from auditor.fleet.run import FleetOptions, dask_client, run_fleet
+        from auditor.fleet.store import Store
+
+        t = time.perf_counter()
+        with dask_client(None, workers):
+            pass
+        res["cluster_start_stop_s"] = time.perf_counter() - t
+        t0 = time.perf_counter()
+        # the logs are given as files: discovery by content, hashing and resume bookkeeping included
+        s = run_fleet(paths, FleetOptions(out=out, workers=workers, quiet=True, analyse=False))
+        t = time.perf_counter()
+        store = Store(out)
+        analyse(store)
+        write_page(store)
+        res["analysis_page_s"] = time.perf_counter() - t
+        con = store.connect()
+        res["audit_s"], res["worker_peak_rss_mb_reported"] = con.execute(
+            "SELECT sum(audit_s), max(worker_peak_rss_mb) FROM flights").fetchone()
+        res["audited"], res["failed"] = s.audited, s.n_failed
+    res["wall_s"] = time.perf_counter() - t0
+    print("RESULT " + json.dumps(res), flush=True)
+
+
+def measure(mode: str, paths: list[str], workers: int = 0) -> dict:
+    import psutil
+
+    with tempfile.TemporaryDirectory() as tmp:
+        listfile = os.path.join(tmp, "logs.txt")
+        Path(listfile).write_text("\n".join(paths))
+        proc = subprocess.Popen([sys.executable, __file__, "--child", mode, listfile, os.path.join(tmp, "out"),
+                                 str(workers)], stdout=subprocess.PIPE, text=True,
+                                env={**os.environ, "PYTHONPATH": str(ROOT)})
+        me = psutil.Process(proc.pid)
+        client_peak, worker_peak = 0, {}
+        while proc.poll() is None:
+            try:
+                client_peak = max(client_peak, me.memory_info().rss)
+                for c in me.children(recursive=True):
+                    try:
+                        worker_peak[c.pid] = max(worker_peak.get(c.pid, 0), c.memory_info().rss)
+                    except psutil.NoSuchProcess:
+                        pass
+            except psutil.NoSuchProcess:
+                break
+            time.sleep(0.05)
+        out = proc.stdout.read()
+    line = next(l for l in out.splitlines() if l.startswith("RESULT "))
+    res = json.loads(line[7:])
+    res["client_peak_mb"] = client_peak / 2**20
+    # worker processes: the big ones (the nanny's spawned worker); tiny helpers (resource tracker) left out
+    res["worker_peaks_mb"] = sorted((v / 2**20 for v in worker_peak.values() if v > 60 * 2**20), reverse=True)
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sim", type=int, default=32, help="simulated logs (plus the real ones)")
+    ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        mode, listfile, out, workers = args.child
+        child(mode, listfile, out, int(workers))
+        return
+    paths = build(args.sim)
+    mb = sum(os.path.getsize(p) for p in paths) / 1e6
+    print(f"{len(paths)} logs, {mb:.0f} MB ({sum(p.endswith('.ulg') for p in paths)} ULog, "
+          f"{sum(p.lower().endswith('.bin') for p in paths)} DataFlash; sizes "
+          f"{min(os.path.getsize(p) for p in paths) / 1e6:.2f}-{max(os.path.getsize(p) for p in paths) / 1e6:.1f} MB)")
+    runs = [measure("serial", paths), measure("fleet", paths, 1), measure("fleet", paths, 2),
+            measure("fleet", paths[: len(paths) // 2], 2)]
+    serial = runs[0]["wall_s"]
+    names = ["serial loop", "fleet --workers 1", "fleet --workers 2", "fleet --workers 2 (half)"]
+    print(f"{'case':26s} {'logs':>5s} {'wall s':>8s} {'logs/s':>7s} {'MB/s':>6s} {'x serial':>8s} "
+          f"{'client MB':>9s}  worker peak MB")
+    for name, r in zip(names, runs):
+        print(f"{name:26s} {r['logs']:5d} {r['wall_s']:8.2f} {r['logs'] / r['wall_s']:7.2f} "
+              f"{r['bytes'] / 1e6 / r['wall_s']:6.1f} {serial / r['wall_s'] if r['logs'] == len(paths) else float('nan'):8.2f} "
+              f"{r['client_peak_mb']:9.0f}  {', '.join(f'{w:.0f}' for w in r['worker_peaks_mb'][:2])}")
+    w1 = runs[1]
+    over = (w1["wall_s"] - w1["analysis_page_s"] - w1["audit_s"]) / w1["logs"]
+    print(f"cluster start+stop {w1['cluster_start_stop_s']:.2f} s (w=1), {runs[2]['cluster_start_stop_s']:.2f} s (w=2); "
+          f"analysis+page {w1['analysis_page_s']:.2f} s; serial audit time {runs[0]['audit_s']:.2f} s, "
+          f"w=1 worker audit time {w1['audit_s']:.2f} s")
+    print(f"per-log overhead of the fleet machinery (w=1, cluster start/stop included in the wall): {1000 * over:.0f} ms; "
+          f"without the start/stop: {1000 * (over - w1['cluster_start_stop_s'] / w1['logs']):.0f} ms")
+    print(f"client peak RSS: {runs[3]['client_peak_mb']:.0f} MB for {runs[3]['logs']} logs, "
+          f"{runs[2]['client_peak_mb']:.0f} MB for {runs[2]['logs']} logs")
+
+
+if __name__ == "__main__":
+    main()
