@@ -13,8 +13,11 @@ def run(args) -> int:
     from ..checks import all_checks, explain
 
     if not args.code:
+        from ..fleet.rules import RULES
         for c in all_checks():
             print(f"{c.code}  {c.name}")
+        for code, r in RULES.items():
+            print(f"{code}  {r.name}")
         return 0
     text = explain(args.code)
     if text is None:
