@@ -11,7 +11,8 @@ import time
 from auditor.fleet.task import audit_one
 
 
-def faulty_audit(path, vehicle_from="auto", config=None, *, crash=(), hang=(), hog=(), pause=(), marker_dir=None):
+def faulty_audit(path, vehicle_from="auto", config=None, report=False, *, crash=(), hang=(), hog=(), pause=(),
+                 marker_dir=None):
     name = os.path.basename(path)
     if marker_dir and name in pause:      # say which process runs it, then give the test time to kill it
         with open(os.path.join(marker_dir, f"{name}.{os.getpid()}"), "w") as fh:
@@ -26,4 +27,4 @@ def faulty_audit(path, vehicle_from="auto", config=None, *, crash=(), hang=(), h
         for _ in range(80):               # up to 8 GB in 100 MB steps: the nanny stops it long before
             blocks.append(bytearray(100 << 20))
             time.sleep(0.05)
-    return audit_one(path, vehicle_from, config)
+    return audit_one(path, vehicle_from, config, report)

@@ -108,14 +108,14 @@ def _spark(values, first, last, log) -> str:
             f'stroke="#c60" stroke-dasharray="4 2"/></svg>')
 
 
-def _href(store, sha: str, reports: bool) -> str:
+def _href(store, sha: str) -> str:
     html = os.path.join("reports", f"{file_key(sha)}.html")
-    if reports and os.path.exists(store.out / html):
+    if os.path.exists(store.out / html):
         return html
     return os.path.join("results", f"{file_key(sha)}.json")
 
 
-def write_page(store, *, reports: bool = False, top: int = 200) -> str:
+def write_page(store, *, top: int = 200) -> str:
     """Write ``DIR/index.html``; returns its path."""
     import jinja2
 
@@ -124,11 +124,9 @@ def write_page(store, *, reports: bool = False, top: int = 200) -> str:
     from .rank import rank
     from .rules import OUTLIER_Z
 
-    if reports:
-        _write_reports(store)
     ranking = rank(store)
     for r in ranking:
-        r["href"], r["name"] = _href(store, r["sha256"], reports), os.path.basename(r["path"] or "")
+        r["href"], r["name"] = _href(store, r["sha256"]), os.path.basename(r["path"] or "")
     con = store.connect()
     try:
         n_vehicles = con.execute("SELECT count(DISTINCT vehicle_id) FROM flights").fetchone()[0]
@@ -141,7 +139,7 @@ def write_page(store, *, reports: bool = False, top: int = 200) -> str:
     finally:
         con.close()
     fleet_findings = [dict(code=r.code, severity=r.severity, vehicle_id=r.vehicle_id, message=r.message,
-                           href=_href(store, r.sha256, reports), name=os.path.basename(r.path))
+                           href=_href(store, r.sha256), name=os.path.basename(r.path))
                       for r in ff.itertuples()]
     baselines = []
     for b in base.to_dict("records"):
@@ -162,24 +160,3 @@ def write_page(store, *, reports: bool = False, top: int = 200) -> str:
     with atomic_write(path) as fh:
         fh.write(html)
     return str(path)
-
-
-def _write_reports(store) -> None:
-    """Per-flight HTML reports, when the single-log HTML report module is available."""
-    try:
-        from ..report import html as html_report   # noqa: F401  (helper "web" is adding it)
-    except ImportError:
-        return
-    write = getattr(html_report, "write_html", None)
-    if write is None:
-        return
-    import json
-
-    from ..report.result import AuditResult
-
-    for p in (store.out / "results").glob("*.json"):
-        target = store.out / "reports" / (p.name[:-5] + ".html")
-        if target.exists():
-            continue
-        result = AuditResult.from_dict(json.loads(p.read_text()))
-        write(result, target)

@@ -67,7 +67,8 @@ class FleetOptions:
     config: dict | None = None          # AuditConfig fields
     quiet: bool = False
     analyse: bool = True                # baselines, trends, fleet findings and the page after the run
-    reports: bool = False               # per-flight HTML reports (when the HTML report module exists)
+    reports: bool = False               # per-flight HTML reports, rendered by the workers (when the HTML
+                                        # report module auditor.report.html is installed)
     max_in_flight: int | None = None
 
 
@@ -208,7 +209,7 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None) -> Summary:
         from .page import write_page
 
         analyse(store)
-        write_page(store, reports=opts.reports)
+        write_page(store)
     return summary
 
 
@@ -228,7 +229,7 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
                 exhausted = True
                 break
             c, sha = item
-            fut = client.submit(task, c.path, opts.vehicle_from, opts.config, pure=False,
+            fut = client.submit(task, c.path, opts.vehicle_from, opts.config, opts.reports, pure=False,
                                 key=f"audit-{sha[:20]}-{time.monotonic_ns()}")
             in_flight[fut] = (c, sha)
         tick()

@@ -7,6 +7,7 @@ Layout under the output folder ``DIR``::
     DIR/findings/<sha256>.v<S>.parquet         one row per finding, with its fix
     DIR/recommendations/<sha256>.v<S>.parquet  one row per recommended parameter value
     DIR/results/<sha256>.v<S>.json             the ``check --json`` object of the log
+    DIR/reports/<sha256>.v<S>.html             its HTML report (``--reports``)
     DIR/findings/_fleet.v<S>.parquet           the fleet findings (baselines, trends), rewritten per run
     DIR/baselines/_fleet.v<S>.parquet, DIR/trends/_fleet.v<S>.parquet
 
@@ -190,7 +191,7 @@ class Store:
 
     def __init__(self, out: str | os.PathLike):
         self.out = Path(out)
-        for t in TABLES + ("results", "baselines", "trends"):
+        for t in TABLES + ("results", "baselines", "trends", "reports"):
             (self.out / t).mkdir(parents=True, exist_ok=True)
 
     def remove_stale_parts(self) -> int:
@@ -233,6 +234,9 @@ class Store:
         with atomic_write(self.out / "results" / f"{file_key(sha)}.json") as fh:
             from ..report.result import to_json
             fh.write(to_json(result) + "\n")
+        if payload.get("report_html"):
+            with atomic_write(self.out / "reports" / f"{file_key(sha)}.html") as fh:
+                fh.write(payload["report_html"])
         write_table(table_file(self.out, "flights", sha), to_table([flight], T["flights"]))
         return sha
 

@@ -19,8 +19,10 @@ def _rss_peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # Linux: kB
 
 
-def audit_one(path: str, vehicle_from: str = "auto", config: dict | None = None) -> dict:
-    """Audit the log at ``path``; see the module docstring for the returned dict."""
+def audit_one(path: str, vehicle_from: str = "auto", config: dict | None = None, report: bool = False) -> dict:
+    """Audit the log at ``path``; see the module docstring for the returned dict. ``report``: also
+    render the single-log HTML report (it needs the FlightLog) as ``report_html``, when the HTML
+    report module is installed."""
     from parsers import LogError, file_sha256, open_log
 
     from .. import __version__
@@ -62,7 +64,33 @@ def audit_one(path: str, vehicle_from: str = "auto", config: dict | None = None)
         "error": result.error, "failure": failure,
         "audit_s": time.perf_counter() - t0, "worker_pid": os.getpid(), "worker_peak_rss_mb": _rss_peak_mb(),
     }
-    return {"flight": flight, "result": result.to_dict()}
+    out = {"flight": flight, "result": result.to_dict()}
+    if report:
+        html = _report_html(log, result)
+        if html is not None:
+            out["report_html"] = html
+    return out
+
+
+def _report_html(log, result) -> str | None:
+    """The HTML report as text (rendered to a worker-local temporary file by the report module)."""
+    import tempfile
+
+    try:
+        from ..report.html import write_error_report, write_report
+    except ImportError:
+        return None
+    with tempfile.TemporaryDirectory(prefix="ekf-audit-report-") as tmp:
+        target = os.path.join(tmp, "report.html")
+        try:
+            if log is None:
+                write_error_report(result, target)
+            else:
+                write_report(log, result, target)
+        except Exception:  # noqa: BLE001 - a report that cannot be drawn must not lose the audit
+            return None
+        with open(target, encoding="utf-8") as fh:
+            return fh.read()
 
 
 def _size(path: str) -> int | None:
