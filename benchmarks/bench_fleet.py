@@ -145,6 +145,7 @@ def main() -> None:
         return
     paths = build(args.sim)
     mb = sum(os.path.getsize(p) for p in paths) / 1e6
+    print(f"load average before: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (a shared machine: compare with care)")
     print(f"{len(paths)} logs, {mb:.0f} MB ({sum(p.endswith('.ulg') for p in paths)} ULog, "
           f"{sum(p.lower().endswith('.bin') for p in paths)} DataFlash; sizes "
           f"{min(os.path.getsize(p) for p in paths) / 1e6:.2f}-{max(os.path.getsize(p) for p in paths) / 1e6:.1f} MB)")
@@ -167,6 +168,7 @@ def main() -> None:
           f"without the start/stop: {1000 * (over - w1['cluster_start_stop_s'] / w1['logs']):.0f} ms")
     print(f"client peak RSS: {runs[3]['client_peak_mb']:.0f} MB for {runs[3]['logs']} logs, "
           f"{runs[2]['client_peak_mb']:.0f} MB for {runs[2]['logs']} logs")
+    print(f"load average after: {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

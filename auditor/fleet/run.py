@@ -218,6 +218,9 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
     """Keep at most twice the worker threads in flight; record results as they arrive."""
     from distributed import KilledWorker, wait
 
+    from .task import warm_up
+
+    client.run(warm_up)                           # imports on every worker, before the first log
     cap = opts.max_in_flight or 2 * max(sum(client.nthreads().values()), 1)
     in_flight: dict = {}                          # future -> (candidate, sha)
     started: dict[str, tuple[float, str]] = {}    # key -> (first seen running, worker)
@@ -253,6 +256,8 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
                 else:
                     msg = f"the task raised {type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
                     record(c, sha, _failed_payload(c, sha, "exception", msg))
+            else:   # cancelled by someone else (a cluster shutting down): never silently lost
+                record(c, sha, _failed_payload(c, sha, "killed", f"the task was {fut.status} by the cluster"))
             fut.release()
         if opts.timeout_s:
             _expire(client, in_flight, started, opts.timeout_s, record)

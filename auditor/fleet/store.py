@@ -179,7 +179,7 @@ def write_table(path: Path, table) -> None:
     import pyarrow.parquet as pq
 
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression="zstd")
+        pq.write_table(table, tmp, compression="snappy")
 
 
 # --------------------------------------------------------------------------------------------
@@ -233,7 +233,7 @@ class Store:
                     to_table(recommendation_rows(sha, flight, result), T["recommendations"]))
         with atomic_write(self.out / "results" / f"{file_key(sha)}.json") as fh:
             from ..report.result import to_json
-            fh.write(to_json(result) + "\n")
+            fh.write(to_json(result, indent=None) + "\n")   # compact: the C encoder, ~20x faster
         if payload.get("report_html"):
             with atomic_write(self.out / "reports" / f"{file_key(sha)}.html") as fh:
                 fh.write(payload["report_html"])

@@ -93,6 +93,17 @@ def _report_html(log, result) -> str | None:
             return fh.read()
 
 
+def warm_up() -> int:
+    """Import what :func:`audit_one` needs (run on every worker before the first task, so the
+    imports are not charged to the first log, nor to its timeout)."""
+    import parsers  # noqa: F401
+    from .. import AuditConfig, audit  # noqa: F401
+    from ..checks import all_checks
+
+    all_checks()
+    return os.getpid()
+
+
 def _size(path: str) -> int | None:
     try:
         return os.path.getsize(path)
