@@ -108,7 +108,12 @@ def _do_run(ns) -> int:
     opts = FleetOptions(out=ns.out, workers=ns.workers, memory_limit=ns.memory_limit, timeout_s=ns.timeout_s,
                         scheduler=ns.scheduler, force=ns.force, vehicle_from=ns.vehicle_from, quiet=ns.quiet,
                         reports=ns.reports, config={"include_ground": True} if ns.include_ground else None)
-    summary = run_fleet(ns.paths, opts)
+    try:
+        summary = run_fleet(ns.paths, opts)
+    except OSError as exc:    # no scheduler at --scheduler, or the local cluster could not start
+        where = f"the scheduler at {ns.scheduler}" if ns.scheduler else "a local Dask cluster"
+        print(f"ekf-audit fleet: cannot use {where} ({' '.join(str(exc).split())[:200]})", file=sys.stderr)
+        return 2
     for line in summary.unmatched:
         print(f"error: {line}", file=sys.stderr)
     print(summary.text(ns.out), file=sys.stderr)
