@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
+
+from . import ExitCode, say, streams
 
 ACTIONS = ("run", "rank", "query")
 
@@ -73,110 +74,112 @@ def _missing_extra() -> str | None:
     return (f"ekf-audit fleet: needs {', '.join(missing)} (pip install 'ekf-auditor[fleet]')" if missing else None)
 
 
-def run(args) -> int:
+def run(args, out=None, err=None) -> ExitCode:
+    out, err = streams(out, err)
     if (msg := _missing_extra()) is not None:
-        print(msg, file=sys.stderr)
-        return 2
+        say(err, msg)
+        return ExitCode.BAD_INPUT
     argv = list(args.args)
     action = argv.pop(0) if argv and argv[0] in ACTIONS else "run"
     parser = {"run": _run_parser, "rank": _rank_parser, "query": _query_parser}[action]()
     if not argv:
-        parser.print_help(sys.stderr)
-        return 2
+        parser.print_help(err)
+        return ExitCode.BAD_INPUT
     try:
         ns = parser.parse_args(argv)
     except SystemExit as exc:      # argparse: --help (0) or a usage error (2)
-        return int(exc.code or 0)
-    return {"run": _do_run, "rank": _do_rank, "query": _do_query}[action](ns)
+        return ExitCode(int(exc.code or 0))
+    return {"run": _do_run, "rank": _do_rank, "query": _do_query}[action](ns, out, err)
 
 
-def _store(path: str):
+def _store(path: str, err):
     import os
 
     from ..fleet.store import Store
 
     if not os.path.isdir(os.path.join(path, "flights")):
-        print(f"ekf-audit fleet: {path}: not a fleet result folder (no flights/ table; run `ekf-audit fleet "
-              f"PATHS --out {path}` first)", file=sys.stderr)
+        say(err, f"ekf-audit fleet: {path}: not a fleet result folder (no flights/ table; run `ekf-audit fleet "
+                 f"PATHS --out {path}` first)")
         return None
     return Store(path)
 
 
-def _do_run(ns) -> int:
+def _console(stream):
+    from rich.console import Console
+
+    console = Console(file=stream, highlight=False)
+    if not console.is_terminal:
+        console.width = 250    # a redirected table keeps its columns
+    return console
+
+
+def _do_run(ns, out, err) -> ExitCode:
     from ..fleet.run import FleetOptions, run_fleet
 
     opts = FleetOptions(out=ns.out, workers=ns.workers, memory_limit=ns.memory_limit, timeout_s=ns.timeout_s,
                         scheduler=ns.scheduler, force=ns.force, vehicle_from=ns.vehicle_from, quiet=ns.quiet,
                         reports=ns.reports, config={"include_ground": True} if ns.include_ground else None)
     try:
-        summary = run_fleet(ns.paths, opts)
+        summary = run_fleet(ns.paths, opts, progress_stream=err)
     except OSError as exc:    # no scheduler at --scheduler, or the local cluster could not start
         where = f"the scheduler at {ns.scheduler}" if ns.scheduler else "a local Dask cluster"
-        print(f"ekf-audit fleet: cannot use {where} ({' '.join(str(exc).split())[:200]})", file=sys.stderr)
-        return 2
+        say(err, f"ekf-audit fleet: cannot use {where} ({' '.join(str(exc).split())[:200]})")
+        return ExitCode.BAD_INPUT
     for line in summary.unmatched:
-        print(f"error: {line}", file=sys.stderr)
-    print(summary.text(ns.out), file=sys.stderr)
-    return 2 if summary.unmatched and not summary.total else 0
+        say(err, f"error: {line}")
+    say(err, summary.text(ns.out))
+    return ExitCode.BAD_INPUT if summary.unmatched and not summary.total else ExitCode.OK
 
 
-def _do_rank(ns) -> int:
+def _do_rank(ns, out, err) -> ExitCode:
     from ..fleet.rank import rank
 
-    store = _store(ns.dir)
+    store = _store(ns.dir, err)
     if store is None:
-        return 2
+        return ExitCode.BAD_INPUT
     rows = rank(store, ns.top or None)
     if ns.json:
-        print(json.dumps([{k: r[k] for k in ("rank", "sha256", "path", "vehicle_id", "score", "reason")}
-                          for r in rows], indent=2))
-        return 0
-    from rich.console import Console
+        say(out, json.dumps([{k: r[k] for k in ("rank", "sha256", "path", "vehicle_id", "score", "reason")}
+                             for r in rows], indent=2))
+        return ExitCode.OK
     from rich.table import Table
 
     t = Table("#", "score", "vehicle", "log", "reason", box=None, highlight=False)
     for r in rows:
         t.add_row(str(r["rank"]), f"{r['score']:.1f}", str(r["vehicle_id"]), r["path"], r["reason"])
-    console = Console(highlight=False)
-    if not console.is_terminal:
-        console.width = 250
-    console.print(t, markup=False)
-    return 0
+    _console(out).print(t, markup=False)
+    return ExitCode.OK
 
 
-def _do_query(ns) -> int:
+def _do_query(ns, out, err) -> ExitCode:
     import duckdb
 
-    store = _store(ns.dir)
+    store = _store(ns.dir, err)
     if store is None:
-        return 2
+        return ExitCode.BAD_INPUT
     con = store.connect()
     try:
         cur = con.execute(ns.sql)
         cols = [d[0] for d in cur.description] if cur.description else []
         rows = cur.fetchall() if cols else []
     except duckdb.Error as exc:
-        print(f"ekf-audit fleet query: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
+        say(err, f"ekf-audit fleet query: {' '.join(str(exc).split())}")
+        return ExitCode.BAD_INPUT
     finally:
         con.close()
     if ns.json:
-        print(json.dumps([dict(zip(cols, r)) for r in rows], indent=2, default=str))
+        say(out, json.dumps([dict(zip(cols, r)) for r in rows], indent=2, default=str))
     elif ns.csv:
         import csv
 
-        w = csv.writer(sys.stdout)
+        w = csv.writer(out, lineterminator="\n")
         w.writerow(cols)
         w.writerows(rows)
     else:
-        from rich.console import Console
         from rich.table import Table
 
         t = Table(*cols, box=None, highlight=False)
         for r in rows:
             t.add_row(*("" if v is None else (f"{v:.6g}" if isinstance(v, float) else str(v)) for v in r))
-        console = Console(highlight=False)
-        if not console.is_terminal:
-            console.width = 250
-        console.print(t, markup=False)
-    return 0
+        _console(out).print(t, markup=False)
+    return ExitCode.OK

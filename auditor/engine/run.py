@@ -21,7 +21,7 @@ class Rule(Protocol):
     """What the engine needs of a check (``auditor.checks.Check`` is one)."""
 
     code: str
-    scope: str                    # "stream" or "log"
+    scope: str                    # "stream", "log", or "post" (a log rule after every stream rule)
     needs: tuple[str, ...]        # the evidence ``run`` asks its context for
 
     def run(self, ctx) -> list[Finding]: ...
@@ -47,7 +47,9 @@ def run(log: FlightLog, config: AuditConfig | None = None, rules: Iterable[Rule]
     """Audit ``log`` with ``rules`` (checks) sharing ``evidence``; see :class:`Evaluation`.
 
     Log rules run first, then every stream rule on every stream, each in the order given; no rule
-    depends on another having run (they share evidence through the context instead).
+    depends on another having run (they share evidence through the context instead), except the
+    ``post`` rules, which run last and read what the others concluded (``LogContext.findings``,
+    the records' diagnoses): the root-cause rule.
     """
     cfg = config or AuditConfig()
     rules = list(rules)
@@ -66,6 +68,10 @@ def run(log: FlightLog, config: AuditConfig | None = None, rules: Iterable[Rule]
         for rule in rules:
             if rule.scope == "stream":
                 findings += rule.run(ctx.stream_context(ev, rule.needs))
+    ctx.findings = findings
+    for rule in rules:
+        if rule.scope == "post":      # across streams, after every stream rule (root cause): reads ctx.findings
+            findings += rule.run(ctx.log_context(rule.needs))
 
     severities = {f.severity for f in findings}
     status = "fail" if "fail" in severities else "warn" if "warn" in severities else "pass"

@@ -32,7 +32,6 @@ import datetime as dt
 import logging
 import os
 import shutil
-import sys
 import tempfile
 import time
 from collections import Counter
@@ -150,20 +149,24 @@ def _now():
     return dt.datetime.now(dt.timezone.utc)
 
 
-def run_fleet(paths: list[str], opts: FleetOptions, *, task=None) -> Summary:
-    """Audit every log under ``paths`` into ``opts.out``; see the module docstring."""
+def run_fleet(paths: list[str], opts: FleetOptions, *, task=None, progress_stream=None) -> Summary:
+    """Audit every log under ``paths`` into ``opts.out``; see the module docstring. ``task``: the
+    per-path function (default :func:`.task.audit_one`); ``progress_stream``: where progress and
+    per-log read errors go (stderr by default)."""
     from parsers import file_sha256
 
     from .task import audit_one
 
     task = task or audit_one
     t0 = time.monotonic()
-    store = Store(opts.out)
-    store.remove_stale_parts()
     cands, unmatched = discover(paths)
     summary = Summary(total=len(cands), unmatched=unmatched)
+    if not cands and unmatched:          # nothing matched: leave the output folder alone
+        return summary
+    store = Store(opts.out)
+    store.remove_stale_parts()
     recorded = {} if opts.force else store.recorded()
-    progress = Progress(len(cands), sum(c.size for c in cands), quiet=opts.quiet)
+    progress = Progress(len(cands), sum(c.size for c in cands), quiet=opts.quiet, stream=progress_stream)
     seen: set[str] = set()
 
     def todo():
@@ -173,7 +176,7 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None) -> Summary:
                 sha = file_sha256(c.path)
             except OSError as exc:      # vanished or unreadable since discovery: nothing to record
                 summary.failed["unreadable"] += 1
-                print(f"error: {c.path}: cannot read ({exc.strerror or exc})", file=sys.stderr)
+                progress.stream.write(f"error: {c.path}: cannot read ({exc.strerror or exc})\n")
                 continue
             if sha in seen or (sha in recorded and recorded[sha] not in RETRIED_STATUS):
                 summary.skipped += 1
