@@ -7,8 +7,8 @@ worker, bound to 127.0.0.1, no dashboard) or for ``--scheduler ADDR``; :func:`ru
 * hashes each log on the client (the resume key is its sha256 and the result schema version) and
   skips logs already recorded (``--force`` re-audits; logs whose last attempt timed out or killed
   its worker are tried again);
-* keeps a bounded number of tasks in flight (twice the worker threads), so the client's memory
-  does not grow with the number of logs, and submits the largest logs first;
+* keeps one task per worker thread in flight, so the client's memory does not grow with the
+  number of logs, and submits the largest logs first;
 * writes each finished log's Parquet files as it arrives (:class:`.store.Store`, atomic,
   flights file last);
 * records a task that exceeds ``timeout_s`` as failed (``timeout``), cancels it and restarts its
@@ -42,6 +42,7 @@ from .progress import Progress
 from .store import Store
 
 ALLOWED_FAILURES = 1
+NO_WORKER_GRACE_S = 60.0   # a cluster without any worker this long: the remaining logs are failed
 DASK_CONFIG = {
     "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
     "distributed.scheduler.worker-saturation": 1.0,
@@ -218,26 +219,37 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None, progress_strea
 
 
 def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
-    """Keep at most twice the worker threads in flight; record results as they arrive."""
+    """One task per worker thread in flight; record results as they arrive.
+
+    Exactly as many tasks as threads: the scheduler then never holds a queued task that it could
+    hand to a worker about to be restarted (a timeout) or dying (a crash), so no bystander log is
+    charged with another's failure. The next task is submitted before the finished one is written,
+    so the worker waits only for one round trip."""
     from distributed import KilledWorker, wait
 
     from .task import warm_up
 
     client.run(warm_up)                           # imports on every worker, before the first log
-    cap = opts.max_in_flight or 2 * max(sum(client.nthreads().values()), 1)
+    cap = opts.max_in_flight or max(sum(client.nthreads().values()), 1)
     in_flight: dict = {}                          # future -> (candidate, sha)
     started: dict[str, tuple[float, str]] = {}    # key -> (first seen running, worker)
     exhausted = False
-    while True:
+    no_worker_since = None
+
+    def top_up(exhausted: bool) -> bool:
+        """Submit until ``cap`` tasks are in flight; True once the queue is empty."""
         while not exhausted and len(in_flight) < cap:
             item = next(queue, None)
             if item is None:
-                exhausted = True
-                break
+                return True
             c, sha = item
             fut = client.submit(task, c.path, opts.vehicle_from, opts.config, opts.reports, pure=False,
                                 key=f"audit-{sha[:20]}-{time.monotonic_ns()}")
             in_flight[fut] = (c, sha)
+        return exhausted
+
+    while True:
+        exhausted = top_up(exhausted)
         tick()
         if not in_flight:
             return
@@ -245,9 +257,12 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
             done, _ = wait(list(in_flight), timeout=1.0, return_when="FIRST_COMPLETED")
         except TimeoutError:
             done = set()
+        finished = []
         for fut in done:
-            c, sha = in_flight.pop(fut)
+            finished.append((fut, *in_flight.pop(fut)))
             started.pop(fut.key, None)
+        exhausted = top_up(exhausted)                # keep the workers busy while we write
+        for fut, c, sha in finished:
             if fut.status == "finished":
                 record(c, sha, fut.result())
             elif fut.status == "error":
@@ -264,6 +279,18 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
             fut.release()
         if opts.timeout_s:
             _expire(client, in_flight, started, opts.timeout_s, record)
+        # a cluster whose workers are all gone (and not coming back) must not hang the run
+        if client.nthreads():
+            no_worker_since = None
+        elif no_worker_since is None:
+            no_worker_since = time.monotonic()
+        elif time.monotonic() - no_worker_since > NO_WORKER_GRACE_S:
+            msg = f"no worker left in the cluster for {NO_WORKER_GRACE_S:g} s"
+            for fut, (c, sha) in list(in_flight.items()) + [(None, item) for item in queue]:
+                record(c, sha, _failed_payload(c, sha, "no_worker", msg))
+                if fut is not None:
+                    fut.cancel()
+            return
 
 
 def _expire(client, in_flight: dict, started: dict, timeout_s: float, record) -> None:
@@ -291,4 +318,4 @@ def _expire(client, in_flight: dict, started: dict, timeout_s: float, record) ->
                                            "the task was cancelled and its worker restarted"))
             restart.add(worker)
     if restart:
-        client.restart_workers(sorted(restart), raise_for_error=False)
+        client.restart_workers(sorted(restart), timeout=120, raise_for_error=False)   # a loaded machine is slow
