@@ -15,7 +15,7 @@ from parsers.model import FlightLog
 
 from ..stats.bias import effective_sample_size, median
 from ..stats.consistency import chi2_band, nees, window_bands, windowed_means
-from ..stats.whiteness import dist
+from ..stats import distributions as dist
 
 from .config import AuditConfig
 from .selection import air_samples, interp_columns, stream_nis

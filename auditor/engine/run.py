@@ -9,6 +9,7 @@ import numpy as np
 
 from parsers.model import FlightLog
 
+from ..advice import advise_findings
 from ..report.result import AuditResult, Finding, InAir, LogInfo, Recommendation
 from ..stats.bias import median
 
@@ -73,6 +74,7 @@ def run(log: FlightLog, config: AuditConfig | None = None, rules: Iterable[Rule]
         if rule.scope == "post":      # across streams, after every stream rule (root cause): reads ctx.findings
             findings += rule.run(ctx.log_context(rule.needs))
 
+    advise_findings(log, findings)      # documented ranges, receiver accuracy, SITL (auditor/advice)
     severities = {f.severity for f in findings}
     status = "fail" if "fail" in severities else "warn" if "warn" in severities else "pass"
     result = AuditResult(
@@ -88,6 +90,7 @@ def run(log: FlightLog, config: AuditConfig | None = None, rules: Iterable[Rule]
         findings=findings,
         recommendations=recommendations(findings),
         warnings=list(log.warnings),
+        selection=ctx.evidence("selection"),   # None when the log holds no instance selection
     )
     return Evaluation(result=result, streams=evaluations)
 
@@ -119,5 +122,7 @@ def recommendations(findings: list[Finding]) -> list[Recommendation]:
                    + ("their median" if delay else "the largest, as under-stated noise is the dangerous side"))
         out.append(Recommendation(param=param, current=fs[0].fix.current, suggested=round(value, 4), why=why,
                                   sources=[{"code": f.code, "sensor": f.sensor, "instance": f.instance,
-                                            "suggested": f.fix.suggested} for f in fs]))
+                                            "suggested": f.fix.suggested} for f in fs],
+                                  notes=sorted({f.fix.note for f in fs if f.fix.note}),
+                                  real_vehicle=all(f.fix.real_vehicle for f in fs)))
     return out

@@ -35,6 +35,12 @@ class Fix:
     current: float | None
     suggested: float | None
     why: str
+    # set by auditor.advice: the parameter as documented, and what happened to the raw estimate
+    unit: str | None = None
+    documented_range: list[float | None] | None = None     # [min, max]; None where undocumented
+    clamped: bool = False                                   # moved into the range or up to the receiver floor
+    note: str | None = None                                 # why the value differs, is withheld, or is SITL-only
+    real_vehicle: bool = True                               # False on a simulated (SITL) flight
 
 
 @dataclass
@@ -148,15 +154,18 @@ class Recommendation:
     suggested: float
     why: str
     sources: list[dict[str, Any]]
+    notes: list[str] = field(default_factory=list)     # the fixes' advice notes (auditor.advice)
+    real_vehicle: bool = True
 
     def to_dict(self) -> dict[str, Any]:
         return {"param": self.param, "current": self.current, "suggested": self.suggested,
-                "why": self.why, "from": self.sources}
+                "why": self.why, "from": self.sources, "notes": self.notes, "real_vehicle": self.real_vehicle}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Recommendation":
         return cls(param=d["param"], current=d.get("current"), suggested=d["suggested"],
-                   why=d.get("why", ""), sources=d.get("from", []))
+                   why=d.get("why", ""), sources=d.get("from", []), notes=d.get("notes", []),
+                   real_vehicle=d.get("real_vehicle", True))
 
 
 @dataclass
@@ -175,6 +184,8 @@ class AuditResult:
     nees: dict[str, Any] | None = None      # None when the log carries no ground truth
     error: str | None = None                # the one-line error of an unreadable log
     schema_version: int = SCHEMA_VERSION
+    # primary-instance selection and lane switches (EKF7xx); None when the log holds no selection
+    selection: dict[str, Any] | None = None
 
     @classmethod
     def failed(cls, path: str, message: str) -> "AuditResult":
@@ -201,6 +212,7 @@ class AuditResult:
             "findings": [f.to_dict() for f in self.findings],
             "recommendations": [r.to_dict() for r in self.recommendations],
             "warnings": self.warnings,
+            **({"selection": self.selection} if self.selection is not None else {}),
         }
 
     @classmethod
@@ -217,6 +229,7 @@ class AuditResult:
             findings=[Finding.from_dict(f) for f in d.get("findings", [])],
             recommendations=[Recommendation.from_dict(r) for r in d.get("recommendations", [])],
             warnings=list(d.get("warnings", [])),
+            selection=d.get("selection"),
         )
 
     def to_json(self, *, indent: int | None = 2) -> str:

@@ -22,7 +22,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+
+from . import distributions as dist
 
 from .whiteness import autocorrelation
 
@@ -68,4 +69,4 @@ def shared_error(x: np.ndarray, y: np.ndarray, segment: np.ndarray | None = None
     m = int(stop[0]) if len(stop) else len(prod)
     n_eff = float(np.clip(n / (1 + 2 * np.sum(prod[:m])), 4.0, n))
     z = np.arctanh(np.clip(r, -0.999999, 0.999999)) * np.sqrt(n_eff - 3)
-    return Coupling(r, float(2 * stats.norm.sf(abs(z))), n, n_eff)
+    return Coupling(r, float(2 * dist.norm_sf(abs(z))), n, n_eff)

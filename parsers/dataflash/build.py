@@ -40,8 +40,8 @@ from .ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
 from .records import DataFlash, MissingColumn, Table, text
 from ..intervals import time_intervals
 from ..model import (
-    GPS_EPOCH_UNIX_S, GPS_UTC_LEAP_S, Event, FlightLog, LogError, Motion, SensorHeight, StateHistory, Truth,
-    hold_onto, utc_iso,
+    GPS_EPOCH_UNIX_S, GPS_UTC_LEAP_S, Event, FlightLog, LogError, Motion, ReceiverAccuracy, SensorHeight,
+    StateHistory, Truth, hold_onto, utc_iso,
 )
 
 LOCATION_SCALING_FACTOR = 0.011131884502145034  # m per 1e-7 deg of latitude (AP_Common)
@@ -66,12 +66,15 @@ WANTED: dict[str, list[str] | None] = {
     "ATT": ["TimeUS", "Roll", "Pitch", "Yaw"],
     "SIM": ["TimeUS", "Lat", "Lng", "Alt", "Yaw"], "SIM2": ["TimeUS", "VN", "VE", "VD"],
     "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status", "Alt", "GMS", "GWk"],
-    "GPA": ["TimeUS", "I", "VAcc"], "BARO": ["TimeUS", "I", "Alt"], "RFND": None,
+    "GPA": ["TimeUS", "I", "HAcc", "SAcc", "VAcc"], "BARO": ["TimeUS", "I", "Alt"], "RFND": None,
     "PARM": None, "MSG": None, "EV": None, "ERR": None, "MODE": None, "VER": None,
 }
 #: Types decoded only around another type's records: SIM2 is read at SIM's bracketing samples.
 NEAR = {"SIM2": "SIM"}
 
+
+#: fewer XKF4 rows than this without XKF3 are more likely damaged bytes than an XKF4-only log
+XKF4_ONLY_MIN_ROWS = 10
 
 def read_dataflash(path: str) -> FlightLog:
     """Read an ArduPilot DataFlash log into a :class:`FlightLog`.
@@ -145,13 +148,23 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     for core, t in sorted(cores.items()):
         x3, x4 = t.get("3"), t.get("4")
         if x3 is None or x4 is None or not len(x3) or not len(x4):
+            # EK3_LOG_LEVEL 1: the test ratios alone (a handful of rows is more likely damaged bytes)
+            if x4 is not None and len(x4) >= XKF4_ONLY_MIN_ROWS:
+                from .ratios import xkf4_only_streams
+                found = xkf4_only_streams(core, x4, t.get("S"), t["names"]["4"], ep, hgt, hgt_note, vel_axes,
+                                          vel_note, _rate_note(x4["TimeUS"], family), fixes)
+                log.streams += found
+                warnings.append(f"core {core}: no {family}3 rows: the {family}4 test ratios alone are audited")
+                continue
             warnings.append(f"core {core}: no {family}3/{family}4 rows; no innovation streams")
             continue
         log.streams += _part(warnings, f"core {core} innovations", [], _core, core, t, x3, x4, family, ep,
                              hgt, hgt_note, clip, vel_axes, vel_note, fixes, events)
-        # peak memory: the innovation tables are done with; _primary reads only XKF4 TimeUS and PI
-        for role in ("3", "5", "S"):
+        # peak memory: the innovation tables are done with; _primary reads only XKF4 TimeUS and PI,
+        # the lane selection XKF3 TimeUS and ErSc
+        for role in ("5", "S"):
             t.pop(role, None)
+        t["3"] = Table(x3.name, {c: x3[c] for c in ("TimeUS", "ErSc") if c in x3}, x3.fmt, x3.offsets)
         t["4"] = Table(x4.name, {c: x4[c] for c in ("TimeUS", "PI") if c in x4}, x4.fmt, x4.offsets)
         del x3, x4
     if not log.streams:
@@ -159,10 +172,13 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     _gnss_fusion_notes(fixes, log.streams)
 
     log.primary = _part(warnings, "primary core", [(0, 0)], _primary, df, family, cores, events)
+    from .selection import dataflash_selection
+    log.selection = _part(warnings, "lane selection", None, dataflash_selection, cores, family)
     log.states = _part(warnings, "states", {}, _states, cores, family)
     cores.clear()     # peak memory: the per-core tables are copied into the model by now
     log.motion = _part(warnings, "motion", None, _motion, df, log)
     log.truth = _part(warnings, "truth", None, _truth, df, log, warnings)
+    log.receiver = _part(warnings, "receiver accuracy", None, _receiver, df)
     log.in_air, log.in_air_source = _part(warnings, "in-air time", ([], "unknown: damaged records"),
                                           _in_air, df, end_us, vehicle, log.motion)
     for s in log.streams:
@@ -374,7 +390,7 @@ def _heights(df: DataFlash) -> list[SensorHeight]:
             sel &= gps["I"] == 0
         t = gps["TimeUS"][sel].astype(np.int64)
         var = np.full(len(t), np.nan)
-        gpa = df.take("GPA")
+        gpa = df.decode("GPA")  # kept: _receiver takes it later
         if gpa is not None and "VAcc" in gpa and len(gpa):
             ga = gpa["I"] == 0 if "I" in gpa else np.ones(len(gpa), bool)
             tg = gpa["TimeUS"][ga].astype(np.int64)
@@ -486,16 +502,11 @@ def _reset_events(core: int, x4: Table) -> list[Event]:
 
 def _primary(df: DataFlash, fam: str, cores, events: list[Event]) -> list[tuple[int, int]]:
     """Step function of the primary core from XKF4.PI, plus primary_change events."""
-    rows = [(t["4"]["TimeUS"].astype(np.int64), t["4"]["PI"].astype(np.int64))
-            for t in cores.values() if "4" in t and "PI" in t["4"]]
-    if not rows:
+    from .selection import primary_rows
+    rows = primary_rows(cores)
+    if rows is None:
         return [(0, min(cores) if cores else 0)]
-    tt = np.concatenate([r[0] for r in rows])
-    pi = np.concatenate([r[1] for r in rows])
-    order = np.argsort(tt, kind="stable")
-    tt, pi = tt[order], pi[order]
-    ok = pi >= 0
-    tt, pi = tt[ok], pi[ok]
+    tt, pi = rows
     if not len(tt):
         return [(0, 0)]
     ch = np.flatnonzero(pi[1:] != pi[:-1]) + 1
@@ -635,6 +646,17 @@ def _acceleration_ned(df: DataFlash, imu, t_out: np.ndarray) -> np.ndarray | Non
     acc = np.gradient(v_out, t_out * 1e-6, axis=0)
     acc[(t_out < ti[0]) | (t_out > ti[-1])] = np.nan
     return acc
+
+
+def _receiver(df: DataFlash) -> ReceiverAccuracy | None:
+    """GPA of the first receiver (GPA.I, where logged, numbers them)."""
+    gpa = df.take("GPA")
+    if gpa is None or not len(gpa) or "HAcc" not in gpa or "SAcc" not in gpa:
+        return None
+    first = np.asarray(gpa["I"]) == 0 if "I" in gpa else np.ones(len(gpa), bool)
+    return ReceiverAccuracy(time_us=np.asarray(gpa["TimeUS"], dtype=np.int64)[first],
+                            horizontal_m=np.asarray(gpa["HAcc"], dtype=float)[first],
+                            speed_m_s=np.asarray(gpa["SAcc"], dtype=float)[first], source="GPA.HAcc, SAcc")
 
 
 def _origin(df: DataFlash) -> tuple[float, float, float] | None:

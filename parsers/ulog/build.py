@@ -25,8 +25,8 @@ import numpy as np
 
 from ..intervals import time_intervals
 from ..model import (
-    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, SensorHeight, StateHistory, Truth, hold_onto,
-    printable, utc_iso,
+    Event, FlightLog, InnovationStream, LogError, Motion, Provenance, ReceiverAccuracy, SensorHeight, StateHistory,
+    Truth, hold_onto, printable, utc_iso,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -261,7 +261,8 @@ def read_ulog(path: str) -> FlightLog:
         vehicle=vehicle or "unknown", start_us=start_us, end_us=end_us, sha256=sha256,
         streams=streams, in_air=in_air, in_air_source=in_air_source, parameters=params,
         primary=_primary(topics, start_us), motion=_motion(topics), states=_states(topics),
-        truth=_truth(topics), events=_events(topics, ulog), warnings=warnings, estimator="EKF2",
+        truth=_truth(topics), receiver=_receiver(topics), events=_events(topics, ulog), warnings=warnings, estimator="EKF2",
+        selection=_selection(topics, start_us),
         metadata=_metadata(info, topics, start_us),
         heights=_heights(topics),
     )
@@ -622,7 +623,27 @@ def _streams(topics, params) -> tuple[list[InnovationStream], list[str]]:
                 s = _drop_inactive(s, topics, "estimator_status.control_mode_flags")
                 if s is not None:
                     streams.setdefault((multi_id, s.sensor), s)
+    _add_status_streams(topics, params, streams, warnings)
     return [streams[k] for k in sorted(streams)], warnings
+
+
+def _add_status_streams(topics, params, streams: dict, warnings: list[str]) -> None:
+    """Instances with no innovation topic: their estimator_status test ratios (parsers/ulog/status.py)."""
+    from .status import status_streams
+
+    covered = {inst for inst, _ in streams}
+    for (name, multi_id), data in sorted(topics.items()):
+        if name != "estimator_status" or multi_id in covered:
+            continue
+        found = status_streams(multi_id, data, params, SENSOR_INFO, _gate)
+        for s in found:
+            streams.setdefault((multi_id, s.sensor), s)
+        if found:
+            warnings.append(f"EKF instance {multi_id}: no innovation topic logged; its estimator_status test "
+                            f"ratios ({', '.join(s.sensor for s in found)}) are audited instead")
+        else:
+            warnings.append(f"EKF instance {multi_id}: no innovation topic logged and every estimator_status "
+                            "test ratio is 0 or NaN (no source in use)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -665,6 +686,11 @@ def _primary(topics, start_us) -> list[tuple[int, int]]:
     return out
 
 
+def _selection(topics, start_us):
+    from .status import selector_history
+    return selector_history(topics.get(("estimator_selector_status", 0)), start_us)
+
+
 def _motion(topics) -> Motion | None:
     lp = topics.get(("vehicle_local_position", 0))
     if lp is None or "vx" not in lp:
@@ -681,6 +707,16 @@ def _motion(topics) -> Motion | None:
         yaw=np.asarray(lp["heading"], dtype=float) if "heading" in lp else None,
         source="vehicle_local_position, vehicle_angular_velocity",
     )
+
+
+def _receiver(topics) -> ReceiverAccuracy | None:
+    gps = topics.get(("vehicle_gps_position", 0))
+    if gps is None or "eph" not in gps or "s_variance_m_s" not in gps:
+        return None
+    return ReceiverAccuracy(time_us=np.asarray(gps["timestamp"], dtype=np.int64),
+                            horizontal_m=np.asarray(gps["eph"], dtype=float),
+                            speed_m_s=np.asarray(gps["s_variance_m_s"], dtype=float),
+                            source="vehicle_gps_position.eph, s_variance_m_s")
 
 
 def _quat_yaw(q0, q1, q2, q3):
