@@ -312,10 +312,10 @@ GPS_UTC_LEAP_S = 18.0
 
 def utc_iso(unix_s: float) -> str | None:
     """ISO-8601 UTC text (``2026-12-17T03:48:19.250000Z``) for ``FlightLog.metadata["utc_start"]``;
-    None for a time before 2000 (an unset clock)."""
+    None outside 2000-2100 (an unset clock, or a damaged time field)."""
     import datetime as dt
 
-    if not unix_s or unix_s < 946684800.0:
+    if not (946684800.0 <= unix_s < 4102444800.0):      # also False for NaN
         return None
     return dt.datetime.fromtimestamp(unix_s, dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
