@@ -18,6 +18,7 @@ from .commands import ExitCode
 SUBCOMMANDS = {"check": "auditor.commands.check", "simulate": "auditor.sim.command",
                "nees": "auditor.commands.nees", "view": "auditor.timeline.command",
                "explain": "auditor.commands.explain", "diff": "auditor.commands.diff",
+               "report": "auditor.commands.report", "serve": "auditor.commands.serve",
                "fleet": "auditor.commands.fleet"}
 
 

@@ -22,11 +22,11 @@ def test_every_code_has_its_section_and_table_row():
     codes = re.findall(r"^## ([A-Z]{3}\d{3}) ", text, flags=re.M)
     assert codes == sorted(REGISTRY)
     assert {"LOG001", "LOG002", "LOG003", "LOG004", "EKF101", "EKF102", "EKF103", "EKF201", "EKF301", "EKF302",
-            "EKF401", "EKF402", "EKF501", "EKF502", "EKF601"} <= set(codes)
+            "EKF303", "EKF304", "EKF401", "EKF402", "EKF501", "EKF502", "EKF601", "EKF901"} <= set(codes)
     for code, cls in REGISTRY.items():
         assert f"| [{code}](#{code.lower()}-{cls.name}) | `{cls.name}` | {cls.scope} |" in text
         doc = cls.__doc__
-        positions = [doc.index(s) for s in SECTIONS]
+        positions = [doc.index(f"{s}\n") for s in SECTIONS]       # each a section heading, in this order
         assert positions == sorted(positions), code
         assert explain(code).startswith(f"{code} {cls.name}") and explain(cls.name) == explain(code)
 
