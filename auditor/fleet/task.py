@@ -26,15 +26,16 @@ def audit_one(path: str, vehicle_from: str = "auto", config: dict | None = None,
     from parsers import LogError, file_sha256, open_log
 
     from .. import __version__
-    from .. import AuditConfig, audit
+    from .. import AuditConfig, evaluate
     from ..report.result import AuditResult
     from .identity import airframe, start_utc, vehicle_identity, vehicle_kind
 
     t0 = time.perf_counter()
-    log, failure = None, None
+    log, failure, evaluation = None, None, None
     try:
         log = open_log(path)
-        result = audit(log, AuditConfig(**(config or {})))
+        evaluation = evaluate(log, AuditConfig(**(config or {})))
+        result = evaluation.result
     except LogError as exc:
         result, failure = AuditResult.failed(path, str(exc)), "unreadable"
     except Exception as exc:  # noqa: BLE001 - an engine bug on one log must not lose the fleet run
@@ -66,13 +67,13 @@ def audit_one(path: str, vehicle_from: str = "auto", config: dict | None = None,
     }
     out = {"flight": flight, "result": result.to_dict()}
     if report:
-        html = _report_html(log, result)
+        html = _report_html(log, evaluation or result)
         if html is not None:
             out["report_html"] = html
     return out
 
 
-def _report_html(log, result) -> str | None:
+def _report_html(log, audited) -> str | None:
     """The HTML report as text (rendered to a worker-local temporary file by the report module)."""
     import tempfile
 
@@ -83,10 +84,10 @@ def _report_html(log, result) -> str | None:
     with tempfile.TemporaryDirectory(prefix="ekf-audit-report-") as tmp:
         target = os.path.join(tmp, "report.html")
         try:
-            if log is None:
-                write_error_report(result, target)
+            if log is None or not hasattr(audited, "result"):
+                write_error_report(getattr(audited, "result", audited), target)
             else:
-                write_report(log, result, target)
+                write_report(log, audited, target)     # the Evaluation: its plots, no second audit
         except Exception:  # noqa: BLE001 - a report that cannot be drawn must not lose the audit
             return None
         with open(target, encoding="utf-8") as fh:

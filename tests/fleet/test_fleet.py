@@ -439,3 +439,23 @@ def test_fleet_rules_doc_in_sync_and_explain():
     cp = subprocess.run([sys.executable, "-m", "auditor", "explain", "FLT201"], capture_output=True, text=True,
                         env=ENV, check=True)
     assert cp.stdout.startswith("FLT201 fleet-nis-trend") and "Benjamini-Hochberg" in cp.stdout
+
+
+def test_reports_rendered_by_the_worker_and_linked(fleet_dir, tmp_path):
+    """--reports: the worker renders the single-log HTML report (it needs the FlightLog), the
+    client writes it under reports/, the fleet page links it instead of the JSON."""
+    from auditor.fleet.page import write_page
+    from auditor.fleet.task import audit_one
+
+    good = audit_one(str(fleet_dir / "V3" / "flight_08.ulg"), "folder", None, True)
+    (tmp_path / "bad.ulg").write_text("not a log")
+    bad = audit_one(str(tmp_path / "bad.ulg"), "folder", None, True)
+    assert "<html" in good["report_html"].lower() and "gnss_vel" in good["report_html"]
+    assert "bad.ulg" in bad["report_html"]
+    store = Store(tmp_path / "out")
+    for p in (good, bad):
+        store.write_log(p, None)
+    html = Path(write_page(store)).read_text()
+    for p in (good, bad):
+        link = f"reports/{p['flight']['sha256']}.v{SCHEMA_VERSION}.html"
+        assert f'href="{link}"' in html and (tmp_path / "out" / link).read_text() == p["report_html"]
