@@ -67,18 +67,8 @@ def _query_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _missing_extra() -> str | None:
-    import importlib.util
-
-    missing = [m for m in ("distributed", "duckdb", "scipy") if importlib.util.find_spec(m) is None]
-    return (f"ekf-audit fleet: needs {', '.join(missing)} (pip install 'ekf-auditor[fleet]')" if missing else None)
-
-
 def run(args, out=None, err=None) -> ExitCode:
     out, err = streams(out, err)
-    if (msg := _missing_extra()) is not None:
-        say(err, msg)
-        return ExitCode.BAD_INPUT
     argv = list(args.args)
     action = argv.pop(0) if argv and argv[0] in ACTIONS else "run"
     parser = {"run": _run_parser, "rank": _rank_parser, "query": _query_parser}[action]()
