@@ -18,7 +18,8 @@ from .commands import ExitCode
 SUBCOMMANDS = {"check": "auditor.commands.check", "simulate": "auditor.sim.command",
                "nees": "auditor.commands.nees", "view": "auditor.timeline.command",
                "explain": "auditor.commands.explain", "diff": "auditor.commands.diff",
-               "report": "auditor.commands.report", "serve": "auditor.commands.serve"}
+               "report": "auditor.commands.report", "serve": "auditor.commands.serve",
+               "fleet": "auditor.commands.fleet"}
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

@@ -16,10 +16,16 @@ def run(args, out=None, err=None) -> ExitCode:
 
     out, err = streams(out, err)
     if not args.code:
+        from ..fleet.rules import RULES
         for c in all_checks():
             say(out, f"{c.code}  {c.name}")
+        for code, r in RULES.items():
+            say(out, f"{code}  {r.name}")
         return ExitCode.OK
     text = explain(args.code)
+    if text is None:
+        from ..fleet.rules import explain as explain_fleet   # FLTxxx: the fleet's own rules
+        text = explain_fleet(args.code)
     if text is None:
         say(err, f"ekf-audit: unknown rule {args.code!r} (see `ekf-audit explain` for the list)")
         return ExitCode.BAD_INPUT

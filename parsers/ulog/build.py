@@ -26,7 +26,7 @@ import numpy as np
 from ..intervals import time_intervals
 from ..model import (
     Event, FlightLog, InnovationStream, LogError, Motion, Provenance, ReceiverAccuracy, SensorHeight, StateHistory,
-    Truth, hold_onto, printable,
+    Truth, hold_onto, printable, utc_iso,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -141,6 +141,7 @@ CONTEXT_TOPICS = [
     "estimator_event_flags", "vehicle_land_detected", "vehicle_local_position",
     "vehicle_angular_velocity", "vehicle_local_position_groundtruth", "vehicle_status",
     "yaw_estimator_status", "vehicle_gps_position", "vehicle_air_data", "distance_sensor",
+    "sensor_gps",
 ]
 INNOVATION_TOPICS = (["estimator_aid_src_" + s for s in AID_SRC_SENSOR]
                      + ["estimator_innovations", "estimator_innovation_variances",
@@ -262,9 +263,25 @@ def read_ulog(path: str) -> FlightLog:
         primary=_primary(topics, start_us), motion=_motion(topics), states=_states(topics),
         truth=_truth(topics), receiver=_receiver(topics), events=_events(topics, ulog), warnings=warnings, estimator="EKF2",
         selection=_selection(topics, start_us),
-        metadata={k: str(v) for k, v in info.items() if k.startswith(("ver_", "sys_", "time_ref"))},
+        metadata=_metadata(info, topics, start_us),
         heights=_heights(topics),
     )
+
+
+def _metadata(info: dict, topics, start_us: int) -> dict[str, str]:
+    """The info fields that say what and whose the log is, plus ``utc_start`` from the GPS clock."""
+    md = {k: str(v) for k, v in info.items() if k.startswith(("ver_", "sys_", "time_ref"))}
+    for name in ("vehicle_gps_position", "sensor_gps"):
+        gps = topics.get((name, 0))
+        if gps is not None and "time_utc_usec" in gps:
+            ok = np.flatnonzero(np.asarray(gps["time_utc_usec"]) > 0)
+            if len(ok):
+                i = ok[0]
+                utc = utc_iso(float(gps["time_utc_usec"][i]) * 1e-6 - (int(gps["timestamp"][i]) - start_us) * 1e-6)
+                if utc:
+                    md["utc_start"] = utc
+                    break
+    return md
 
 
 def _heights(topics) -> list[SensorHeight]:
