@@ -95,3 +95,13 @@ def write_report(log, audited, path: str | os.PathLike) -> int:
         fh.write(html)
     return len(html.encode("utf-8"))
 
+
+
+def write_error_report(result: AuditResult, path: str | os.PathLike) -> int:
+    """The report of a log that could not be read: its one-line error, nothing else."""
+    from ..atomic import atomic_write
+
+    html = render_report(view_payload(result, None))
+    with atomic_write(path) as fh:
+        fh.write(html)
+    return len(html.encode("utf-8"))
