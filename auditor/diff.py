@@ -73,7 +73,7 @@ def _delay_ms(s) -> float | None:
 def _honesty(a, b) -> str:
     """From the verdicts (which carry the statistics' false-alarm control): consistent in both is
     unchanged whatever the effects do (their difference is sampling noise); a verdict reached or
-    lost decides; inconsistent in both compares ``|log effect|``."""
+    lost decides; inconsistent in both compares ``|log effect|`` where both come from the same source."""
     if not (a and b and a.evaluated and b.evaluated):
         return "not comparable"
     ok_a, ok_b = a.verdict == "consistent", b.verdict == "consistent"
@@ -83,6 +83,9 @@ def _honesty(a, b) -> str:
         return "more honest"
     if ok_a:
         return "less honest"
+    if a.source != b.source:   # e.g. a .bin's XKF3 innovations against its .tlog's 1 Hz test ratios:
+        # the verdicts compare, the effect sizes of two different measurements do not
+        return "unchanged" if a.verdict == b.verdict else "not comparable"
     if not (a.effect and b.effect and a.effect > 0 and b.effect > 0):
         return "not comparable"
     da, db = abs(math.log(a.effect)), abs(math.log(b.effect))
