@@ -254,15 +254,16 @@ def test_crash_hang_and_memory_hog_recorded_others_complete(fleet_dir, tmp_path)
     for n, src in zip(names, srcs):
         shutil.copy(src, logs / n)
     task = functools.partial(faulty_audit, crash=("crash.ulg",), hang=("hang.ulg",), hog=("hog.ulg",))
+    # timeout 30 s: far above an innocent log's audit (~1 s) even on a loaded 2-core machine
     out = tmp_path / "out"
-    s = run_fleet([str(logs)], FleetOptions(out=str(out), workers=2, memory_limit="700MiB", timeout_s=10,
+    s = run_fleet([str(logs)], FleetOptions(out=str(out), workers=2, memory_limit="700MiB", timeout_s=30,
                                             quiet=True, analyse=False), task=task)
     got = {Path(p).name: (st, fail, err) for p, st, fail, err in
            _con(out).execute("SELECT path, status, failure, error FROM flights").fetchall()}
     assert len(got) == 7
     assert got["crash.ulg"][:2] == ("failed", "killed") and "died" in got["crash.ulg"][2]
     assert got["hog.ulg"][:2] == ("failed", "killed")
-    assert got["hang.ulg"][:2] == ("failed", "timeout") and "10 s" in got["hang.ulg"][2]
+    assert got["hang.ulg"][:2] == ("failed", "timeout") and "30 s" in got["hang.ulg"][2]
     for n in ("a.ulg", "b.ulg", "c.bin", "d.bin"):
         assert got[n][0] in ("pass", "warn", "fail") and got[n][1] is None, n
     assert dict(s.failed) == {"killed": 2, "timeout": 1}
