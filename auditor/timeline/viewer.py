@@ -33,22 +33,27 @@ STARTUP_TIMEOUT_S = 30.0
 
 def write_rrd(log: FlightLog, report: dict | None, path: str | os.PathLike, *,
               application_id: str = "ekf-audit") -> Path:
-    """Write the recording (blueprint included) to ``path`` headlessly and return the path.
+    """Write the recording (blueprint included) to ``path`` headlessly and atomically; return the path.
 
     An explicit file is an explicit request for data, so ``RERUN=off`` is lifted for it.
     Raises :class:`TimelineError` if the file could not be written or came out empty.
     """
+    from ..atomic import atomic_path
+
     path = Path(path)
     if path.parent and not path.parent.exists():
         raise TimelineError(f"{path}: directory {path.parent} does not exist")
     rec = build_recording(log, report, application_id=application_id, force_enable=True)
-    try:
-        rec.save(str(path))
-        rec.flush(timeout_sec=120)
-    finally:
-        rec.disconnect()
-    if not path.exists() or path.stat().st_size == 0:
-        raise TimelineError(f"{path}: rerun wrote no data")
+    # written under a temporary name and renamed when complete: a run killed mid-write never
+    # leaves a half-written recording under the final name
+    with atomic_path(path) as tmp:
+        try:
+            rec.save(str(tmp))
+            rec.flush(timeout_sec=120)
+        finally:
+            rec.disconnect()
+        if tmp.stat().st_size == 0:
+            raise TimelineError(f"{path}: rerun wrote no data")
     return path
 
 

@@ -371,9 +371,9 @@ class _Reader:
         u = self.u
         head = fh.read(16)
         if len(head) != 16:
-            raise ULogReaderError("Invalid file format (Header too short)")
+            raise ULogReaderError(f"file of {len(head)} bytes is shorter than the 16-byte ULog header")
         if head[:7] != HEADER_BYTES:
-            raise ULogReaderError("Invalid file format (Failed to parse header)")
+            raise ULogReaderError("no ULog magic at byte 0")
         u.file_version = head[7]
         u.start_timestamp, = _U64.unpack(head[8:])
         u.last_timestamp = u.start_timestamp
@@ -409,7 +409,8 @@ class _Reader:
                         offs.pop()
                     u.compat_flags, u.incompat_flags, u.appended_offsets = compat, incompat, offs
                     if u.incompat_flags[0] & ~1 or any(u.incompat_flags[1:]):
-                        raise ULogReaderError("Unknown incompatible flag set: cannot parse the log")
+                        raise ULogReaderError(f"unknown incompatible flag set in the flag bits message at byte "
+                                              f"{start}: cannot parse the log")
                 else:
                     if typ == 0 or size == 0 or size > 10000:
                         # garbage header: step one byte (pyulog's relative seek(-2 - size) goes
