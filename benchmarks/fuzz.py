@@ -30,6 +30,7 @@ Nothing here asserts: tests/test_fuzz.py runs a few hundred cases and asserts.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import glob
 import json
 import os
@@ -291,6 +292,8 @@ def _status_kb(key: str) -> int:
 def _run_child(path: str, mem_bytes: int, wfd: int) -> None:
     """In the forked child: cap memory, audit ``path``, write one JSON result line, exit."""
     res: dict = {}
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
     try:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, 1)
@@ -366,18 +369,24 @@ def run_case(path: str, timeout_s: float, mem_mb: int) -> dict:
     buf = b""
     deadline = t0 + timeout_s
     timed_out = False
-    while True:
-        left = deadline - time.perf_counter()
-        if left <= 0:
-            timed_out = True
-            break
-        ready, _, _ = select.select([r], [], [], left)
-        if not ready:
-            continue
-        chunk = os.read(r, 65536)
-        if not chunk:
-            break
-        buf += chunk
+    try:
+        while True:
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                timed_out = True
+                break
+            ready, _, _ = select.select([r], [], [], left)
+            if not ready:
+                continue
+            chunk = os.read(r, 65536)
+            if not chunk:
+                break
+            buf += chunk
+    except KeyboardInterrupt:       # the run is being stopped: take the child down with it
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        os.close(r)
+        raise
     wall = time.perf_counter() - t0
     if timed_out:
         os.kill(pid, signal.SIGKILL)
@@ -405,8 +414,12 @@ def default_logs() -> list[Path]:
 
 
 def fuzz(files: list[Path], cases: int, seed: int, *, timeout_s: float = 10.0, mem_mb: int = 2048,
-         first: int = 0, write_failures: str | None = None, progress=None) -> dict:
-    """Run ``cases`` cases (indices ``first`` ...) and return the summary dict."""
+         first: int = 0, write_failures: str | None = None, progress=None,
+         json_path: str | None = None) -> dict:
+    """Run ``cases`` cases (indices ``first`` ...) and return the summary dict.
+
+    With ``json_path`` the summary so far is (atomically) rewritten every ``progress`` cases; an
+    interruption (Ctrl-C, SIGTERM) ends the run early with the summary of the finished cases."""
     import parsers  # noqa: F401  - imported once here, shared by every forked child
     import auditor  # noqa: F401
 
@@ -419,6 +432,8 @@ def fuzz(files: list[Path], cases: int, seed: int, *, timeout_s: float = 10.0, m
         baseline[f.name] = dict(res, size=len(blobs[f]))
     results: list[Case] = []
     t_start = time.perf_counter()
+    signal.signal(signal.SIGTERM, _interrupt)
+    path = os.path.join(tmp, "none")
     try:
         for i in range(first, first + cases):
             src, kind, data = make_case(seed, i, files, blobs)
@@ -444,9 +459,28 @@ def fuzz(files: list[Path], cases: int, seed: int, *, timeout_s: float = 10.0, m
                 bad = sum(r.outcome not in PASS for r in results)
                 print(f"  {i - first + 1} cases, {bad} failing, {time.perf_counter() - t_start:.0f} s",
                       file=sys.stderr, flush=True)
+                if json_path:
+                    write_json(json_path, summarise(results, baseline, seed, time.perf_counter() - t_start))
+    except KeyboardInterrupt:
+        print(f"  interrupted after {len(results)} cases", file=sys.stderr, flush=True)
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(path)
     finally:
         os.rmdir(tmp)
-    return summarise(results, baseline, seed, time.perf_counter() - t_start)
+    summary = summarise(results, baseline, seed, time.perf_counter() - t_start)
+    if json_path:
+        write_json(json_path, summary)
+    return summary
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def write_json(path: str, summary: dict) -> None:
+    from auditor.atomic import atomic_write
+    with atomic_write(path) as fh:
+        json.dump(summary, fh, indent=1)
 
 
 def summarise(results: list[Case], baseline: dict, seed: int, elapsed: float) -> dict:
@@ -542,12 +576,8 @@ def main(argv=None) -> int:
     files = [Path(p) for pat in args.logs for p in sorted(glob.glob(pat))] if args.logs else default_logs()
     first, cases = (args.case, 1) if args.case is not None else (args.first, args.cases)
     s = fuzz(files, cases, args.seed, timeout_s=args.timeout, mem_mb=args.mem_mb, first=first,
-             write_failures=args.write_failures, progress=args.progress)
+             write_failures=args.write_failures, progress=args.progress, json_path=args.json)
     print_summary(s)
-    if args.json:
-        from auditor.atomic import atomic_write
-        with atomic_write(args.json) as fh:
-            json.dump(s, fh, indent=1)
     return 0
 
 
