@@ -8,7 +8,7 @@ import pytest
 
 pytest.importorskip("rerun")
 
-from auditor import audit  # noqa: E402
+from auditor import evaluate  # noqa: E402
 from auditor.timeline import TimelineError, viewer, write_rrd  # noqa: E402
 from parsers import open_log  # noqa: E402
 
@@ -18,7 +18,7 @@ LOG = Path(__file__).resolve().parents[1] / "sample_logs" / "sim_healthy.bin"
 @pytest.fixture(scope="module")
 def flight():
     log = open_log(LOG)
-    return log, audit(log).to_dict()
+    return log, evaluate(log)
 
 
 def test_rrd_is_renamed_into_place_when_complete(tmp_path, flight):

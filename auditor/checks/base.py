@@ -16,7 +16,7 @@ class Check:
 
     code: ClassVar[str] = ""
     name: ClassVar[str] = ""
-    scope: ClassVar[str] = "stream"   # "stream" or "log"
+    scope: ClassVar[str] = "stream"   # "stream", "log", or "post" (a log check after the stream checks)
     needs: ClassVar[tuple[str, ...]] = ()   # the evidence run() asks its context for
 
     def run(self, ctx) -> list[Finding]:  # pragma: no cover - interface

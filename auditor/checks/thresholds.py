@@ -27,6 +27,13 @@ MIN_BIAS_SIGMA = 0.3     # |mean| / typical sqrt(S)
 MIN_DRIFT_SIGMA = 1.0    # fitted change over the flight / typical sqrt(S)
 MIN_BIAS_ROWS = 30       # fewer rows outside glitch bursts: no bias or drift test
 
+MIN_HEADING_ERROR_DEG = 2.5    # compass heading error reported (EKF303): a good calibration leaves 1-2 deg
+ORIENTATION_ERROR_DEG = 20.0   # beyond this the compass is more likely mounted rotated than mis-calibrated
+HEADING_HIGHPASS_S = 12.0      # high-pass of the velocity method: longer than a turn, shorter than accel-bias drift
+GSF_BLOCK_S = 20.0             # batch length of the GSF-yaw comparison: twice a GSF's error correlation time
+MIN_HEIGHT_DRIFT_M_S = 0.01    # height-source drift reported (EKF304): slower is what GNSS height wanders ...
+MIN_HEIGHT_CHANGE_M = 1.0      # ... and it must move the height by this much over the flight
+
 # EKF4xx gating and glitches
 MAX_GLITCH_FRACTION = 0.25   # outliers beyond this share (of samples, and of the flight) are the stream, not glitches
 BURST_MERGE_S = 1.0          # outliers closer than this are one burst; also the guard around a burst
@@ -42,6 +49,9 @@ DELAY_STEP_S = 0.02      # search grid of the delay
 HIGHPASS_S = {"velocity": 6.0, "yaw": 12.0}   # moving average removed before the delay alignment
 DELAY_BOOTSTRAP = 200    # bootstrap replicates of the delay interval
 MIN_LEVER_M = 0.2        # smallest antenna offset reported
+
+# EKF9xx root cause
+MIN_SHARED_R = 0.2       # baro / GNSS vertical-velocity innovation correlation that is a shared state error
 
 # EKF6xx NEES
 NEES_UNSEEN_FACTOR = 3.0  # NEES ratio above this multiple of the NIS ratio: "a direction no sensor sees"
@@ -59,4 +69,8 @@ QUOTED = {
     "MIN_DELAY_MS": f"{1000 * MIN_DELAY_S:g}", "MAX_DELAY_SHIFT_S": f"{MAX_DELAY_SHIFT_S:g}",
     "HIGHPASS_VELOCITY_S": f"{HIGHPASS_S['velocity']:g}", "HIGHPASS_YAW_S": f"{HIGHPASS_S['yaw']:g}",
     "MIN_LEVER_M": f"{MIN_LEVER_M:g}", "NEES_UNSEEN_FACTOR": f"{NEES_UNSEEN_FACTOR:g}",
+    "MIN_HEADING_ERROR_DEG": f"{MIN_HEADING_ERROR_DEG:g}", "ORIENTATION_ERROR_DEG": f"{ORIENTATION_ERROR_DEG:g}",
+    "HEADING_HIGHPASS_S": f"{HEADING_HIGHPASS_S:g}", "GSF_BLOCK_S": f"{GSF_BLOCK_S:g}",
+    "MIN_HEIGHT_DRIFT_M_S": f"{MIN_HEIGHT_DRIFT_M_S:g}", "MIN_HEIGHT_CHANGE_M": f"{MIN_HEIGHT_CHANGE_M:g}",
+    "MIN_SHARED_R": f"{MIN_SHARED_R:g}",
 }

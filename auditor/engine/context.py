@@ -70,6 +70,7 @@ class AuditContext:
                 raise EvidenceError(f"evidence {spec.name!r} declared twice")
             self._specs[spec.name] = spec
         self._cache: dict[tuple[str, int | None], Any] = {}
+        self.findings: list = []        # every stream and log rule's findings, for the "post" rules
         self._computing: set[tuple[str, int | None]] = set()
 
     def check_needs(self, owner: str, needs: tuple[str, ...]) -> None:
@@ -141,6 +142,11 @@ class LogContext(_View):
     @property
     def evaluations(self) -> list[StreamEvaluation]:
         return self.audit.evaluations
+
+    @property
+    def findings(self) -> list:
+        """The findings of every stream and log rule (filled before the ``post`` rules run)."""
+        return self.audit.findings
 
     def evidence(self, name: str):
         self._declared(name)
