@@ -14,7 +14,8 @@ import numpy as np
 
 from parsers.intervals import runs
 
-from ..stats.whiteness import dist, normalised_innovations
+from ..stats import distributions as dist
+from ..stats.whiteness import normalised_innovations
 from .base import evidence
 from .thresholds import BURST_MERGE_S, FAMILIES, MAX_GLITCH_FRACTION
 
