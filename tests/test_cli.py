@@ -71,3 +71,29 @@ def test_explain_prints_rule_docs():
 def test_usage(args, code):
     r = run(*args)
     assert r.returncode == code and "Traceback" not in r.stderr and "usage" in (r.stdout + r.stderr)
+
+
+def test_an_audit_crash_on_one_log_is_one_line_and_exit_2(tmp_path, monkeypatch):
+    """An unexpected exception while auditing one log (a bug the fuzz harness would flag) is not a
+    traceback with exit 1 (the --fail-on code): one line naming the file, the other logs audited."""
+    import io
+
+    import auditor
+    from auditor.cli import main
+    real = auditor.evaluate
+    bad_log = real_log_path("pyulog__sample_log_small.ulg")
+
+    def evaluate(log, cfg=None):
+        if log.path.endswith("pyulog__sample_log_small.ulg"):
+            raise ValueError("boom")
+        return real(log, cfg)
+    monkeypatch.setattr(auditor, "evaluate", evaluate)
+    out, err, report = io.StringIO(), io.StringIO(), tmp_path / "r.json"
+    code = main(["check", str(bad_log), str(real_log_path("flight-review-rs__ekf_failure.ulg")),
+                 "--json", str(report), "-q", "--fail-on", "warn"], out=out, err=err)
+    assert code == 2
+    lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
+    assert len(lines) == 1 and "internal error in the audit (ValueError: boom)" in lines[0]
+    assert str(bad_log) in lines[0]
+    results = json.loads(report.read_text())
+    assert results[0]["status"] == "error" and results[1]["sensors"]

@@ -34,6 +34,8 @@ def _console(stream):
 
 
 def run(args, out=None, err=None) -> ExitCode:
+    from parsers.model import printable
+
     from .. import AuditConfig, evaluate
     from ..report import AuditResult, render_terminal, to_json
 
@@ -51,7 +53,15 @@ def run(args, out=None, err=None) -> ExitCode:
             results.append(AuditResult.failed(path, problem))
             bad = True
             continue
-        evaluation = evaluate(log, cfg)
+        try:
+            evaluation = evaluate(log, cfg)
+        except Exception as exc:  # noqa: BLE001 - an audit bug on one log: one line, the others go on
+            problem = printable(f"{path}: internal error in the audit ({type(exc).__name__}: {exc}); "
+                                "please report it with this log")
+            say(err, f"error: {problem}")
+            results.append(AuditResult.failed(path, problem))
+            bad = True
+            continue
         result = evaluation.result
         results.append(result)
         worst = max(worst, RANK.get(result.status, 0))
