@@ -162,7 +162,7 @@ def _load(path: str):
 
     The lean reader (parsers/ulog/reader.py) gives pyulog's exact fields and rows several times
     faster.  pyulog is used only where the reader declares a layout unsupported
-    (:class:`ULogReaderUnsupported`: appended data, a message id subscribed twice), and a note says
+    (:class:`ULogReaderUnsupported`: appended data), and a note says
     so.  Any other exception from the reader is a reader bug: it is reported as one, not hidden
     behind a silent (and slow) fallback.  pyulog prints its warnings to stdout, so they are
     captured (``--json -`` must stay clean).

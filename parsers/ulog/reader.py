@@ -53,8 +53,11 @@ Non-data messages and everything irregular go through a step-by-step port of pyu
 magic left step through the garbage byte by byte, as pyulog does, but vectorised; truncated last message
 → dropped; a topic without an 8-byte ``timestamp`` → its first row ends the read).  What it cannot
 reproduce faithfully it refuses with :class:`ULogReaderUnsupported` so the caller can fall back to pyulog:
-a msg_id subscribed twice, appended data (FLAG_BITS incompat bit 0 with offsets: pyulog 1.3.0 drops every
-data message after the first offset, see ``read_data``).  An unknown incompat flag, a bad magic or a file
+appended data (FLAG_BITS incompat bit 0 with offsets: pyulog 1.3.0 drops every data message after the
+first offset, see ``read_data``).  Where pyulog has no sensible answer the reader does its own, and
+says so in ``damaged_records``: a subscription repeated unchanged (a block written twice) is ignored; a
+msg_id subscribed again for another topic (a second recording after a reboot, or damage) ends the read
+there.  An unknown incompat flag, a bad magic or a file
 shorter than the header raise :class:`ULogReaderError` (pyulog refuses those too).
 """
 
@@ -648,9 +651,19 @@ class _Reader:
                     msg_id, = _U16.unpack(data[1:3])
                     name = _parse_string(data[3:])
                     lay = self._layout(name)        # KeyError -> corruption, like pyulog
-                    if msg_id in self.subs:
-                        raise ULogReaderUnsupported(
-                            f"msg_id {msg_id} subscribed twice ({self.subs[msg_id].name!r}, {name!r})")
+                    old = self.subs.get(msg_id)
+                    if old is not None and (old.name, old.multi_id) == (name, multi_id):
+                        # the same subscription again (a block written twice): nothing changes
+                        p = nextp
+                        continue
+                    if old is not None:
+                        # msg_id re-used for another topic: a second recording (a reboot) or
+                        # damage; its data cannot be told from the first one's, so reading ends
+                        u.damaged(base + p, typ, f"msg_id {msg_id} subscribed again as {name!r} (it was "
+                                                 f"{old.name!r}): a second recording? the rest of the file "
+                                                 "is not read")
+                        stop = True
+                        break
                     sub = _Subscription(multi_id, msg_id, name, lay, base + p)
                     if sub.timestamp_offset + 8 > sub.itemsize:
                         # no 8 bytes of 'timestamp' in the message: its first row ends pyulog's read
@@ -681,6 +694,12 @@ class _Reader:
                 elif typ == _T_SYNC:
                     u.sync_count += 1
                 else:
+                    if bytes(buf[p:p + len(HEADER_BYTES)]) == HEADER_BYTES:
+                        # another ULog file starts here (two recordings in one file, a reboot)
+                        u.damaged(base + p, None, "a second ULog recording starts here; the rest of "
+                                                  "the file is not read")
+                        stop = True
+                        break
                     if typ == 0 or size == 0 or size > 10000:
                         # garbage header: advance a single byte, then look for the sync magic
                         u.file_corruption = True

@@ -658,8 +658,8 @@ def test_dataflash_head_then_random_bytes_is_bounded(tmp_path):
     """A DataFlash head followed by 3 MB of random bytes: read (the indexer's per-byte 'bad header'
     lines are no longer kept: ~340 bytes of memory per input byte), the garbage reported once with
     the offset of its first byte (benchmarks/fuzz.py measures the time and memory)."""
-    src = need(SRC).read_bytes()
-    df = DataFlash(str(need(SRC)))
+    src = real_log_path(SRC).read_bytes()
+    df = DataFlash(str(real_log_path(SRC)))
     head_end = int(df.offsets("XKF1")[0])            # everything before the first EKF record
     df.close()
     rng = np.random.default_rng(11)

@@ -265,3 +265,44 @@ def test_ulog_head_then_random_bytes_terminates(tmp_path):
                 open_log(p)
             except LogError as exc:
                 assert str(exc).startswith(str(p)) and str(exc).isprintable()
+
+
+def _ulog_messages(raw: bytes):
+    pos, out = 16, []
+    while pos + 3 <= len(raw):
+        size = raw[pos] | raw[pos + 1] << 8
+        if pos + 3 + size > len(raw):
+            break
+        out.append((pos, raw[pos + 2], size))
+        pos += 3 + size
+    return out
+
+
+def test_block_with_subscriptions_written_twice(tmp_path):
+    """A block holding subscriptions and data written twice: the repeated subscriptions change
+    nothing (no fallback to pyulog, which walks such a file byte by byte), the repeated rows go back in
+    time and are dropped, and the flight is the original one."""
+    src = real_log_path("flight-review-rs__ekf_failure.ulg")
+    raw = src.read_bytes()
+    msgs = _ulog_messages(raw)
+    adds = [p for p, t, _ in msgs if t == ord("A")]
+    a = adds[0]
+    b = next(p for p, _, _ in msgs if p > adds[-1] + 50_000)   # a message boundary after them
+    p = tmp_path / "twice.ulg"
+    p.write_bytes(raw[:b] + raw[a:b] + raw[b:])
+    log = open_log(p)
+    assert not any("pyulog" in w for w in log.warnings)
+    assert any("time stamps that repeat, go backwards" in w for w in log.warnings)
+    _streams_equal(log, open_log(src))
+
+
+def test_a_second_recording_ends_the_ulog_read(tmp_path):
+    """Two ULogs in one file (a reboot): the second one's subscriptions re-use the message ids for
+    other topics; the first flight is read as it is alone and the warning names the byte."""
+    first = real_log_path("flight-review-rs__ekf_failure.ulg").read_bytes()
+    second = real_log_path("px4-ulog-rs__corrupt_unregistered_msg_id.ulg").read_bytes()
+    p = tmp_path / "two.ulg"
+    p.write_bytes(first + second)
+    log = open_log(p)
+    _streams_equal(log, open_log(real_log_path("flight-review-rs__ekf_failure.ulg")))
+    assert any("damaged record(s) skipped" in w for w in log.warnings), log.warnings
