@@ -98,3 +98,22 @@ def audited(tmp_path_factory):
             cache[key] = (audit(log).to_dict(), label, log)
         return cache[key]
     return get
+
+
+
+def fuzz_module():
+    """benchmarks/fuzz.py as a module (the mutation harness, and its format walkers)."""
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location("ekf_fuzz", REPO / "benchmarks" / "fuzz.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod          # dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def ulog_messages(raw: bytes) -> list[tuple[int, int, int]]:
+    """(offset, type, size) of a ULog's messages by a naive sequential walk: a reference independent
+    of the reader (the fuzz harness's walker)."""
+    return fuzz_module().ulog_messages(raw, limit=10**9)

@@ -8,23 +8,11 @@ deterministic, so a failure here reproduces with ``python benchmarks/fuzz.py --s
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-def _fuzz_module():
-    spec = importlib.util.spec_from_file_location("ekf_fuzz", REPO / "benchmarks" / "fuzz.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod          # dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
+from conftest import REPO, fuzz_module
 
 
 def test_cases_are_deterministic():
-    fuzz = _fuzz_module()
+    fuzz = fuzz_module()
     files = sorted((REPO / "sample_logs").glob("*.bin"))[:2]
     blobs = {f: f.read_bytes() for f in files}
     a = [fuzz.make_case(5, i, files, blobs) for i in range(20)]
@@ -35,7 +23,7 @@ def test_cases_are_deterministic():
 
 
 def test_two_hundred_damaged_logs(tmp_path):
-    fuzz = _fuzz_module()
+    fuzz = fuzz_module()
     files = sorted(p for p in (REPO / "sample_logs").iterdir() if p.suffix.lower() in (".ulg", ".bin"))
     assert len(files) >= 8
     summary = fuzz.fuzz(files, 200, 2026, timeout_s=30.0, mem_mb=2048,

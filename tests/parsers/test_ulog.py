@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import real_log_path, real_logs
+from conftest import real_log_path, real_logs, ulog_messages
 
 from auditor.stats.consistency import nis_per_axis
 from parsers import LogError, open_log
@@ -267,24 +267,13 @@ def test_ulog_head_then_random_bytes_terminates(tmp_path):
                 assert str(exc).startswith(str(p)) and str(exc).isprintable()
 
 
-def _ulog_messages(raw: bytes):
-    pos, out = 16, []
-    while pos + 3 <= len(raw):
-        size = raw[pos] | raw[pos + 1] << 8
-        if pos + 3 + size > len(raw):
-            break
-        out.append((pos, raw[pos + 2], size))
-        pos += 3 + size
-    return out
-
-
 def test_block_with_subscriptions_written_twice(tmp_path):
     """A block holding subscriptions and data written twice: the repeated subscriptions change
     nothing (no fallback to pyulog, which walks such a file byte by byte), the repeated rows go back in
     time and are dropped, and the flight is the original one."""
     src = real_log_path("flight-review-rs__ekf_failure.ulg")
     raw = src.read_bytes()
-    msgs = _ulog_messages(raw)
+    msgs = ulog_messages(raw)
     adds = [p for p, t, _ in msgs if t == ord("A")]
     a = adds[0]
     b = next(p for p, _, _ in msgs if p > adds[-1] + 50_000)   # a message boundary after them

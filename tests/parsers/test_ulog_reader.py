@@ -19,7 +19,7 @@ import numpy as np
 import pyulog
 import pytest
 
-from conftest import REAL_LOGS
+from conftest import REAL_LOGS, ulog_messages
 from parsers.ulog.reader import LeanULog, ULogReaderError, ULogReaderUnsupported, read_ulog_topics
 
 ULOGS = sorted(REAL_LOGS.glob("*.ulg")) if REAL_LOGS.is_dir() else []
@@ -201,18 +201,6 @@ def test_mutated_logs_match_pyulog(tmp_path):
             raise AssertionError(f"mutation #{i} ({kind}): {exc}") from exc
 
 
-def _message_offsets(raw: bytes, start: int = 16):
-    """Naive sequential walk (header offsets, types) - a reference independent of the reader."""
-    pos, out = start, []
-    while pos + 3 <= len(raw):
-        size = raw[pos] | raw[pos + 1] << 8
-        if pos + 3 + size > len(raw):
-            break
-        out.append((pos, raw[pos + 2], size))
-        pos += 3 + size
-    return out
-
-
 def _compare_with_pyulog(path):
     with contextlib.redirect_stdout(io.StringIO()):
         ref = pyulog.ULog(str(path))
@@ -228,7 +216,7 @@ def test_fake_headers_inside_payloads(tmp_path):
     found as candidates by the vectorised scan but must never be taken as messages."""
     src = next((p for p in ULOGS if "ekf_failure" in p.name), ULOGS[0])
     raw = bytearray(src.read_bytes())
-    msgs = _message_offsets(bytes(raw))
+    msgs = ulog_messages(bytes(raw))
     data = [(p, s) for p, t, s in msgs if t == ord("D")]
     # a real (size, 'D', msg_id) header to copy, of a message smaller than the ones we plant it in
     small = min(data, key=lambda ps: ps[1])
@@ -256,7 +244,7 @@ def test_appended_data_is_refused_for_pyulog(tmp_path):
         pytest.skip("needs flight-review-rs__ekf_failure.ulg (it has a FLAG_BITS message)")
     raw = bytearray(src.read_bytes())
     assert raw[16 + 2] == ord("B")
-    msgs = _message_offsets(bytes(raw))
+    msgs = ulog_messages(bytes(raw))
     b = bytearray(raw)
     b[16 + 3 + 8] |= 1                                   # incompat_flags[0] bit 0: data appended
     b[16 + 3 + 16:16 + 3 + 24] = msgs[len(msgs) // 2][0].to_bytes(8, "little")
