@@ -21,8 +21,8 @@ wall-clock timeout (the child is killed).  Outcomes:
     crash           the child died (signal, or exited without a result)
 
 Only ok and log_error are passes.  The summary gives the counts by outcome, by seed file and by
-mutation, the slowest cases (wall and CPU time, and CPU time per byte relative to the same
-log undamaged), the largest peak-RSS growth relative to the file size, and one line per failure
+mutation, the slowest cases (wall and CPU time, and CPU time relative to the same log
+undamaged, scaled by the file's growth where the damage added bytes), the largest peak-RSS growth relative to the file size, and one line per failure
 signature.  ``--write-failures DIR`` writes every failing case's bytes and a JSON line about it.
 Nothing here asserts: tests/test_fuzz.py runs a few hundred cases and asserts.
 """
@@ -500,11 +500,12 @@ def summarise(results: list[Case], baseline: dict, seed: int, elapsed: float) ->
         if r.outcome not in PASS:
             signatures.setdefault(r.signature, []).append(r.index)
     for r in results:
-        # CPU per byte against the undamaged seed file's (a splice or an appended log changes the size)
+        # CPU against the undamaged seed file's, scaled up where the damage made the file bigger
+        # (a splice, an appended log): a damaged log should cost no more than the log undamaged
         base = baseline.get(r.seed_file, {})
-        per_byte = (base.get("cpu_s") or 0.0) / max(base.get("size", 1), 1)
-        r.extra["cpu_vs_undamaged"] = (round(r.cpu_s / max(r.size, 1) / per_byte, 2)
-                                       if (base.get("cpu_s") or 0.0) > 0.05 else None)
+        base_cpu = base.get("cpu_s") or 0.0
+        grown = max(1.0, r.size / max(base.get("size", 1), 1))
+        r.extra["cpu_vs_undamaged"] = round(r.cpu_s / (base_cpu * grown), 2) if base_cpu > 0.05 else None
         r.extra["rss_growth_per_file_byte"] = round(r.rss_growth_mb * (1 << 20) / max(r.size, 1), 3)
     slowest = sorted(results, key=lambda r: r.wall_s, reverse=True)[:5]
     ratio = [r for r in results if r.extra["cpu_vs_undamaged"] is not None]
@@ -545,8 +546,8 @@ def print_summary(s: dict) -> None:
     print("slowest (wall):")
     for r in s["slowest"]:
         print(f"  case {r['case']} {r['mutation']} on {r['seed_file']} ({r['size']} B): {r['wall_s']:.2f} s wall, "
-              f"{r['cpu_s']:.2f} s CPU, x{r['cpu_vs_undamaged']} the undamaged log's CPU per byte, {r['outcome']}")
-    print("most CPU per byte relative to the undamaged log:")
+              f"{r['cpu_s']:.2f} s CPU, x{r['cpu_vs_undamaged']} the undamaged log's CPU, {r['outcome']}")
+    print("most CPU relative to the undamaged log (scaled by growth):")
     for r in s["most_cpu_vs_undamaged"][:3]:
         print(f"  case {r['case']} {r['mutation']} on {r['seed_file']}: x{r['cpu_vs_undamaged']} "
               f"({r['cpu_s']:.2f} s CPU)")
