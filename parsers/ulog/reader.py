@@ -299,9 +299,9 @@ class LeanULog:
         self.n_damaged = 0
         self.stats: dict = {}                   # walk statistics (runs, python steps, rows)
 
-    def damaged(self, offset: int, typ, problem: str) -> None:
-        """Count a record that could not be decoded (skipped); keep the first 100 details."""
-        self.n_damaged += 1
+    def damaged(self, offset: int, typ, problem: str, count: int = 1) -> None:
+        """Count ``count`` records that could not be decoded (skipped); keep the first 100 details."""
+        self.n_damaged += count
         if len(self.damaged_records) < 100:
             kind = chr(typ) if isinstance(typ, int) and 32 <= typ < 127 else typ
             self.damaged_records.append((int(offset), kind, problem))
@@ -767,6 +767,11 @@ class _Reader:
         if not valid.all():
             u.file_corruption = True
             u.missing_message_ids.update(np.unique(mids[~has_sub]).tolist())
+            bad = np.flatnonzero(~valid)
+            i = int(bad[0])
+            why = "no subscription" if not has_sub[i] else "a size that is not its topic's"
+            u.damaged(base + int(pos[i]), _T_DATA, f"data message of msg_id {int(mids[i])} with {why}",
+                      count=len(bad))
         vpos = pos[valid]
         vmid = mids[valid]
         # timestamps of all valid data messages -> last_timestamp (pyulog full-parse semantics)

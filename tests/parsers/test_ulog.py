@@ -139,6 +139,21 @@ def test_corrupt_logs_open_with_a_warning(name, logs):
     assert any("corrupt" in w for w in log.warnings)
 
 
+def test_the_planted_corruption_is_found_where_it_is(logs):
+    """The two fixtures' corruptions (px4-ulog-rs: an unregistered msg id, a wrong-size message) are
+    reported once each with their byte offset, checked against a plain message walk."""
+    from conftest import ulog_messages
+    for name, why in [("px4-ulog-rs__corrupt_unregistered_msg_id.ulg", "msg_id 32812 with no subscription"),
+                      ("px4-ulog-rs__corrupt_actuator_armed_wrong_size.ulg", "a size that is not its topic's")]:
+        note = [w for w in logs(name).warnings if "damaged record(s) skipped" in w]
+        assert len(note) == 1 and why in note[0], note
+        at = int(note[0].split("the first at byte ")[1].split()[0])
+        raw = real_log_path(name).read_bytes()
+        assert (at, ord("D")) in {(p, t) for p, t, _ in ulog_messages(raw)}   # a real message header
+        if "32812" in why:
+            assert raw[at + 3] | raw[at + 4] << 8 == 32812
+
+
 def test_truncated_and_broken_ulogs(tmp_path):
     src = real_log_path("flight-review-rs__ekf_failure.ulg").read_bytes()
     half = tmp_path / "half.ulg"
