@@ -8,13 +8,14 @@ RANK = {"pass": 0, "warn": 1, "fail": 2}
 
 
 def register(sub) -> None:
-    p = sub.add_parser("check", help="audit one or more logs (PX4 .ulg, ArduPilot .bin)",
-                       description="Audit EKF consistency of PX4 ULog and ArduPilot DataFlash logs.")
+    p = sub.add_parser("check", help="audit one or more logs (PX4 .ulg, ArduPilot .bin, MAVLink .tlog)",
+                       description="Audit EKF consistency of PX4 ULog, ArduPilot DataFlash and MAVLink telemetry logs.")
     p.add_argument("logs", nargs="+", metavar="LOG", help="log files (format detected from content)")
     p.add_argument("--json", metavar="FILE", help="write the report as JSON to FILE ('-' for stdout: "
                                                   "then stdout holds the JSON alone)")
     p.add_argument("--fail-on", choices=["warn", "fail"], help="exit 1 when a log's status reaches this level")
     p.add_argument("--rrd", metavar="FILE", help="also write a rerun recording (one log only)")
+    p.add_argument("--html", metavar="FILE", help="also write the self-contained HTML report (one log only)")
     p.add_argument("--include-ground", action="store_true", help="evaluate on-ground samples too")
     p.add_argument("--alpha", type=float, default=0.05, help="two-sided alpha of each window's band")
     p.add_argument("--min-effect", type=float, default=1.5,
@@ -42,9 +43,10 @@ def run(args, out=None, err=None) -> ExitCode:
     out, err = streams(out, err)
     json_to_stdout = args.json == "-"
     console = None
-    if args.rrd and len(args.logs) > 1:
-        say(err, "ekf-audit: --rrd takes one log at a time")
-        return ExitCode.BAD_INPUT
+    for option in ("rrd", "html"):
+        if getattr(args, option) and len(args.logs) > 1:
+            say(err, f"ekf-audit: --{option} takes one log at a time")
+            return ExitCode.BAD_INPUT
     cfg = AuditConfig(alpha=args.alpha, min_effect=args.min_effect, include_ground=args.include_ground)
     results, bad, worst = [], False, 0
     for path in args.logs:
@@ -76,6 +78,14 @@ def run(args, out=None, err=None) -> ExitCode:
                 say(err, f"wrote {args.rrd}")
             except (TimelineError, OSError) as exc:
                 say(err, f"error: {args.rrd}: cannot write the recording ({exc})")
+                bad = True
+        if args.html:
+            from ..report.html import write_report
+            try:
+                write_report(log, evaluation, args.html)
+                say(err, f"wrote {args.html}")
+            except OSError as exc:
+                say(err, f"error: {args.html}: cannot write the report ({exc.strerror or exc})")
                 bad = True
     if args.json:
         text = to_json(results[0] if len(results) == 1 else results)

@@ -19,6 +19,7 @@ from ..report.result import SensorRecord
 
 from .config import AuditConfig
 from .evaluation import StreamEvaluation
+from .lanes import selection_summary
 from .nees import nees_summary
 
 
@@ -45,9 +46,15 @@ def _nees(ctx: "LogContext"):
     return nees_summary(ctx.log, ctx.config)
 
 
+def _selection(ctx: "LogContext"):
+    return selection_summary(ctx.log)
+
+
 #: Evidence the engine itself provides.
 ENGINE_EVIDENCE = (Evidence("nees", _nees, scope="log",
-                            doc="NEES per state group against the log's ground truth (None without truth)"),)
+                            doc="NEES per state group against the log's ground truth (None without truth)"),
+                   Evidence("selection", _selection, scope="log",
+                            doc="primary-instance switches with their evidence, whipsaw episodes (None: no selection)"))
 
 
 class AuditContext:

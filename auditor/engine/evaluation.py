@@ -114,7 +114,9 @@ def evaluate_stream(log: FlightLog, s: InnovationStream, cfg: AuditConfig) -> St
     rec.primary = bool(len(t_primary) and np.mean(log.primary_at(t_primary) == s.instance) > 0.5)
 
     reason = None
-    if s.sensor in PSEUDO_MEASUREMENTS:
+    if s.not_evaluable:
+        reason = s.not_evaluable
+    elif s.sensor in PSEUDO_MEASUREMENTS:
         reason = PSEUDO_MEASUREMENTS[s.sensor]
     elif not finite.any():
         reason = ("no innovation variance logged" if s.nis_kind == "per_axis" else

@@ -90,6 +90,7 @@ def run(log: FlightLog, config: AuditConfig | None = None, rules: Iterable[Rule]
         findings=findings,
         recommendations=recommendations(findings),
         warnings=list(log.warnings),
+        selection=ctx.evidence("selection"),   # None when the log holds no instance selection
     )
     return Evaluation(result=result, streams=evaluations)
 

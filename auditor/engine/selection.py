@@ -37,7 +37,11 @@ def stream_nis(s: InnovationStream) -> tuple[np.ndarray, int]:
 
     The ArduPilot kinds use the ratio, not nu^2/S: rows whose truncated ratio reads 0 have no
     implied S but a known, tiny NIS, and dropping them would bias the test high.
+    ``worst_axis`` is also PX4 ``estimator_status``'s maximum over axes (dim = the axes in the max).
+    ``filtered`` (a low-pass filtered test ratio): no NIS can be rebuilt, NaN.
     """
+    if s.nis_kind == "filtered":
+        return np.full(s.n, np.nan), 1
     if s.nis_kind == "per_axis" or not s.gate:
         return nis(s.innovation, s.innovation_variance), s.dim
     r = s.test_ratio[:, 0] if s.test_ratio.ndim == 2 else s.test_ratio

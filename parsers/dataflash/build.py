@@ -72,6 +72,9 @@ WANTED: dict[str, list[str] | None] = {
 NEAR = {"SIM2": "SIM"}
 
 
+#: fewer XKF4 rows than this without XKF3 are more likely damaged bytes than an XKF4-only log
+XKF4_ONLY_MIN_ROWS = 10
+
 def read_dataflash(path: str) -> FlightLog:
     """Read an ArduPilot DataFlash log into a :class:`FlightLog`.
 
@@ -141,13 +144,23 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     for core, t in sorted(cores.items()):
         x3, x4 = t.get("3"), t.get("4")
         if x3 is None or x4 is None or not len(x3) or not len(x4):
+            # EK3_LOG_LEVEL 1: the test ratios alone (a handful of rows is more likely damaged bytes)
+            if x4 is not None and len(x4) >= XKF4_ONLY_MIN_ROWS:
+                from .ratios import xkf4_only_streams
+                found = xkf4_only_streams(core, x4, t.get("S"), t["names"]["4"], ep, hgt, hgt_note, vel_axes,
+                                          vel_note, _rate_note(x4["TimeUS"], family), fixes)
+                log.streams += found
+                warnings.append(f"core {core}: no {family}3 rows: the {family}4 test ratios alone are audited")
+                continue
             warnings.append(f"core {core}: no {family}3/{family}4 rows; no innovation streams")
             continue
         log.streams += _part(warnings, f"core {core} innovations", [], _core, core, t, x3, x4, family, ep,
                              hgt, hgt_note, clip, vel_axes, vel_note, fixes, events)
-        # peak memory: the innovation tables are done with; _primary reads only XKF4 TimeUS and PI
-        for role in ("3", "5", "S"):
+        # peak memory: the innovation tables are done with; _primary reads only XKF4 TimeUS and PI,
+        # the lane selection XKF3 TimeUS and ErSc
+        for role in ("5", "S"):
             t.pop(role, None)
+        t["3"] = Table(x3.name, {c: x3[c] for c in ("TimeUS", "ErSc") if c in x3}, x3.fmt, x3.offsets)
         t["4"] = Table(x4.name, {c: x4[c] for c in ("TimeUS", "PI") if c in x4}, x4.fmt, x4.offsets)
         del x3, x4
     if not log.streams:
@@ -155,6 +168,8 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     _gnss_fusion_notes(fixes, log.streams)
 
     log.primary = _part(warnings, "primary core", [(0, 0)], _primary, df, family, cores, events)
+    from .selection import dataflash_selection
+    log.selection = _part(warnings, "lane selection", None, dataflash_selection, cores, family)
     log.states = _part(warnings, "states", {}, _states, cores, family)
     cores.clear()     # peak memory: the per-core tables are copied into the model by now
     log.motion = _part(warnings, "motion", None, _motion, df, log)
@@ -470,16 +485,11 @@ def _reset_events(core: int, x4: Table) -> list[Event]:
 
 def _primary(df: DataFlash, fam: str, cores, events: list[Event]) -> list[tuple[int, int]]:
     """Step function of the primary core from XKF4.PI, plus primary_change events."""
-    rows = [(t["4"]["TimeUS"].astype(np.int64), t["4"]["PI"].astype(np.int64))
-            for t in cores.values() if "4" in t and "PI" in t["4"]]
-    if not rows:
+    from .selection import primary_rows
+    rows = primary_rows(cores)
+    if rows is None:
         return [(0, min(cores) if cores else 0)]
-    tt = np.concatenate([r[0] for r in rows])
-    pi = np.concatenate([r[1] for r in rows])
-    order = np.argsort(tt, kind="stable")
-    tt, pi = tt[order], pi[order]
-    ok = pi >= 0
-    tt, pi = tt[ok], pi[ok]
+    tt, pi = rows
     if not len(tt):
         return [(0, 0)]
     ch = np.flatnonzero(pi[1:] != pi[:-1]) + 1
