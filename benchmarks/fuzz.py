@@ -410,7 +410,7 @@ def default_logs() -> list[Path]:
     shared = Path(os.environ.get("EKF_AUDITOR_REAL_LOGS", ROOT.parent / "shared" / "real_logs"))
     if not shared.is_dir():
         shared = Path("/work/shared/real_logs")
-    return sorted(p for p in shared.iterdir() if p.suffix.lower() in (".ulg", ".bin"))
+    return sorted(p for p in shared.iterdir() if p.suffix.lower() in (".ulg", ".bin", ".tlog"))
 
 
 def fuzz(files: list[Path], cases: int, seed: int, *, timeout_s: float = 10.0, mem_mb: int = 2048,
