@@ -626,7 +626,9 @@ def _acceleration_ned(df: DataFlash, imu, t_out: np.ndarray) -> np.ndarray | Non
     np.cumsum(inc, axis=0, out=vel[1:])
     del inc
     v_out = np.column_stack([np.interp(t_out, ti, vel[:, j]) for j in range(3)])
-    acc = np.gradient(v_out, t_out * 1e-6, axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # a repeated time stamp (a damaged log; dropped later by parsers.timebase) gives NaN here
+        acc = np.gradient(v_out, t_out * 1e-6, axis=0)
     acc[(t_out < ti[0]) | (t_out > ti[-1])] = np.nan
     return acc
 
