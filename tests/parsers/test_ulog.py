@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import real_log_path, real_logs
+from conftest import real_log_path, real_logs, ulog_messages
 
 from auditor.stats.consistency import nis_per_axis
 from parsers import LogError, open_log
@@ -139,6 +139,21 @@ def test_corrupt_logs_open_with_a_warning(name, logs):
     assert any("corrupt" in w for w in log.warnings)
 
 
+def test_the_planted_corruption_is_found_where_it_is(logs):
+    """The two fixtures' corruptions (px4-ulog-rs: an unregistered msg id, a wrong-size message) are
+    reported once each with their byte offset, checked against a plain message walk."""
+    from conftest import ulog_messages
+    for name, why in [("px4-ulog-rs__corrupt_unregistered_msg_id.ulg", "msg_id 32812 with no subscription"),
+                      ("px4-ulog-rs__corrupt_actuator_armed_wrong_size.ulg", "a size that is not its topic's")]:
+        note = [w for w in logs(name).warnings if "damaged record(s) skipped" in w]
+        assert len(note) == 1 and why in note[0], note
+        at = int(note[0].split("the first at byte ")[1].split()[0])
+        raw = real_log_path(name).read_bytes()
+        assert (at, ord("D")) in {(p, t) for p, t, _ in ulog_messages(raw)}   # a real message header
+        if "32812" in why:
+            assert raw[at + 3] | raw[at + 4] << 8 == 32812
+
+
 def test_truncated_and_broken_ulogs(tmp_path):
     src = real_log_path("flight-review-rs__ekf_failure.ulg").read_bytes()
     half = tmp_path / "half.ulg"
@@ -265,3 +280,33 @@ def test_ulog_head_then_random_bytes_terminates(tmp_path):
                 open_log(p)
             except LogError as exc:
                 assert str(exc).startswith(str(p)) and str(exc).isprintable()
+
+
+def test_block_with_subscriptions_written_twice(tmp_path):
+    """A block holding subscriptions and data written twice: the repeated subscriptions change
+    nothing (no fallback to pyulog, which walks such a file byte by byte), the repeated rows go back in
+    time and are dropped, and the flight is the original one."""
+    src = real_log_path("flight-review-rs__ekf_failure.ulg")
+    raw = src.read_bytes()
+    msgs = ulog_messages(raw)
+    adds = [p for p, t, _ in msgs if t == ord("A")]
+    a = adds[0]
+    b = next(p for p, _, _ in msgs if p > adds[-1] + 50_000)   # a message boundary after them
+    p = tmp_path / "twice.ulg"
+    p.write_bytes(raw[:b] + raw[a:b] + raw[b:])
+    log = open_log(p)
+    assert not any("pyulog" in w for w in log.warnings)
+    assert any("time stamps that repeat, go backwards" in w for w in log.warnings)
+    _streams_equal(log, open_log(src))
+
+
+def test_a_second_recording_ends_the_ulog_read(tmp_path):
+    """Two ULogs in one file (a reboot): the second one's subscriptions re-use the message ids for
+    other topics; the first flight is read as it is alone and the warning names the byte."""
+    first = real_log_path("flight-review-rs__ekf_failure.ulg").read_bytes()
+    second = real_log_path("px4-ulog-rs__corrupt_unregistered_msg_id.ulg").read_bytes()
+    p = tmp_path / "two.ulg"
+    p.write_bytes(first + second)
+    log = open_log(p)
+    _streams_equal(log, open_log(real_log_path("flight-review-rs__ekf_failure.ulg")))
+    assert any("damaged record(s) skipped" in w for w in log.warnings), log.warnings
