@@ -18,7 +18,7 @@ rules and evidence registered in :mod:`auditor.checks`.
 from __future__ import annotations
 
 from parsers import LogError, open_log
-from parsers.model import FlightLog
+from parsers.model import FlightLog, printable
 
 from .checks import all_checks, all_evidence
 from .engine import AuditConfig, Evaluation, StreamEvaluation, run
@@ -40,9 +40,18 @@ def audit(log: FlightLog, config: AuditConfig | None = None) -> AuditResult:
 
 
 def audit_path(path, config: AuditConfig | None = None) -> AuditResult:
-    """Open and audit one log; a log that cannot be read gives an error result, never a raise."""
+    """Open and audit one log; a log that cannot be read, or whose audit fails, gives an error
+    result with one line, never a raise (batch screening and the web page go on with the next log)."""
     try:
         log = open_log(path)
     except LogError as exc:
         return AuditResult.failed(str(path), str(exc))
-    return audit(log, config)
+    try:
+        return audit(log, config)
+    except Exception as exc:  # noqa: BLE001 - an audit bug on one log: one line, the others go on
+        return AuditResult.failed(str(path), internal_error(str(path), exc))
+
+
+def internal_error(path: str, exc: Exception) -> str:
+    """The one-line message of an audit that raised (an auditor bug, not a bad log)."""
+    return printable(f"{path}: internal error in the audit ({type(exc).__name__}: {exc}); please report it with this log")

@@ -35,9 +35,7 @@ def _console(stream):
 
 
 def run(args, out=None, err=None) -> ExitCode:
-    from parsers.model import printable
-
-    from .. import AuditConfig, evaluate
+    from .. import AuditConfig, evaluate, internal_error
     from ..report import AuditResult, render_terminal, to_json
 
     out, err = streams(out, err)
@@ -58,8 +56,7 @@ def run(args, out=None, err=None) -> ExitCode:
         try:
             evaluation = evaluate(log, cfg)
         except Exception as exc:  # noqa: BLE001 - an audit bug on one log: one line, the others go on
-            problem = printable(f"{path}: internal error in the audit ({type(exc).__name__}: {exc}); "
-                                "please report it with this log")
+            problem = internal_error(path, exc)
             say(err, f"error: {problem}")
             results.append(AuditResult.failed(path, problem))
             bad = True

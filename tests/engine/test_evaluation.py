@@ -52,3 +52,19 @@ def test_ground_samples_are_excluded_from_the_statistics():
     takeoff = int(s.time_us[500])
     report = audit(_log([s], in_air=[(takeoff, int(s.time_us[-1]))])).to_dict()
     assert report["sensors"][0]["samples"] == 500 and report["sensors"][0]["verdict"] == "consistent"
+
+
+def test_audit_path_turns_an_audit_bug_into_one_error_line(monkeypatch):
+    """An exception inside the audit of one log is that log's error result, never a raise."""
+    import auditor
+    from conftest import REPO
+
+    def broken(log, config=None):
+        raise ValueError("bad\x00value")
+
+    monkeypatch.setattr(auditor, "audit", broken)
+    path = REPO / "sample_logs" / "sim_healthy.ulg"
+    result = auditor.audit_path(path)
+    assert result.status == "error"
+    assert result.error.startswith(f"{path}: internal error in the audit (ValueError: bad")
+    assert "\x00" not in result.error and "\n" not in result.error
