@@ -35,7 +35,7 @@ def _console(stream):
 
 
 def run(args, out=None, err=None) -> ExitCode:
-    from .. import AuditConfig, evaluate
+    from .. import AuditConfig, evaluate, internal_error
     from ..report import AuditResult, render_terminal, to_json
 
     out, err = streams(out, err)
@@ -53,7 +53,14 @@ def run(args, out=None, err=None) -> ExitCode:
             results.append(AuditResult.failed(path, problem))
             bad = True
             continue
-        evaluation = evaluate(log, cfg)
+        try:
+            evaluation = evaluate(log, cfg)
+        except Exception as exc:  # noqa: BLE001 - an audit bug on one log: one line, the others go on
+            problem = internal_error(path, exc)
+            say(err, f"error: {problem}")
+            results.append(AuditResult.failed(path, problem))
+            bad = True
+            continue
         result = evaluation.result
         results.append(result)
         worst = max(worst, RANK.get(result.status, 0))

@@ -35,7 +35,7 @@ STARTUP_TIMEOUT_S = 30.0
 
 def write_rrd(log: FlightLog, evaluation: Evaluation | None, path: str | os.PathLike, *,
               application_id: str = "ekf-audit") -> Path:
-    """Write the recording (blueprint included) to ``path`` headlessly and return the path.
+    """Write the recording (blueprint included) to ``path`` headlessly and atomically; return the path.
 
     An explicit file is an explicit request for data, so ``RERUN=off`` is lifted for it.
     Raises :class:`TimelineError` (naming ``path``) if the file could not be written or came out empty;

@@ -53,8 +53,11 @@ Non-data messages and everything irregular go through a step-by-step port of pyu
 magic left step through the garbage byte by byte, as pyulog does, but vectorised; truncated last message
 → dropped; a topic without an 8-byte ``timestamp`` → its first row ends the read).  What it cannot
 reproduce faithfully it refuses with :class:`ULogReaderUnsupported` so the caller can fall back to pyulog:
-a msg_id subscribed twice, appended data (FLAG_BITS incompat bit 0 with offsets: pyulog 1.3.0 drops every
-data message after the first offset, see ``read_data``).  An unknown incompat flag, a bad magic or a file
+appended data (FLAG_BITS incompat bit 0 with offsets: pyulog 1.3.0 drops every data message after the
+first offset, see ``read_data``).  Where pyulog has no sensible answer the reader does its own, and
+says so in ``damaged_records``: a subscription repeated unchanged (a block written twice) is ignored; a
+msg_id subscribed again for another topic (a second recording after a reboot, or damage) ends the read
+there.  An unknown incompat flag, a bad magic or a file
 shorter than the header raise :class:`ULogReaderError` (pyulog refuses those too).
 """
 
@@ -296,9 +299,9 @@ class LeanULog:
         self.n_damaged = 0
         self.stats: dict = {}                   # walk statistics (runs, python steps, rows)
 
-    def damaged(self, offset: int, typ, problem: str) -> None:
-        """Count a record that could not be decoded (skipped); keep the first 100 details."""
-        self.n_damaged += 1
+    def damaged(self, offset: int, typ, problem: str, count: int = 1) -> None:
+        """Count ``count`` records that could not be decoded (skipped); keep the first 100 details."""
+        self.n_damaged += count
         if len(self.damaged_records) < 100:
             kind = chr(typ) if isinstance(typ, int) and 32 <= typ < 127 else typ
             self.damaged_records.append((int(offset), kind, problem))
@@ -371,9 +374,9 @@ class _Reader:
         u = self.u
         head = fh.read(16)
         if len(head) != 16:
-            raise ULogReaderError("Invalid file format (Header too short)")
+            raise ULogReaderError(f"file of {len(head)} bytes is shorter than the 16-byte ULog header")
         if head[:7] != HEADER_BYTES:
-            raise ULogReaderError("Invalid file format (Failed to parse header)")
+            raise ULogReaderError("no ULog magic at byte 0")
         u.file_version = head[7]
         u.start_timestamp, = _U64.unpack(head[8:])
         u.last_timestamp = u.start_timestamp
@@ -409,7 +412,8 @@ class _Reader:
                         offs.pop()
                     u.compat_flags, u.incompat_flags, u.appended_offsets = compat, incompat, offs
                     if u.incompat_flags[0] & ~1 or any(u.incompat_flags[1:]):
-                        raise ULogReaderError("Unknown incompatible flag set: cannot parse the log")
+                        raise ULogReaderError(f"unknown incompatible flag set in the flag bits message at byte "
+                                              f"{start}: cannot parse the log")
                 else:
                     if typ == 0 or size == 0 or size > 10000:
                         # garbage header: step one byte (pyulog's relative seek(-2 - size) goes
@@ -647,9 +651,19 @@ class _Reader:
                     msg_id, = _U16.unpack(data[1:3])
                     name = _parse_string(data[3:])
                     lay = self._layout(name)        # KeyError -> corruption, like pyulog
-                    if msg_id in self.subs:
-                        raise ULogReaderUnsupported(
-                            f"msg_id {msg_id} subscribed twice ({self.subs[msg_id].name!r}, {name!r})")
+                    old = self.subs.get(msg_id)
+                    if old is not None and (old.name, old.multi_id) == (name, multi_id):
+                        # the same subscription again (a block written twice): nothing changes
+                        p = nextp
+                        continue
+                    if old is not None:
+                        # msg_id re-used for another topic: a second recording (a reboot) or
+                        # damage; its data cannot be told from the first one's, so reading ends
+                        u.damaged(base + p, typ, f"msg_id {msg_id} subscribed again as {name!r} (it was "
+                                                 f"{old.name!r}): a second recording? the rest of the file "
+                                                 "is not read")
+                        stop = True
+                        break
                     sub = _Subscription(multi_id, msg_id, name, lay, base + p)
                     if sub.timestamp_offset + 8 > sub.itemsize:
                         # no 8 bytes of 'timestamp' in the message: its first row ends pyulog's read
@@ -680,6 +694,12 @@ class _Reader:
                 elif typ == _T_SYNC:
                     u.sync_count += 1
                 else:
+                    if bytes(buf[p:p + len(HEADER_BYTES)]) == HEADER_BYTES:
+                        # another ULog file starts here (two recordings in one file, a reboot)
+                        u.damaged(base + p, None, "a second ULog recording starts here; the rest of "
+                                                  "the file is not read")
+                        stop = True
+                        break
                     if typ == 0 or size == 0 or size > 10000:
                         # garbage header: advance a single byte, then look for the sync magic
                         u.file_corruption = True
@@ -747,6 +767,11 @@ class _Reader:
         if not valid.all():
             u.file_corruption = True
             u.missing_message_ids.update(np.unique(mids[~has_sub]).tolist())
+            bad = np.flatnonzero(~valid)
+            i = int(bad[0])
+            why = "no subscription" if not has_sub[i] else "a size that is not its topic's"
+            u.damaged(base + int(pos[i]), _T_DATA, f"data message of msg_id {int(mids[i])} with {why}",
+                      count=len(bad))
         vpos = pos[valid]
         vmid = mids[valid]
         # timestamps of all valid data messages -> last_timestamp (pyulog full-parse semantics)
