@@ -43,7 +43,7 @@ def write_rrd(log: FlightLog, evaluation: Evaluation | None, path: str | os.Path
     """
     path = Path(path)
     if path.parent and not path.parent.is_dir():
-        raise TimelineError(f"{path}: cannot write the recording: no directory {path.parent}")
+        raise TimelineError(f"{path}: cannot write the recording: directory {path.parent} does not exist")
     rec = build_recording(log, evaluation, application_id=application_id, force_enable=True)
     try:
         with atomic_path(path) as tmp:     # a run killed mid-write leaves no half recording under the name
