@@ -222,10 +222,12 @@ def read_ulog(path: str) -> FlightLog:
     if ulog.file_corruption:
         warnings.append("the ULog is corrupt (bad message sizes or ids); data in corrupted sections is missing")
     damaged = getattr(ulog, "damaged_records", [])
+    damage = ""
     if damaged:
         at, typ, problem = damaged[0]
-        warnings.append(printable(f"{ulog.n_damaged} damaged record(s) skipped, the first at byte {at} "
-                                  f"(message type {typ!r}: {problem})"))
+        damage = printable(f"{ulog.n_damaged} damaged record(s) skipped, the first at byte {at} "
+                           f"(message type {typ!r}: {problem})")
+        warnings.append(damage)
     if bad_params:
         warnings.append(printable(f"{len(bad_params)} parameter(s) with a value that is not a number skipped "
                                   f"({', '.join(bad_params[:3])})"))
@@ -239,6 +241,9 @@ def read_ulog(path: str) -> FlightLog:
 
     start_us = int(ulog.start_timestamp)
     end_us = int(ulog.last_timestamp)
+    if end_us <= start_us and not any(len(t) for d in topics.values() for t in d.values()):
+        raise LogError(path, "no data records: the ULog ends in its header or definitions (cut before the "
+                             "flight)" + (f"; {damage}" if damage else ""))
 
     streams, stream_warnings = _streams(topics, params)
     warnings += stream_warnings

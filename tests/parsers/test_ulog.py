@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import real_log_path, real_logs, ulog_messages
+from conftest import REPO, real_log_path, real_logs, ulog_messages
 
 from auditor.stats.consistency import nis_per_axis
 from parsers import LogError, open_log
@@ -263,10 +263,10 @@ def test_definitions_walk_ends_on_an_oversized_message(tmp_path):
     size = at + 1 + left - starts[200]        # at + 3 + left - 2 - size == starts[200]
     p = tmp_path / "oversized.ulg"
     p.write_bytes(head + msgs + size.to_bytes(2, "little") + b"\x00" + bytes(left))
-    with _alarm(30):
-        log = open_log(p)
-    assert log.streams == []
-    assert any(f"damaged record(s) skipped, the first at byte {at}" in w for w in log.warnings), log.warnings
+    with _alarm(30), pytest.raises(LogError) as exc:     # definitions only: no flight to audit
+        open_log(p)
+    assert "no data records" in str(exc.value)
+    assert f"damaged record(s) skipped, the first at byte {at}" in str(exc.value)
 
 
 def test_ulog_head_then_random_bytes_terminates(tmp_path):
@@ -310,3 +310,13 @@ def test_a_second_recording_ends_the_ulog_read(tmp_path):
     log = open_log(p)
     _streams_equal(log, open_log(real_log_path("flight-review-rs__ekf_failure.ulg")))
     assert any("damaged record(s) skipped" in w for w in log.warnings), log.warnings
+
+
+@pytest.mark.parametrize("keep", [16, 3000])
+def test_ulog_cut_before_any_data_is_an_error(tmp_path, keep):
+    """A ULog that ends in its header (16 bytes) or its definitions (3 kB of a 1 MB flight) holds no
+    flight: one LogError line, not an empty 'warn' audit."""
+    cut = tmp_path / "cut.ulg"
+    cut.write_bytes((REPO / "sample_logs" / "sim_healthy.ulg").read_bytes()[:keep])
+    with pytest.raises(LogError, match=r"cut\.ulg: no data records"):
+        open_log(cut)
