@@ -42,6 +42,7 @@ from .progress import Progress
 from .store import Store
 
 ALLOWED_FAILURES = 1
+CLIENT_RETRIES = 1         # fresh submissions of a log after a KilledWorker, before it is failed
 NO_WORKER_GRACE_S = 60.0   # a cluster without any worker this long: the remaining logs are failed
 DASK_CONFIG = {
     "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
@@ -232,6 +233,7 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
     client.run(warm_up)                           # imports on every worker, before the first log
     cap = opts.max_in_flight or max(sum(client.nthreads().values()), 1)
     in_flight: dict = {}                          # future -> (candidate, sha)
+    retried: dict[str, int] = {}                  # sha -> client-side resubmissions after KilledWorker
     started: dict[str, tuple[float, str]] = {}    # key -> (first seen running, worker)
     exhausted = False
     no_worker_since = None
@@ -242,11 +244,13 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
             item = next(queue, None)
             if item is None:
                 return True
-            c, sha = item
-            fut = client.submit(task, c.path, opts.vehicle_from, opts.config, opts.reports, pure=False,
-                                key=f"audit-{sha[:20]}-{time.monotonic_ns()}")
-            in_flight[fut] = (c, sha)
+            submit(*item)
         return exhausted
+
+    def submit(c, sha) -> None:
+        fut = client.submit(task, c.path, opts.vehicle_from, opts.config, opts.reports, pure=False,
+                            key=f"audit-{sha[:20]}-{time.monotonic_ns()}")
+        in_flight[fut] = (c, sha)
 
     while True:
         exhausted = top_up(exhausted)
@@ -267,8 +271,15 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
                 record(c, sha, fut.result())
             elif fut.status == "error":
                 exc = fut.exception()
-                if isinstance(exc, KilledWorker):
-                    msg = (f"the worker process died while auditing it, {ALLOWED_FAILURES + 1} times "
+                if isinstance(exc, KilledWorker) and retried.get(sha, 0) < CLIENT_RETRIES:
+                    # a bystander can be on a worker that another log crashes or a timeout restarts
+                    # (the scheduler hands it a queued task while that worker is being taken down):
+                    # one more try as a fresh task before the log itself is blamed
+                    retried[sha] = retried.get(sha, 0) + 1
+                    submit(c, sha)
+                elif isinstance(exc, KilledWorker):
+                    msg = (f"the worker process died while auditing it, "
+                           f"{(ALLOWED_FAILURES + 1) * (CLIENT_RETRIES + 1)} times "
                            f"(a crash, or the memory limit of {opts.memory_limit or 'the worker'})")
                     record(c, sha, _failed_payload(c, sha, "killed", msg))
                 else:
