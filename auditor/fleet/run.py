@@ -14,12 +14,15 @@ worker, bound to 127.0.0.1, no dashboard) or for ``--scheduler ADDR``; :func:`ru
 * records a task that exceeds ``timeout_s`` as failed (``timeout``), cancels it and restarts its
   worker (a Python thread cannot be stopped: the process is replaced); a task whose worker died
   under it (a crash, the memory limit, the OS OOM killer) is retried once elsewhere, then recorded
-  as failed (``killed``, distributed's ``KilledWorker``). Every other log completes.
+  as failed (``killed``, distributed's ``KilledWorker``) after one more fresh submission from the
+  client. Every other log completes, with one known exception: with two or more workers, a log
+  waiting at the scheduler can be handed to a worker just as a timeout restart or a crash takes it
+  down, and is then charged with that death (the resubmission makes this rarer, not impossible).
 
 Scheduler settings the run relies on (set for a LocalCluster; set them on a real cluster's
 scheduler and workers, see README): ``distributed.scheduler.allowed-failures = 1`` (one retry
 after a worker death), ``distributed.scheduler.worker-saturation = 1.0`` (a worker holds only
-the task it runs, so a death or a timeout restart takes no bystander with it) and
+the task it runs, so a death or a timeout restart rarely takes a bystander with it) and
 ``distributed.worker.memory.pause = False`` (a worker above 80 % memory must not stop taking
 tasks; above 95 % its nanny restarts it).
 """
