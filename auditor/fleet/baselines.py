@@ -19,6 +19,11 @@ METRICS = {  # column -> (label, transform, inverse, outlier rule, trend rule, l
 }
 
 
+
+def _usable(g, m: str):
+    """The rows of ``g`` with a finite ``m`` (and, for the effect, a positive one: it is logged)."""
+    return g[np.isfinite(g[m].astype(float)) & ((g[m] > 0) if m == "effect" else True)]
+
 def _frames(con):
     cols = {r[0] for r in con.execute("DESCRIBE sensors").fetchall()}
     metrics = [m for m in METRICS if m in cols]
@@ -56,7 +61,7 @@ def baselines(df, metrics) -> tuple[list[dict], list[dict]]:
     for (frame, sensor), g in df.groupby(["airframe", "sensor"]):
         for m in metrics:
             label, fwd, inv, rule, _ = METRICS[m]
-            ok = g[np.isfinite(g[m].astype(float)) & ((g[m] > 0) if m == "effect" else True)]
+            ok = _usable(g, m)
             if len(ok) < R.MIN_BASELINE_FLIGHTS:
                 continue
             x = fwd(ok[m].to_numpy(float))
@@ -103,7 +108,7 @@ def trends(df, metrics) -> tuple[list[dict], list[dict]]:
         g = flight_order(g)
         for m in metrics:
             label, fwd, inv, _, rule = METRICS[m]
-            ok = g[np.isfinite(g[m].astype(float)) & ((g[m] > 0) if m == "effect" else True)]
+            ok = _usable(g, m)
             if len(ok) < R.MIN_TREND_FLIGHTS:
                 continue
             y = fwd(ok[m].to_numpy(float))
