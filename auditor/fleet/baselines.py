@@ -19,7 +19,6 @@ METRICS = {  # column -> (label, transform, inverse, outlier rule, trend rule, l
 }
 
 
-
 def _usable(g, m: str):
     """The rows of ``g`` with a finite ``m`` (and, for the effect, a positive one: it is logged)."""
     return g[np.isfinite(g[m].astype(float)) & ((g[m] > 0) if m == "effect" else True)]
