@@ -20,6 +20,8 @@ MAX_DECIMATED_HZ = 4.0   # streams logged slower than this are reported as decim
 MIN_RHO = 0.3            # largest |autocorrelation| for non_white ...
 MIN_TAU_INT = 4.0        # ... or integrated autocorrelation time N/N_eff (slow tail of small rho)
 MIN_RHO_FLAGGED = 0.5    # when the NIS verdict already flags the stream, a wrong gain colours mildly
+MIN_VARIANCE_RATIO = AuditConfig.min_effect   # variance of VR_HORIZON_S sums over what S claims (like NIS)
+VR_HORIZON_S = 5.0       # sums of this many seconds of innovations: longer than a fix interval, shorter than a leg
 MAX_NOISE_FACTOR = 3.0   # cap on a suggested process-noise scale factor (EKF201, EKF601)
 
 # EKF3xx bias and drift
@@ -63,7 +65,8 @@ QUOTED = {
     "MIN_EFFECT": f"{AuditConfig.min_effect:g}", "MAX_DECIMATED_HZ": f"{MAX_DECIMATED_HZ:g}",
     "FAMILY_ALPHA_PCT": f"{100 * AuditConfig.family_alpha:g}",
     "MIN_RHO": f"{MIN_RHO:g}", "MIN_TAU_INT": f"{MIN_TAU_INT:g}", "MIN_RHO_FLAGGED": f"{MIN_RHO_FLAGGED:g}",
-    "MAX_NOISE_FACTOR": f"{MAX_NOISE_FACTOR:g}",
+    "MAX_NOISE_FACTOR": f"{MAX_NOISE_FACTOR:g}", "MIN_VARIANCE_RATIO": f"{MIN_VARIANCE_RATIO:g}",
+    "VR_HORIZON_S": f"{VR_HORIZON_S:g}",
     "MIN_BIAS_SIGMA": f"{MIN_BIAS_SIGMA:g}", "MIN_DRIFT_SIGMA": f"{MIN_DRIFT_SIGMA:g}",
     "MAX_GLITCH_PCT": f"{100 * MAX_GLITCH_FRACTION:g}", "BURST_MERGE_S": f"{BURST_MERGE_S:g}",
     "REJECTION_MERGE_S": f"{REJECTION_MERGE_S:g}", "MIN_REJECTION_PCT": f"{100 * MIN_REJECTION_FRACTION:g}",

@@ -102,6 +102,10 @@ def _lever(k, m, f):
     m.lever_arm = (k["lever_x"], k["lever_y"], k["lever_z"])
 
 
+#: streams whose innovations carry a too-small accelerometer process noise: they observe the
+#: position/velocity states it drives (the baro the vertical one, the height the EKF fuses it into)
+Q_SMALL_SENSORS = ("gnss_pos", "gnss_vel", "baro_hgt")
+
 _SENSOR_KNOB = Knob("gnss", "faulty sensor: gnss (pos+vel), gnss_pos, gnss_vel, baro_hgt, heading", str)
 
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in [
@@ -117,10 +121,13 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in [
              lambda k, m, f: _scale_noise(k, m, f, False),
              lambda k: [dict(sensor=s, diagnoses=["underconfident"], acceptable=[],
                              magnitude={"sigma_ratio": 1.0 / k["factor"]}) for s in _sensors_of(k["sensor"])]),
-    Scenario("q_too_small", "filter process noise (accel, gyro) divided by `factor`: P too small, lags motion",
+    Scenario("q_too_small", "filter process noise (accel, gyro) divided by `factor`: P too small, lags motion. "
+             "The accelerometer noise drives position and velocity in all three axes, so the streams observing "
+             "them (GNSS position and velocity, and the barometer on the vertical) carry the fault; the gyro's "
+             "part only drives yaw, which the compass pins far tighter than the gyro lets it wander",
              {"factor": Knob(10.0, "nominal Q sigma / filter Q sigma")}, _q_small,
              lambda k: [dict(sensor=s, diagnoses=["overconfident"], acceptable=["non_white"],
-                             magnitude={"q_sigma_ratio": 1.0 / k["factor"]}) for s in ("gnss_pos", "gnss_vel")]),
+                             magnitude={"q_sigma_ratio": 1.0 / k["factor"]}) for s in Q_SMALL_SENSORS]),
     Scenario("gnss_delay", "GNSS arrives `delay` s later than EKF2_GPS_DELAY / GPS_DELAY_MS says",
              {"delay": Knob(0.18, "uncompensated GNSS delay, s (0.05-0.3)")}, _gnss_delay,
              lambda k: [dict(sensor=s, diagnoses=["time_delay"], acceptable=["non_white"],

@@ -25,6 +25,9 @@ References
    Biometrika 65 (1978) 297-303.
 .. [3] statsmodels ``statsmodels.stats.diagnostic.acorr_ljungbox`` (same statistic; not a
    dependency here).
+.. [4] Lo, A. W., MacKinlay, A. C., "Stock market prices do not follow random walks: evidence
+   from a simple specification test", Review of Financial Studies 1 (1988) 41-66 (the variance
+   ratio test, :func:`variance_ratio`).
 """
 
 from __future__ import annotations
@@ -35,8 +38,8 @@ import numpy as np
 
 from .distributions import chi2_sf
 
-__all__ = ["Whiteness", "autocorrelation", "ljung_box", "max_lag_for_rate", "acf_shape", "whiteness",
-           "normalised_innovations", "segment_bounds"]
+__all__ = ["Whiteness", "VarianceRatio", "autocorrelation", "ljung_box", "max_lag_for_rate", "acf_shape",
+           "whiteness", "variance_ratio", "normalised_innovations", "segment_bounds"]
 
 
 def normalised_innovations(innovation: np.ndarray, variance: np.ndarray) -> np.ndarray:
@@ -325,3 +328,76 @@ def whiteness(y: np.ndarray, segment: np.ndarray | None = None, rate_hz: float |
     shape = acf_shape(rho, band, min_rho)
     return Whiteness(rho=rho, band=float(band), breach_fraction=breach, ljung_box=q, p_value=p,
                      shape=shape, n=n, lags=L, rate_hz=rate_hz, notes=rate_notes(rate_hz, decimated, gaps))
+
+
+@dataclass(frozen=True)
+class VarianceRatio:
+    """Variance-ratio test of one axis (:func:`variance_ratio`).
+
+    Attributes
+    ----------
+    vr : variance of sums of ``m`` consecutive samples over ``m`` x the variance of one sample
+        (1 for white data; the factor by which the filter under-states its error averaged over
+        ``m`` samples)
+    m : samples per sum; seconds : ``m`` in seconds (None without a rate)
+    dof : degrees of freedom of the scaled chi-square null ``chi2(dof) / dof``
+    p_value : one-sided (``vr`` too large) p-value under whiteness
+    n : samples used
+    """
+
+    vr: float
+    m: int
+    seconds: float | None
+    dof: float
+    p_value: float
+    n: int
+
+
+def variance_ratio(y: np.ndarray, m: int, segment: np.ndarray | None = None,
+                   rate_hz: float | None = None) -> VarianceRatio:
+    """One-sided variance-ratio test of whiteness against a *positive* autocorrelation tail.
+
+    ``VR(m) = 1 + 2 sum_{k=1}^{m-1} (1 - k/m) rho_k`` is the variance of the sum of ``m``
+    consecutive normalised innovations over ``m`` times the variance of one (overlapping-sum form
+    of Lo and MacKinlay [4]_), i.e. a Bartlett-windowed integrated autocorrelation time. A filter
+    whose process noise is too small lags a slowly varying state error, which adds the same small
+    positive correlation at every lag: Ljung-Box spreads that over ``L`` squared lags and loses it,
+    while ``VR`` adds the lags up, so it is the most powerful of the two against this alternative.
+    The sample variance in the denominator makes it insensitive to a mis-sized ``S`` (that is the
+    NIS test's job). Lag products are formed within segments only; ``rho_k`` is rescaled to the
+    pairs actually formed.
+
+    Under whiteness the ``rho_k`` are independent with variance ``1 / pairs_k`` (Bartlett), so
+    ``Var(VR) = 4 sum_k (1 - k/m)^2 / pairs_k`` (without gaps ``2 (2m-1)(m-1) / (3 m N)``, Lo and
+    MacKinlay's formula). The null distribution is taken as ``chi2(dof) / dof`` with ``dof = 2 /
+    Var(VR)`` (matching mean and variance): ``VR`` is a variance estimate, right-skewed when
+    ``N / m`` is small, and the scaled chi-square's right tail is heavier than the normal one, so
+    small alphas stay honest.
+
+    >>> rng = np.random.default_rng(3)
+    >>> v = variance_ratio(rng.normal(size=4000), 10); bool(0.9 < v.vr < 1.1), bool(v.p_value > 0.01)
+    (True, True)
+    >>> slow = np.repeat(rng.normal(size=400), 10) * 0.5 + rng.normal(size=4000)  # slow error in white noise
+    >>> v = variance_ratio(slow, 10); bool(v.vr > 2.0), bool(v.p_value < 1e-10)
+    (True, True)
+    """
+    y = np.asarray(y, dtype=float)
+    ok = np.isfinite(y)
+    seg = None if segment is None else np.asarray(segment)[ok]
+    y = y[ok]
+    n = len(y)
+    m = int(max(2, min(m, max(2, n // 5))))
+    if n < 10:
+        return VarianceRatio(float("nan"), m, None, float("nan"), float("nan"), n)
+    rho, pairs = autocorrelation(y, m - 1, seg)
+    k = np.arange(1, m)
+    use = np.isfinite(rho) & (pairs > 0)
+    w = 1.0 - k / m
+    r = np.where(use, rho * n / np.maximum(pairs, 1), 0.0)      # denominator-N estimator -> per pair
+    vr = 1.0 + 2.0 * float(np.sum(w * r))
+    var = 4.0 * float(np.sum(np.where(use, w * w / np.maximum(pairs, 1), 0.0)))
+    if var <= 0:
+        return VarianceRatio(float("nan"), m, None, float("nan"), float("nan"), n)
+    dof = 2.0 / var
+    p = float(chi2_sf(max(vr, 0.0) * dof, dof))
+    return VarianceRatio(vr, m, m / rate_hz if rate_hz else None, dof, p, n)
