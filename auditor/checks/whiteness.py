@@ -42,6 +42,11 @@ class WhitenessEvidence:
         return bool(self.bad) and all(self.per_axis[a]["by"] == "variance_ratio" for a, _, _ in self.bad)
 
 
+def _p(p: float) -> float | None:
+    """A p-value for the record: unrounded (they span many decades), None when not computed."""
+    return float(p) if np.isfinite(p) else None
+
+
 def _pooled(tests: list[VarianceRatio]) -> VarianceRatio | None:
     """Axes pooled: ``sum dof_a VR_a / sum dof_a``, null ``chi2(sum dof) / sum dof`` (independent axes)."""
     ok = [v for v in tests if np.isfinite(v.vr) and np.isfinite(v.dof)]
@@ -89,7 +94,7 @@ def whiteness_tests(ctx) -> WhitenessEvidence | None:
                          "ljung_box_p": float(w.p_value), "breach_fraction": round(w.breach_fraction, 3),
                          "shape": w.shape, "rho1": round(float(np.nan_to_num(w.rho[0])), 3),
                          "max_abs_rho": round(w.max_abs_rho, 3), "tau_int": round(float(tau), 2),
-                         "lags": w.lags, "variance_ratio": rounded(vr.vr, 3), "variance_ratio_p": rounded(vr.p_value, 12),
+                         "lags": w.lags, "variance_ratio": rounded(vr.vr, 3), "variance_ratio_p": _p(vr.p_value),
                          "white": not non_white,
                          "by": None if not non_white else ("ljung_box" if significant and effect else "variance_ratio")})
         if non_white:
@@ -98,7 +103,7 @@ def whiteness_tests(ctx) -> WhitenessEvidence | None:
     pooled_rec = None
     if pooled is not None:
         hit = (not flagged and pooled.p_value < vr_alpha and pooled.vr >= MIN_VARIANCE_RATIO)
-        pooled_rec = {"variance_ratio": rounded(pooled.vr, 3), "p": rounded(pooled.p_value, 12),
+        pooled_rec = {"variance_ratio": rounded(pooled.vr, 3), "p": _p(pooled.p_value),
                       "dof": rounded(pooled.dof, 1), "non_white": bool(hit)}
         if hit and not bad:
             # the axes together: report the axis that carries most of the excess

@@ -11,3 +11,27 @@ def test_q_too_small_is_non_white(audited):
     assert "non_white" in sensor(report, "gnss_pos")["diagnoses"]
     (f,) = [f for f in report["findings"] if f["code"] == "EKF201" and f["sensor"] == "gnss_pos"]
     assert not sensor(report, "gnss_pos")["whiteness"]["white"]
+
+
+def test_q_too_small_baro_lag_seen_by_the_variance_ratio(audited):
+    # the accelerometer process noise (10x too small, injected) drives the vertical channel the
+    # baro observes: its innovations carry rho_k ~ 0.1 at every lag, which Ljung-Box spreads over its
+    # lags and misses on the ArduPilot log, while the variance ratio of 5 s sums adds them up
+    report, label, _ = audited("q_too_small", fmt="dataflash", rate="10hz")
+    assert "baro_hgt" in label["faulty_sensors"]
+    baro = sensor(report, "baro_hgt")
+    assert "non_white" in baro["diagnoses"]
+    (axis,) = baro["whiteness"]["per_axis"]
+    assert axis["by"] == "variance_ratio"
+    assert axis["variance_ratio"] >= 1.5 and axis["variance_ratio_p"] < baro["whiteness"]["variance_ratio_alpha"]
+    (f,) = [f for f in report["findings"] if f["code"] == "EKF201" and f["sensor"] == "baro_hgt"]
+    assert f["fix"]["param"] == "EK3_ACC_P_NSE" and f["fix"]["suggested"] > f["fix"]["current"]
+
+
+def test_healthy_baro_and_gnss_white_by_the_variance_ratio(audited):
+    # the same flight without the fault: the filter's Q covers the IMU noise, 5 s sums vary as S says
+    report, _, _ = audited("healthy", fmt="dataflash", rate="10hz")
+    for name in ("baro_hgt", "gnss_vel", "gnss_pos"):
+        rec = sensor(report, name)
+        assert rec["whiteness"]["white"] and "non_white" not in rec["diagnoses"]
+        assert all(e["variance_ratio"] < 1.5 for e in rec["whiteness"]["per_axis"])

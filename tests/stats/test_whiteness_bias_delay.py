@@ -9,7 +9,8 @@ import pytest
 
 from auditor.stats.bias import dcs_weights, effective_sample_size, huber_location, trend_test, zero_mean_test
 from auditor.stats.delay import estimate_delay, highpass, integrate, lever_arm_fit, motion_regression
-from auditor.stats.whiteness import acf_shape, autocorrelation, ljung_box, max_lag_for_rate, whiteness
+from auditor.stats.whiteness import (acf_shape, autocorrelation, ljung_box, max_lag_for_rate, normalised_innovations,
+                                     variance_ratio, whiteness)
 
 
 def _ar1(phi, n, seed):
@@ -228,3 +229,74 @@ def test_autocorrelation_equals_direct_within_segment_sums():
         same = runs[:-k] == runs[k:]
         assert pairs[k - 1] == same.sum()
         assert rho[k - 1] == pytest.approx(np.dot(x[:-k][same], x[k:][same]) / np.dot(x, x), abs=1e-12)
+
+
+# --- variance ratio ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n,m", [(300, 25), (150, 12)])
+def test_variance_ratio_null_is_calibrated(n, m):
+    # white data: the one-sided test rejects at most alpha of the time (the definition of alpha),
+    # and is not so conservative that it never rejects
+    rng = np.random.default_rng(7)
+    p = np.array([variance_ratio(rng.normal(size=n), m).p_value for _ in range(3000)])
+    for alpha in (0.05, 0.01):
+        se = math.sqrt(alpha * (1 - alpha) / len(p))
+        assert 0.2 * alpha < np.mean(p < alpha) < alpha + 3 * se
+
+
+def test_variance_ratio_dof_is_lo_mackinlay():
+    # without gaps Var(VR) = 2 (2m-1)(m-1) / (3 m N) (Lo and MacKinlay 1988), so dof = 2 / Var
+    n, m = 2000, 20
+    v = variance_ratio(np.random.default_rng(1).normal(size=n), m)
+    assert v.dof == pytest.approx(3 * m * n / ((2 * m - 1) * (m - 1)), rel=0.02)
+
+
+def test_variance_ratio_gap_forms_no_cross_products():
+    # two halves with opposite constant offsets look like a slow error when joined, but each half
+    # alone is white: split into segments, no lag product crosses the jump
+    rng = np.random.default_rng(2)
+    y = rng.normal(size=1000) + np.r_[np.full(500, 1.5), np.full(500, -1.5)]
+    joined = variance_ratio(y, 25)
+    split = variance_ratio(y - np.r_[np.full(500, 1.5), np.full(500, -1.5)], 25, np.r_[np.zeros(500), np.ones(500)])
+    assert joined.vr > 10 and joined.p_value < 1e-10
+    assert split.p_value > 0.001
+
+
+def _scalar_q_small_vr(q_filter, m, q_true=0.3, r=0.09, steps=20, dt=0.01):
+    """Steady-state VR(m) and NIS ratio of a 1-D IMU-aided velocity filter, by hand.
+
+    Prior error e_{k+1} = a e_k + K n_k + w_k (a = 1 - K), innovation nu_k = e_k - n_k, so
+    Var(e) = (K^2 r + q) / (1 - a^2), Cov(nu_{k+j}, nu_k) = a^(j-1) (a Var(e) - K r).
+    """
+    qf, q = steps * (q_filter * dt) ** 2, steps * (q_true * dt) ** 2
+    p = (qf + math.sqrt(qf * qf + 4 * qf * r)) / 2
+    k = p / (p + r)
+    a = 1 - k
+    pt = (k * k * r + q) / (1 - a * a)
+    j = np.arange(1, m)
+    rho = a ** (j - 1) * (a * pt - k * r) / (pt + r)
+    return 1 + 2 * float(np.sum((1 - j / m) * rho)), (pt + r) / (p + r)
+
+
+def test_variance_ratio_sees_process_noise_too_small_where_nis_barely_moves():
+    # the IMU noise is 0.3 m/s^2 per sample; the filter claims 0.03 (Q 100x too small). By hand:
+    # NIS only 1.22x, but 5 s sums of innovations vary 5.2x what S claims
+    vr_hand, nis_hand = _scalar_q_small_vr(0.03, 25)
+    assert vr_hand == pytest.approx(5.19, abs=0.01) and nis_hand == pytest.approx(1.22, abs=0.01)
+    got, nis = [], []
+    for seed in range(4):
+        d = _filter_like(0.0, seed, duration=3000.0, q_sigma=0.03)
+        y = normalised_innovations(d["innov"], d["var"])[500:]          # after the gain settled
+        v = variance_ratio(y, 25)
+        assert v.p_value < 1e-12
+        got.append(v.vr)
+        nis.append(np.mean(y ** 2))
+    assert np.mean(got) == pytest.approx(vr_hand, rel=0.15)
+    assert np.mean(nis) == pytest.approx(nis_hand, rel=0.05)
+    # the right Q: VR 1 by hand, and the test stays quiet
+    assert _scalar_q_small_vr(0.3, 25)[0] == pytest.approx(1.0, abs=1e-9)
+    for seed in range(4):
+        d = _filter_like(0.0, seed, duration=3000.0, q_sigma=0.3)
+        v = variance_ratio(normalised_innovations(d["innov"], d["var"])[500:], 25)
+        assert abs(v.vr - 1) < 0.15 and v.p_value > 0.01
