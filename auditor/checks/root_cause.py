@@ -35,6 +35,7 @@ class Rule:
     follows: frozenset
     why: str
     motion_model: bool = False     # root is the prediction model, seen through ``root``
+    slow_only: bool = False        # only a non-whiteness found by the variance ratio alone follows
 
 
 RULES = (
@@ -49,7 +50,18 @@ RULES = (
     Rule("gnss_vel", frozenset({"overconfident", "non_white"}), ("baro_hgt",), frozenset({"non_white", "overconfident"}),
          "the prediction (IMU and process noise) misses the vehicle's motion: GNSS velocity and the barometer "
          "both follow the accelerations; fix the process noise / motion model, not the barometer", True),
+    Rule("gnss_vel", frozenset({"overconfident"}), ("baro_hgt",), frozenset({"non_white"}),
+         "the filter over-trusts the GNSS velocity and follows its noise; integrated, that noise is a slowly "
+         "wandering height error the barometer sees as a long tail of small correlations; fix the GNSS noise first",
+         slow_only=True),
 )
+
+
+def _slow_only(rec) -> bool:
+    """Non-white by the variance ratio alone (EKF201): a slow error, no large correlation at any lag."""
+    per_axis = (rec.evidence.get("whiteness") or {}).get("per_axis") or []
+    bad = [e for e in per_axis if not e.get("white", True)]
+    return bool(bad) and all(e.get("by") == "variance_ratio" for e in bad)
 
 
 def _shares_state_error(log, baro, vel) -> tuple[bool, float | None]:
@@ -84,7 +96,10 @@ class RootCause(Check):
     (correlation of the normalised innovations >= ${MIN_SHARED_R}, Fisher test with Bartlett's n_eff at 1 %,
     ``auditor/stats/coupling.py``): the two sensors have independent noise, so a shared error is
     in the filter's vertical state - the prediction misses the motion (unmodelled dynamics,
-    process noise too small) - not in the barometer. The root keeps its diagnoses and findings; each consequence's
+    process noise too small) - not in the barometer; GNSS velocity that is overconfident explains a
+    barometer that is non-white by the variance ratio alone (EKF201: a long tail of small
+    correlations, no large one): the filter follows the over-trusted GNSS velocity noise, which
+    integrates into a slowly wandering height error. The root keeps its diagnoses and findings; each consequence's
     diagnoses move to its record's ``consequences`` with ``consequence_of`` naming the root, and
     its findings become info.
 
@@ -126,7 +141,7 @@ class RootCause(Check):
                     follow = set(rec.diagnoses) & rule.follows
                     if rec.verdict == "overconfident" and "overconfident" in rule.follows:
                         follow.add("overconfident")
-                    if not follow:
+                    if not follow or (rule.slow_only and not _slow_only(rec)):
                         continue
                     if rule.motion_model:
                         if set(rec.diagnoses) & {"biased", "drifting", "glitches", "time_delay"}:
