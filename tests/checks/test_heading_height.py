@@ -115,3 +115,17 @@ def test_raw_heights_are_read_from_both_formats(tmp_path):
         for x in h.values():
             assert 9.0 < np.ptp(x.height_m) < 18.0
         assert np.nanmedian(np.sqrt(h["gnss_hgt"].variance)) == pytest.approx(0.75, abs=1e-3)   # vAcc = 1.5 x hAcc
+
+
+@pytest.mark.parametrize("fmt,rate", [("ulog", "full"), ("dataflash", "25hz")])
+@pytest.mark.parametrize("seed", SEEDS)
+def test_baro_slow_error_of_an_overconfident_gnss_is_its_consequence(tmp_path_factory, fmt, rate, seed):
+    # GNSS noise 3x what the filter is told (injected): the filter follows the GNSS velocity noise, which
+    # integrates into a slowly wandering height the barometer sees (EKF201 by the variance ratio); the
+    # barometer itself is honest, so it must not keep a diagnosis of its own
+    report = _audit(tmp_path_factory, "overconfident", fmt, rate, seed, sensor="gnss", factor=3.0)
+    assert _rec(report, "gnss_vel")["verdict"] == "overconfident"
+    baro = _rec(report, "baro_hgt")
+    assert "non_white" not in baro["diagnoses"], baro["whiteness"]
+    if baro.get("consequence_of"):
+        assert baro["consequence_of"]["sensor"] == "gnss_vel" and baro["consequences"] == ["non_white"]
