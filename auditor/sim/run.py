@@ -78,6 +78,9 @@ def label(res: SimResult, fmt: str, rate: str) -> dict:
         "healthy_sensors": [s for s in SIM_SENSORS if s not in faulty],
         "expected_verdict": expected,
         "in_air_us": _in_air_us(res.traj),          # log clock (time_us), first/last airborne instant
+        # the injected GNSS glitch bursts (log clock, time_us of the fixes they corrupt; all while airborne)
+        "glitch_bursts": [{"start_us": BOOT_US + int(round(a * 1e6)), "end_us": BOOT_US + int(round(b * 1e6)),
+                           "jump_m": round(j, 3)} for a, b, j in res.sensors.glitch_bursts],
         "filter_assumed": asdict(res.run.config),
         "true_sensor_model": asdict(m),
         "true_imu_bias": {"accel": res.sensors.accel_bias.tolist(), "gyro": res.sensors.gyro_bias.tolist()},

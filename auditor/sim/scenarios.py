@@ -138,8 +138,10 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in [
              {"drift": Knob(0.05, "drift rate, m/s")}, _baro_drift,
              lambda k: [dict(sensor="baro_hgt", diagnoses=["drifting"], acceptable=["biased", "non_white"],
                              magnitude={"drift_m_s": k["drift"]})]),
-    Scenario("glitches", "GNSS multipath bursts: position jumps the gate should reject",
-             {"glitch_rate": Knob(1.0, "bursts per minute in the air"),
+    Scenario("glitches", "GNSS multipath bursts while airborne: position jumps the gate should reject "
+             "(Poisson number, at least one per flight, each starting and ending 3 s or more clear of take-off "
+             "and touch-down; the label's glitch_bursts lists them)",
+             {"glitch_rate": Knob(1.0, "bursts per minute in the air (a flight carries at least one)"),
               "glitch_jump": Knob(20.0, "jump size, m"),
               "glitch_len": Knob(3.0, "burst length, s")}, _glitches,
              lambda k: [dict(sensor="gnss_pos", diagnoses=["glitches"], acceptable=[],

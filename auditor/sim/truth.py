@@ -155,6 +155,10 @@ def make_trajectory(duration: float, rng: np.random.Generator, aggressiveness: f
                       rate_body=rate, rot=rot, in_air=in_air, takeoff_s=takeoff, land_s=land)
 
 
+#: glitch bursts start and end at least this long after take-off and before touch-down
+GLITCH_AIR_MARGIN_S = 3.0
+
+
 @dataclass
 class SensorModel:
     """True sensor behaviour (what the hardware does, not what the filter assumes)."""
@@ -207,6 +211,7 @@ class Sensors:
     gsf_yaw: np.ndarray = field(default_factory=lambda: np.zeros(0))    # rad, NaN while not converged
     accel_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
     gyro_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    glitch_bursts: list = field(default_factory=list)   # [(start_s, end_s, jump_m)] of the injected bursts
 
 
 def _interp(traj_t, values, t):
@@ -250,10 +255,14 @@ def make_sensors(traj: Trajectory, m: SensorModel, rng: np.random.Generator) -> 
     p = p + white * sp
     v = v + rng.normal(0, 1, v.shape) * sv
     glitch = np.zeros(len(gt), bool)
+    bursts = []
     if m.glitch_rate_per_min > 0 and m.glitch_jump_m > 0:
+        # bursts while airborne (GLITCH_AIR_MARGIN_S clear of take-off and touch-down, where the audit
+        # looks), Poisson in number but at least one: a flight with the fault carries it
         airborne = traj.t[traj.in_air]
         t0, t1 = (airborne[0], airborne[-1]) if len(airborne) else (0.0, t_end)
-        nb = rng.poisson(m.glitch_rate_per_min * (t1 - t0) / 60.0)
+        t0, t1 = t0 + GLITCH_AIR_MARGIN_S, max(t0 + GLITCH_AIR_MARGIN_S, t1 - GLITCH_AIR_MARGIN_S)
+        nb = max(1, rng.poisson(m.glitch_rate_per_min * (t1 - t0) / 60.0))
         for start in rng.uniform(t0, max(t0, t1 - m.glitch_len_s), nb):
             sel = (gt >= start) & (gt < start + m.glitch_len_s)
             ang = rng.uniform(-np.pi, np.pi)
@@ -261,6 +270,7 @@ def make_sensors(traj: Trajectory, m: SensorModel, rng: np.random.Generator) -> 
             p[sel, 0] += jump * np.cos(ang)
             p[sel, 1] += jump * np.sin(ang)
             glitch |= sel
+            bursts.append((float(start), float(start + m.glitch_len_s), float(jump)))
     hacc = np.full(len(gt), m.gnss_hacc_claim if m.gnss_hacc_claim is not None else m.gnss_pos_sigma)
     sacc = np.full(len(gt), m.gnss_sacc_claim if m.gnss_sacc_claim is not None else m.gnss_vel_sigma)
 
@@ -285,6 +295,6 @@ def make_sensors(traj: Trajectory, m: SensorModel, rng: np.random.Generator) -> 
     t_conv = traj.t[fast[0]] + 5.0 if len(fast) else np.inf
     gy = np.where(yt >= t_conv, _wrap(_interp(traj.t, yaw_unwrapped, yt) + e), np.nan)
     return Sensors(model=m, imu_accel=accel, imu_gyro=gyro, gnss_t=gt, gnss_pos=p, gnss_vel=v,
-                   gnss_hacc=hacc, gnss_vacc=1.5 * hacc, gnss_sacc=sacc, gnss_glitch=glitch,
+                   gnss_hacc=hacc, gnss_vacc=1.5 * hacc, gnss_sacc=sacc, gnss_glitch=glitch, glitch_bursts=bursts,
                    baro_t=bt, baro_hgt=bh, mag_t=mt, mag_heading=mh, accel_bias=ba, gyro_bias=bg,
                    gsf_t=yt, gsf_yaw=gy)

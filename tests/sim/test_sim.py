@@ -228,6 +228,38 @@ def test_glitches_are_rejected_by_the_gate():
     assert f["rejected"][~g].mean() < 0.05
 
 
+def test_every_glitch_flight_carries_its_bursts_in_the_air():
+    # the bursts against the trajectory's own in-air flag and the fix times, over 20 seeds at the
+    # benchmark's flight length (Poisson with mean ~1.1 would leave about a third of them without any)
+    from auditor.sim.scenarios import resolve_knobs
+    from auditor.sim.truth import SensorModel, make_sensors, make_trajectory
+    k = resolve_knobs("glitches", {})
+    for seed in range(20):
+        model = SensorModel()
+        SCENARIOS["glitches"].apply(k, model, {})
+        traj = make_trajectory(DUR, np.random.default_rng([seed, 1]))
+        sens = make_sensors(traj, model, np.random.default_rng([seed, 2]))
+        assert len(sens.glitch_bursts) >= 1, seed
+        air = traj.t[traj.in_air]
+        inside = np.zeros(len(sens.gnss_t), bool)
+        for a, b, jump in sens.glitch_bursts:
+            assert air[0] + 3.0 <= a and b <= air[-1] - 3.0, (seed, a, b)
+            assert b - a == pytest.approx(k["glitch_len"]) and 0.7 * 20.0 <= jump <= 1.3 * 20.0
+            inside |= (sens.gnss_t >= a) & (sens.gnss_t < b)
+        assert np.array_equal(inside, sens.gnss_glitch), seed
+
+
+def test_glitch_label_says_where_the_bursts_are(tmp_path):
+    res = run_scenario("glitches", "px4", DUR, seed=3)
+    lab = write_log(res, str(tmp_path / "g.ulg"), "ulog", "full")
+    on_file = json.load(open(tmp_path / "g.ulg.truth.json"))
+    assert on_file["glitch_bursts"] == lab["glitch_bursts"] and len(lab["glitch_bursts"]) == len(res.sensors.glitch_bursts)
+    first, last = lab["in_air_us"]
+    for b, (a_s, b_s, jump) in zip(lab["glitch_bursts"], res.sensors.glitch_bursts):
+        assert first < b["start_us"] < b["end_us"] < last
+        assert b["end_us"] - b["start_us"] == round((b_s - a_s) * 1e6) and b["jump_m"] == pytest.approx(jump, abs=1e-3)
+
+
 def test_baro_drift_pulls_the_height_and_shows_in_gnss_vertical_velocity():
     # baro is the only height reference, so the drift is mostly absorbed into the height estimate (it
     # shows against truth) and the GNSS vertical velocity disagrees with the drifting height
