@@ -92,21 +92,25 @@ LEGACY_STATUS_RATIO = {
 # EKF2_HGT_MODE (<= v1.13): 0 baro, 1 GNSS, 2 range, 3 vision
 LEGACY_HEIGHT_SENSOR = {0: "baro_hgt", 1: "gnss_hgt", 2: "rng_hgt", 3: "ev_hgt"}
 
-# sensor -> (axes, units, gate params (first present wins), hard-coded gate, noise param, delay param)
+# sensor -> (axes, units, gate params (first present wins), hard-coded gate, noise param, delay param).
+# Only parameters PX4 defines: the GNSS-yaw noise is the receiver's yaw accuracy floored by a constant
+# (common.h gps_heading_noise), and the auxiliary-velocity gate and noise floor are constants (common.h
+# auxvel_gate 5, auxvel_noise 0.5): no parameter sets them. EKF2_EV_GATE is the vision gate before
+# EKF2_EVP_GATE / EKF2_EVV_GATE (v1.13 has those; v1.7 logs carry EKF2_EV_GATE).
 SENSOR_INFO = {
     "gnss_pos": (("N", "E"), "m", ["EKF2_GPS_P_GATE"], None, "EKF2_GPS_P_NOISE", "EKF2_GPS_DELAY"),
     "gnss_vel": (("N", "E", "D"), "m/s", ["EKF2_GPS_V_GATE"], None, "EKF2_GPS_V_NOISE", "EKF2_GPS_DELAY"),
     "gnss_hgt": (("D",), "m", ["EKF2_GPS_P_GATE"], None, "EKF2_GPS_P_NOISE", "EKF2_GPS_DELAY"),
-    "gnss_yaw": (("yaw",), "rad", ["EKF2_HDG_GATE"], None, "EKF2_GPS_HEAD_NOISE", "EKF2_GPS_DELAY"),
+    "gnss_yaw": (("yaw",), "rad", ["EKF2_HDG_GATE"], None, None, "EKF2_GPS_DELAY"),
     "baro_hgt": (("D",), "m", ["EKF2_BARO_GATE"], None, "EKF2_BARO_NOISE", "EKF2_BARO_DELAY"),
     "rng_hgt": (("D",), "m", ["EKF2_RNG_GATE"], None, "EKF2_RNG_NOISE", "EKF2_RNG_DELAY"),
     "mag": (("X", "Y", "Z"), "gauss", ["EKF2_MAG_GATE"], None, "EKF2_MAG_NOISE", "EKF2_MAG_DELAY"),
     "heading": (("yaw",), "rad", ["EKF2_HDG_GATE"], None, "EKF2_HEAD_NOISE", "EKF2_MAG_DELAY"),
     "airspeed": (("tas",), "m/s", ["EKF2_TAS_GATE"], None, "EKF2_EAS_NOISE", "EKF2_ASP_DELAY"),
     "sideslip": (("beta",), "rad", ["EKF2_BETA_GATE"], None, "EKF2_BETA_NOISE", None),
-    "optical_flow": (("X", "Y"), "rad/s", ["EKF2_OF_GATE", "EKF2_OF0_GATE"], None, "EKF2_OF_N_MIN",
+    "optical_flow": (("X", "Y"), "rad/s", ["EKF2_OF_GATE"], None, "EKF2_OF_N_MIN",
                      "EKF2_OF_DELAY"),
-    "terrain_optical_flow": (("X", "Y"), "rad/s", ["EKF2_OF_GATE", "EKF2_OF0_GATE"], None,
+    "terrain_optical_flow": (("X", "Y"), "rad/s", ["EKF2_OF_GATE"], None,
                              "EKF2_OF_N_MIN", "EKF2_OF_DELAY"),
     "ev_pos": (("N", "E"), "m", ["EKF2_EVP_GATE", "EKF2_EV_GATE"], None, "EKF2_EVP_NOISE", "EKF2_EV_DELAY"),
     "ev_vel": (("N", "E", "D"), "m/s", ["EKF2_EVV_GATE", "EKF2_EV_GATE"], None, "EKF2_EVV_NOISE",
@@ -115,7 +119,7 @@ SENSOR_INFO = {
     "ev_yaw": (("yaw",), "rad", ["EKF2_HDG_GATE"], None, "EKF2_EVA_NOISE", "EKF2_EV_DELAY"),
     "gravity": (("X", "Y", "Z"), "g", [], 0.25, "EKF2_GRAV_NOISE", None),
     "drag": (("X", "Y"), "m/s^2", [], 5.0, "EKF2_DRAG_NOISE", None),
-    "aux_vel": (("N", "E"), "m/s", ["EKF2_AVEL_GATE"], None, "EKF2_AVEL_NOISE", "EKF2_AVEL_DELAY"),
+    "aux_vel": (("N", "E"), "m/s", [], 5.0, None, "EKF2_AVEL_DELAY"),
     "aux_global_position": (("N", "E"), "m", ["EKF2_AGP_GATE", "EKF2_AGP0_GATE"], None,
                             "EKF2_AGP_NOISE", "EKF2_AGP_DELAY"),
     "fake_pos": (("N", "E"), "m", [], None, None, None),
@@ -355,7 +359,7 @@ def _gate(sensor: str, params: dict[str, float]) -> tuple[float | None, str | No
         if name in params:
             return max(params[name], 1.0), name  # firmware uses max(gate, 1)
     if fixed is not None:
-        return fixed, "hard-coded in EKF2"
+        return fixed, None      # a constant in EKF2: no parameter to name
     return None, None
 
 

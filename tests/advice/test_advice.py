@@ -6,6 +6,9 @@ from hand calculation, and from the logs read with pyulog / pymavlink directly.
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -22,28 +25,69 @@ EK3_VELNE = (0.05, 5.0)
 EK3_POSNE = (0.1, 10.0)
 EK3_MAG = (0.01, 0.5)
 PX4_GPS_P = (0.01, 10.0)
-#: parameters a parser may name for which no documentation was found (advice says "range unchecked")
-UNDOCUMENTED = {"EKF2_AVEL_GATE", "EKF2_AVEL_NOISE", "EKF2_EV_GATE", "EKF2_GPS_HEAD_NOISE", "EKF2_OF0_GATE"}
+#: the parameter names PX4 defines that this list once mis-named (real logs carry none of them): the GNSS-yaw noise
+#: and the auxiliary-velocity gate and noise are compile-time constants in EKF2 (common.h), PX4 has one optical flow
+#: gate EKF2_OF_GATE (params_optical_flow.yaml)
+NOT_PX4 = {"EKF2_AVEL_GATE", "EKF2_AVEL_NOISE", "EKF2_GPS_HEAD_NOISE", "EKF2_OF0_GATE"}
+CHECKS = Path(__file__).resolve().parents[2] / "auditor" / "checks"
 
 
-def test_table_covers_every_parameter_the_parsers_and_checks_name():
-    names = {"EKF2_ACC_NOISE", "EKF2_GYR_NOISE", "EKF2_MAG_DECL", "EKF2_GPS_POS_X", "EKF2_GPS_POS_Y",
-             "EK2_GPS_DELAY", "GPS_DELAY_MS", "GPS1_DELAY_MS", "COMPASS_DEC", "GPS1_POS_X", "GPS1_POS_Y",
-             "GPS_POS1_X", "GPS_POS1_Y"}
+def _named_by_the_checks() -> set[str]:
+    """Every parameter a check writes literally into a repair (``Fix("NAME", ...)``, ``name = "NAME"``, a
+    tuple of names), read from the check sources: the names the table must cover besides the parsers'."""
+    names = set()
+    for path in CHECKS.glob("*.py"):
+        text = path.read_text()
+        for m in re.finditer(r'(?:Fix\(|param(?:, cur)? = |name = |names = \(|return )"([A-Z][A-Z0-9]*_[A-Z0-9_]+)"', text):
+            names.add(m[1])
+        for m in re.finditer(r'"([A-Z][A-Z0-9]*_[A-Z0-9_]+)" if [^\n]* else "([A-Z][A-Z0-9]*_[A-Z0-9_]+)"', text):
+            if not text[:m.start()].endswith("+ ("):        # prefix + ("A" if x else "B"): suffixes, added above
+                names |= {m[1], m[2]}
+        for m in re.finditer(r'\(("[A-Z][A-Z0-9_]+", )+"[A-Z][A-Z0-9_]+"\)', text):
+            names |= set(re.findall(r'"([A-Z][A-Z0-9_]+)"', m[0]))
+    return names
+
+
+def test_every_parameter_the_auditor_may_recommend_has_a_documented_row():
+    names = {"EKF2_ACC_NOISE", "EKF2_GYR_NOISE", "EK2_GPS_DELAY", "GPS_DELAY_MS", "GPS1_DELAY_MS"}
     for _axes, _unit, gates, _default, noise, delay in SENSOR_INFO.values():
         names |= set(gates) | {noise, delay}
     for prefix in ("EK2_", "EK3_"):
         names |= {prefix + x for gate, _, noise in GATES.values() for x in (gate, noise)}
         names |= {prefix + x for x in ("VELD_M_NSE", "HGT_DELAY", "FLOW_DELAY", "ACC_P_NSE", "GYRO_P_NSE")}
-    names.discard(None)
+    from_checks = _named_by_the_checks()
+    # the scan finds what the checks name (a scan that finds nothing would pass vacuously)
+    assert {"EKF2_MAG_DECL", "COMPASS_DEC", "CAL_MAG0_ROT", "COMPASS_ORIENT", "EKF2_HGT_REF", "EK3_SRC1_POSZ",
+            "EKF2_GPS_CTRL", "EKF2_GPS_POS_X", "GPS1_POS_Y", "GPS_POS1_X"} <= from_checks
+    names = (names | from_checks) - {None}
     have = {p.param for p in table()}
-    assert names - have == UNDOCUMENTED
+    assert names - have == set()
+    assert not names & NOT_PX4 and not have & NOT_PX4
     for p in table():
         assert p.source and p.meaning and p.unit, p.param
         if p.min is not None and p.max is not None:
             assert p.min < p.max, p.param
         if p.default is not None:
             assert (p.min is None or p.default >= p.min) and (p.max is None or p.default <= p.max), p.param
+
+
+def test_a_stream_names_only_parameters_its_log_carries():
+    # the logs' own parameter lists (read with pyulog) are the independent source
+    from pyulog import ULog
+    from parsers import open_log
+
+    for name in ("flight-review-rs__ekf_failure.ulg", "px4ulogtests__14_19_29.ulg",
+                 "pyulog__sample_logging_tagged_and_default_params.ulg"):
+        path = real_log_path(name)
+        params = ULog(str(path), []).initial_parameters
+        for s in open_log(path).streams:
+            if s.gate_param is not None:
+                assert s.gate_param in params, (name, s.sensor, s.gate_param)
+            for p in (s.noise_param, s.delay_param):
+                assert p not in NOT_PX4, (name, s.sensor, p)
+    # EKF2 v1.7 named its vision gate EKF2_EV_GATE; the table documents it for that firmware line
+    log = open_log(real_log_path("px4ulogtests__14_19_29.ulg"))
+    assert spec(log, "EKF2_EV_GATE") is not None and spec(log, "EKF2_EV_GATE").min == 1.0
 
 
 def test_clamp_into_the_documented_range():
