@@ -81,14 +81,28 @@ class NisOverconfident(Check):
     Raise the measurement noise by sqrt(effect) (PX4 ``EKF2_*_NOISE``, ArduPilot
     ``EK3_*_M_NSE``/``EK2_*_NOISE``), or, when the whiteness check shows correlated innovations,
     raise the process noise or fix the model instead. Fix safety: a faulty sensor (glitches,
-    multipath) also inflates NIS; check the gating findings before inflating R.
+    multipath) also inflates NIS; check the gating findings before inflating R. When the windows
+    above the band are glitch bursts on a stream consistent outside them (EKF402), the finding is
+    only *info* and suggests no noise change.
     """
 
     code = "EKF101"
     name = "nis-overconfident"
+    needs = ("glitches",)
 
     def run(self, ctx):
-        return _verdict_finding(self, ctx, "overconfident")
+        out = _verdict_finding(self, ctx, "overconfident")
+        g = ctx.evidence("glitches") if out else None
+        if g is not None:
+            # the windows above the band hold the glitch bursts (EKF402), the rest is consistent:
+            # inflating R would weaken the filter on every good sample
+            f = out[0]
+            f.severity = "info"
+            f.message += (f"; the excess is {len(g.runs)} glitch burst(s) (EKF402): outside them the stream is "
+                          f"consistent (median window NIS {g.ratio:.2f} x dim)")
+            f.fix = Fix(None, None, None, "the excess NIS is the glitch bursts, not the noise level: keep the "
+                        "measurement noise (see EKF402 for the gate)")
+        return out
 
 
 @register

@@ -10,7 +10,7 @@ from parsers.intervals import runs
 
 from ..engine import air_samples, within_effect
 from ..stats.bias import median
-from ..stats.consistency import nis_per_axis, windowed_means
+from ..stats.consistency import binomial_excess_pvalue, nis_per_axis, window_bands, windowed_means
 from ..stats import distributions as dist
 from .base import Check, Fix, evidence, register
 from .common import diagnose, family_alpha
@@ -132,7 +132,7 @@ def glitch_bursts(ctx) -> GlitchBursts | None:
     # one or two marginal outliers are a heavy tail (rebuilt pooled NIS), not a glitch burst
     if extreme.sum() < 3 and float(np.max(ev.nis[extreme])) < 50 * rec.dof:
         return None
-    if ctx.evidence("whiteness").non_white or rec.verdict == "overconfident":
+    if ctx.evidence("whiteness").non_white:
         return None   # the outliers belong to a stream that is inconsistent outside them too
     bursts = runs(out, t, BURST_MERGE_S, split_at_gaps=True)
     # NIS outside the bursts (with a 1 s guard) must be consistent
@@ -151,6 +151,12 @@ def glitch_bursts(ctx) -> GlitchBursts | None:
         return None
     ratio = float(median(w.mean) / rec.dof)
     if not within_effect(ratio, ctx.config.min_effect):
+        return None
+    # an overconfident verdict must be the bursts' doing: outside them no significant excess of
+    # windows above their band (the verdict's own test, on the clean rows)
+    low, high = window_bands(w.size, rec.dof, cfg.alpha)
+    if rec.verdict == "overconfident" and \
+            binomial_excess_pvalue(int(np.sum(w.mean > high)), len(w.mean), cfg.alpha / 2) < ctx.stream_alpha:
         return None
     durations = [t[b] - t[a] for a, b in bursts]
     if sum(durations) > MAX_GLITCH_FRACTION * (t[-1] - t[0]):

@@ -51,7 +51,7 @@ def heading_error(ctx) -> dict | None:
             seg = segments(st.time_us[air], log.in_air, ctx.config.gap_factor)
             var = st.gsf_yaw_var[air] if st.gsf_yaw_var is not None else None
             est = angle_offset(st.time_us[air] * 1e-6, st.yaw[air], st.gsf_yaw[air], var, seg, block_s=GSF_BLOCK_S,
-                               source="gsf_yaw")
+                               source="gsf_yaw", corr_s=GSF_BLOCK_S / 2)
             if est.ok:
                 estimates.append(est)
     r = ctx.evidence("rows_outside_bursts")
@@ -76,7 +76,9 @@ class HeadingError(Check):
     filter's own NED acceleration, whose rotation by the yaw error shows as a component along the
     acceleration rotated by 90 degrees (fitted jointly with the delay and the lever arm, block
     bootstrap spread), and, where logged, the compass-free Gaussian-sum yaw (GSF) against the
-    filter's yaw (Huber mean, ${GSF_BLOCK_S} s batch-means standard error); the two are combined by inverse variance. The
+    filter's yaw (Huber mean, ${GSF_BLOCK_S} s batch-means standard error; on a flight too short for three
+    batches, the error of the mean of a Gauss-Markov error with the GSF's logged variance and half that
+    correlation time); the two are combined by inverse variance. The
     compass error is ``b = eps - mean(nu_psi)`` with the variances added. It is reported, as a
     ``biased`` heading, when its interval at the stream's alpha excludes zero **and** |b| >=
     ${MIN_HEADING_ERROR_DEG} deg. Math in ``auditor/stats/heading.py``.

@@ -149,7 +149,8 @@ def yaw_error_from_velocity(t_obs: np.ndarray, v_ne: np.ndarray, t_ref: np.ndarr
 
 
 def angle_offset(t_s: np.ndarray, a: np.ndarray, b: np.ndarray, variance: np.ndarray | None = None,
-                 segment: np.ndarray | None = None, block_s: float = 10.0, source: str = "") -> YawError:
+                 segment: np.ndarray | None = None, block_s: float = 10.0, source: str = "",
+                 corr_s: float | None = None) -> YawError:
     """Mean of ``d = wrap(a - b)`` with a batch-means standard error.
 
     The location is the Huber mean of ``d`` with per-sample scales ``sqrt(variance)``. Its error
@@ -162,6 +163,18 @@ def angle_offset(t_s: np.ndarray, a: np.ndarray, b: np.ndarray, variance: np.nda
     >>> rng = np.random.default_rng(1); t = np.arange(0, 100, 0.1); x = rng.uniform(-3, 3, len(t))
     >>> e = angle_offset(t, x + 0.1 + rng.normal(0, 0.03, len(t)), x); round(e.value, 2), e.sd < 0.003, e.dof
     (0.1, True, 8.0)
+
+    A flight too short for three batches (a 90 s flight holds two 20 s batches of converged GSF) has
+    no batch-means error. Given the logged ``variance`` and the error's correlation time ``corr_s``,
+    the error then comes from that model instead: the mean of a stationary first-order Gauss-Markov
+    error of variance ``s2`` over ``T`` seconds has variance ``2 s2 corr_s / T (1 - corr_s / T (1 -
+    exp(-T / corr_s)))`` (capped at ``s2``), normal (infinite degrees of freedom: nothing of it is
+    estimated from the data; it is as good as the logged variance).
+
+    >>> t = np.arange(0, 40, 0.5); e = angle_offset(t, np.full(len(t), 0.1), np.zeros(len(t)),
+    ...                                              np.full(len(t), 0.0025), block_s=20.0, corr_s=10.0)
+    >>> round(e.value, 3), round(float(np.degrees(e.sd)), 2), e.dof
+    (0.1, 1.77, inf)
     """
     t = np.asarray(t_s, float)
     d = wrap(np.asarray(a, float) - np.asarray(b, float))
@@ -180,7 +193,15 @@ def angle_offset(t_s: np.ndarray, a: np.ndarray, b: np.ndarray, variance: np.nda
         full = int(blk.max())            # the last, partial block is dropped
         means += [float(np.mean(d[m][blk == k])) for k in range(full) if np.any(blk == k)]
     if len(means) < 3:
-        return YawError(float(mu), _NAN, _NAN, n, source)
+        if corr_s is None or variance is None:
+            return YawError(float(mu), _NAN, _NAN, n, source)
+        span = float(sum(np.ptp(t[seg == s]) for s in np.unique(seg)))
+        s2 = float(np.mean(var))
+        if span <= 0:
+            return YawError(float(mu), _NAN, _NAN, n, source)
+        r = corr_s / span
+        v = min(s2, 2 * s2 * r * (1 - r * (1 - np.exp(-1 / r))))
+        return YawError(float(mu), float(np.sqrt(v)), float("inf"), n, source + " (modelled error)")
     se = float(np.std(means, ddof=1) / np.sqrt(len(means)))
     return YawError(float(mu), se, float(len(means) - 1), n, source)
 

@@ -16,3 +16,50 @@ def test_glitches_are_glitches_not_overconfidence(audited):
     iv = p["rejected"]["intervals"][0]
     assert {"t_start", "t_end", "count", "max_test_ratio", "would_pass", "phase"} <= set(iv)
     assert sensor(report, "gnss_vel")["diagnoses"] == []
+
+
+def test_bursts_that_make_the_windows_overconfident_are_still_glitches():
+    # a stream consistent outside four bursts that hold 22 % of its samples: the median NIS (the
+    # verdict's effect) is the 0.64 quantile of the clean chi2(2), ~1.5x its median, so the windows
+    # read "overconfident"; the excess is the bursts, and inflating R would be the wrong repair
+    import numpy as np
+    from auditor import audit
+    from synthetic_streams import synthetic_log, synthetic_stream
+
+    rng = np.random.default_rng(3)
+    s = synthetic_stream(rng, 1000, 2, 1.05)
+    burst = np.zeros(1000, bool)
+    for start in (100, 330, 560, 790):
+        burst[start:start + 55] = True
+    s.innovation[burst] *= 20.0
+    s.test_ratio[burst] *= 400.0
+    s.rejected[burst] = True
+    s.fused[burst] = False
+    report = audit(synthetic_log([s])).to_dict()
+    p = report["sensors"][0]
+    assert p["verdict"] == "overconfident" and "glitches" in p["diagnoses"], (p["verdict"], p["diagnoses"])
+    g = p["glitches"]
+    assert g["bursts"] == 4 and g["samples"] == 220 and g["fused"] == 0
+    (f,) = [f for f in report["findings"] if f["code"] == "EKF101"]
+    assert f["severity"] == "info" and f["fix"]["param"] is None and "glitch burst" in f["message"]
+    assert "EKF2_GPS_P_NOISE" not in {r["param"] for r in report["recommendations"]}
+
+
+def test_a_stream_overconfident_outside_its_bursts_is_not_glitches():
+    # the same bursts on a stream whose S is under-claimed 2x everywhere: overconfidence, not glitches
+    import numpy as np
+    from auditor import audit
+    from synthetic_streams import synthetic_log, synthetic_stream
+
+    rng = np.random.default_rng(3)
+    s = synthetic_stream(rng, 1000, 2, 2.0)
+    burst = np.zeros(1000, bool)
+    for start in (100, 330, 560, 790):
+        burst[start:start + 55] = True
+    s.innovation[burst] *= 20.0
+    s.rejected[burst] = True
+    report = audit(synthetic_log([s])).to_dict()
+    p = report["sensors"][0]
+    assert p["verdict"] == "overconfident" and "glitches" not in p["diagnoses"]
+    (f,) = [f for f in report["findings"] if f["code"] == "EKF101"]
+    assert f["severity"] == "fail" and f["fix"]["suggested"] is not None
