@@ -12,12 +12,14 @@ worker, bound to 127.0.0.1, no dashboard) or for ``--scheduler ADDR``; :func:`ru
 * writes each finished log's Parquet files as it arrives (:class:`.store.Store`, atomic,
   flights file last);
 * records a task that exceeds ``timeout_s`` as failed (``timeout``), cancels it and restarts its
-  worker (a Python thread cannot be stopped: the process is replaced); a task whose worker died
-  under it (a crash, the memory limit, the OS OOM killer) is retried once elsewhere, then recorded
-  as failed (``killed``, distributed's ``KilledWorker``) after one more fresh submission from the
-  client. Every other log completes, with one known exception: with two or more workers, a log
-  waiting at the scheduler can be handed to a worker just as a timeout restart or a crash takes it
-  down, and is then charged with that death (the resubmission makes this rarer, not impossible).
+  worker (a Python thread cannot be stopped: the process is replaced);
+* retries once elsewhere a task whose worker died under it (a crash, the memory limit, the OS OOM
+  killer). A task that dies twice (distributed's ``KilledWorker``) is a suspect, not yet a
+  culprit: with two or more workers, a log waiting at the scheduler can be handed to a worker just
+  as another log crashes it or a timeout restart takes it down. Suspects are audited again at the
+  end of the run, one at a time with nothing else in flight, so a death there is the log's own; only
+  then is it recorded as failed (``killed``). A finished result lost with its worker before the
+  client fetched it is audited again. Every other log completes.
 
 Scheduler settings the run relies on (set for a LocalCluster; set them on a real cluster's
 scheduler and workers, see README): ``distributed.scheduler.allowed-failures = 1`` (one retry
@@ -45,7 +47,6 @@ from .progress import Progress
 from .store import Store
 
 ALLOWED_FAILURES = 1
-CLIENT_RETRIES = 1         # fresh submissions of a log after a KilledWorker, before it is failed
 NO_WORKER_GRACE_S = 60.0   # a cluster without any worker this long: the remaining logs are failed
 DASK_CONFIG = {
     "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
@@ -53,6 +54,12 @@ DASK_CONFIG = {
     "distributed.worker.memory.pause": False,
     "distributed.worker.memory.spill": False,
     "distributed.worker.memory.target": False,
+    # measured on the 45-log benchmark (benchmarks/bench_fleet.py): the worker's statistical profiler
+    # (a stack sample every 10 ms) and the nanny's MALLOC_TRIM_THRESHOLD_=65536 (glibc then maps and
+    # unmaps every large numpy buffer, +13 % CPU on the same audits) cost the workers 15-25 % more
+    # CPU than the serial loop spends; the thread caps stay (one thread per worker is the layout)
+    "distributed.worker.profile.enabled": False,
+    "distributed.nanny.pre-spawn-environ": {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1},
 }
 #: status of a log whose task timed out or killed its worker: it depends on the machine, so the
 #: next run tries it again (an unreadable log is "error" and stays done)
@@ -223,12 +230,12 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None, progress_strea
 
 
 def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
-    """One task per worker thread in flight; record results as they arrive.
+    """One task per worker thread in flight; record results as they arrive; then the suspects alone.
 
-    Exactly as many tasks as threads: the scheduler then never holds a queued task that it could
-    hand to a worker about to be restarted (a timeout) or dying (a crash), so no bystander log is
-    charged with another's failure. The next task is submitted before the finished one is written,
-    so the worker waits only for one round trip."""
+    The next task is submitted before the finished one is written, so the worker waits only for
+    one round trip. A log whose task got ``KilledWorker`` goes to ``suspects``; once the queue is
+    empty and nothing is in flight, each suspect runs alone (``cap`` 1), where no other log can
+    take its worker down."""
     from distributed import KilledWorker, wait
 
     from .task import warm_up
@@ -236,18 +243,26 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
     client.run(warm_up)                           # imports on every worker, before the first log
     cap = opts.max_in_flight or max(sum(client.nthreads().values()), 1)
     in_flight: dict = {}                          # future -> (candidate, sha)
-    retried: dict[str, int] = {}                  # sha -> client-side resubmissions after KilledWorker
+    suspects: list = []                           # (candidate, sha) whose worker died twice under them
+    alone: set[str] = set()                       # shas of suspects already run alone
+    lost: dict[str, int] = {}                     # sha -> results lost with a dying worker
     started: dict[str, tuple[float, str]] = {}    # key -> (first seen running, worker)
     exhausted = False
     no_worker_since = None
 
     def top_up(exhausted: bool) -> bool:
-        """Submit until ``cap`` tasks are in flight; True once the queue is empty."""
+        """Submit until ``cap`` tasks are in flight, then the suspects one at a time; True once the
+        queue is empty."""
         while not exhausted and len(in_flight) < cap:
             item = next(queue, None)
             if item is None:
-                return True
+                exhausted = True
+                break
             submit(*item)
+        if exhausted and suspects and not in_flight:
+            c, sha = suspects.pop(0)
+            alone.add(sha)
+            submit(c, sha)
         return exhausted
 
     def submit(c, sha) -> None:
@@ -274,20 +289,24 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
                 record(c, sha, fut.result())
             elif fut.status == "error":
                 exc = fut.exception()
-                if isinstance(exc, KilledWorker) and retried.get(sha, 0) < CLIENT_RETRIES:
-                    # a bystander can be on a worker that another log crashes or a timeout restarts
-                    # (the scheduler hands it a queued task while that worker is being taken down):
-                    # one more try as a fresh task before the log itself is blamed
-                    retried[sha] = retried.get(sha, 0) + 1
-                    submit(c, sha)
+                if isinstance(exc, KilledWorker) and sha not in alone:
+                    suspects.append((c, sha))        # perhaps a bystander: judged alone at the end
                 elif isinstance(exc, KilledWorker):
-                    msg = (f"the worker process died while auditing it, "
-                           f"{(ALLOWED_FAILURES + 1) * (CLIENT_RETRIES + 1)} times "
-                           f"(a crash, or the memory limit of {opts.memory_limit or 'the worker'})")
+                    msg = (f"the worker process died while auditing it, {ALLOWED_FAILURES + 1} times among "
+                           f"other logs and {ALLOWED_FAILURES + 1} times alone (a crash, or the memory limit "
+                           f"of {opts.memory_limit or 'the worker'})")
                     record(c, sha, _failed_payload(c, sha, "killed", msg))
                 else:
                     msg = f"the task raised {type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
                     record(c, sha, _failed_payload(c, sha, "exception", msg))
+            elif fut.status == "lost" and sha not in alone:
+                # it had finished, but its worker died (another log's crash) before the result was
+                # fetched: the log is innocent; run it again (alone, if it keeps happening)
+                lost[sha] = lost.get(sha, 0) + 1
+                if lost[sha] <= ALLOWED_FAILURES:
+                    submit(c, sha)
+                else:
+                    suspects.append((c, sha))
             else:   # cancelled by someone else (a cluster shutting down): never silently lost
                 record(c, sha, _failed_payload(c, sha, "killed", f"the task was {fut.status} by the cluster"))
             fut.release()
@@ -300,7 +319,7 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
             no_worker_since = time.monotonic()
         elif time.monotonic() - no_worker_since > NO_WORKER_GRACE_S:
             msg = f"no worker left in the cluster for {NO_WORKER_GRACE_S:g} s"
-            for fut, (c, sha) in list(in_flight.items()) + [(None, item) for item in queue]:
+            for fut, (c, sha) in list(in_flight.items()) + [(None, item) for item in (*queue, *suspects)]:
                 record(c, sha, _failed_payload(c, sha, "no_worker", msg))
                 if fut is not None:
                     fut.cancel()

@@ -256,9 +256,9 @@ def test_crash_hang_and_memory_hog_recorded_others_complete(fleet_dir, tmp_path)
     task = functools.partial(faulty_audit, crash=("crash.ulg",), hang=("hang.ulg",), hog=("hog.ulg",))
     # timeout 30 s: far above an innocent log's audit (~1 s) even on a loaded 2-core machine
     out = tmp_path / "out"
-    # one worker: the bystanders run alone. With two, a bystander can be handed to a worker that a
-    # timeout restart or another log's crash takes down at that moment (a known race, issue 12 note)
-    s = run_fleet([str(logs)], FleetOptions(out=str(out), workers=1, memory_limit="700MiB", timeout_s=30,
+    # two workers: a bystander can be handed to a worker just as another log's crash or a timeout
+    # restart takes it down; such a log is judged again alone at the end, so it must still complete
+    s = run_fleet([str(logs)], FleetOptions(out=str(out), workers=2, memory_limit="700MiB", timeout_s=30,
                                             quiet=True, analyse=False), task=task)
     got = {Path(p).name: (st, fail, err) for p, st, fail, err in
            _con(out).execute("SELECT path, status, failure, error FROM flights").fetchall()}
@@ -267,7 +267,7 @@ def test_crash_hang_and_memory_hog_recorded_others_complete(fleet_dir, tmp_path)
     assert got["hog.ulg"][:2] == ("failed", "killed")
     assert got["hang.ulg"][:2] == ("failed", "timeout") and "30 s" in got["hang.ulg"][2]
     for n in ("a.ulg", "b.ulg", "c.bin", "d.bin"):
-        assert got[n][0] in ("pass", "warn", "fail") and got[n][1] is None, n
+        assert got[n][0] in ("pass", "warn", "fail") and got[n][1] is None, (n, got[n])
     assert dict(s.failed) == {"killed": 2, "timeout": 1}
     # failures that depend on the machine are tried again by the next run; the others stay done
     again = run_fleet([str(logs)], FleetOptions(out=str(out), workers=1, quiet=True, analyse=False))
