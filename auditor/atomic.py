@@ -20,9 +20,10 @@ from typing import IO, Iterator
 @contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """A temporary path beside ``path`` for a writer that wants a file name (pyarrow, rerun);
-    renamed to ``path`` when the block ends without an exception, removed otherwise."""
+    renamed to ``path`` when the block ends without an exception, removed otherwise. The folder
+    must exist (``open()`` would not create it either: a mistyped ``--json /typo/x.json`` is an
+    error, not a new folder)."""
     final = Path(path)
-    final.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".part", dir=final.parent)
     os.close(fd)
     try:

@@ -43,3 +43,12 @@ def test_failed_write_leaves_nothing(tmp_path):
             tmp.write_bytes(b"half")
             raise RuntimeError("killed")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_missing_folder_is_an_error_like_open_and_creates_nothing(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        open(tmp_path / "typo" / "plain.json", "w")     # the reference: what open() does
+    with pytest.raises(FileNotFoundError):
+        with atomic_write(tmp_path / "typo" / "report.json") as fh:
+            fh.write("{}")
+    assert list(tmp_path.iterdir()) == []

@@ -49,7 +49,7 @@ def _finding(rule, sha, row, severity, message) -> dict:
 
 
 def _fmt(metric: str, v: float) -> str:
-    return f"{v:.2f}" if metric == "effect" else f"{1000 * v:+.0f} ms"
+    return f"{v:.3g}" if metric == "effect" else f"{1000 * v:+.0f} ms"
 
 
 def baselines(df, metrics) -> tuple[list[dict], list[dict]]:

@@ -44,7 +44,7 @@ def rank(store, top: int | None = None) -> list[dict]:
                 lg = ev["effect"].map(lambda e: abs(math.log2(e)))
                 w = ev.loc[lg.idxmax()]
                 terms.append((W_EFFECT * lg.max(), f"{w['sensor']} (EKF {w['instance']}) {w['verdict']}: "
-                                                    f"NIS effect {w['effect']:.2f}"))
+                                                    f"NIS effect {w['effect']:.3g}"))
             longest = s["rejected_longest_s"].fillna(0)
             if len(longest) and longest.max() > 0:
                 w = s.loc[longest.idxmax()]
