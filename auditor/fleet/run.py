@@ -134,6 +134,9 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, memory
         try:
             with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                               dashboard_address=None, memory_limit=memory_limit or _default_memory_limit(n),
+                              # the scheduler's HTTP routes (health, metrics) start anyway: on a free
+                              # loopback port, not on 8787 (taken by any other cluster: a warning)
+                              scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                               local_directory=scratch, silence_logs=logging.ERROR) as cluster, \
                     Client(cluster) as client:
                 yield client

@@ -462,3 +462,20 @@ def test_reports_rendered_by_the_worker_and_linked(fleet_dir, tmp_path):
     for p in (good, bad):
         link = f"reports/{p['flight']['sha256']}.v{SCHEMA_VERSION}.html"
         assert f'href="{link}"' in html and (tmp_path / "out" / link).read_text() == p["report_html"]
+
+
+def test_local_cluster_listens_on_loopback_only():
+    """Every socket the local cluster opens (scheduler, its HTTP routes, workers, nannies) is bound to
+    127.0.0.1, and not to the fixed dashboard port 8787 that another cluster may hold."""
+    import psutil
+
+    from auditor.fleet.run import dask_client
+
+    with dask_client(None, 2) as client:
+        assert len(client.nthreads()) == 2
+        me = psutil.Process()
+        listening = [c.laddr for p in [me] + me.children(recursive=True)
+                     for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+    assert len(listening) >= 4                    # scheduler + HTTP, and each worker
+    assert {a.ip for a in listening} == {"127.0.0.1"}
+    assert 8787 not in {a.port for a in listening}
