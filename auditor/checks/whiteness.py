@@ -14,7 +14,7 @@ from .base import Check, Fix, evidence, register
 from .bias import bias_fix
 from .common import ANGLE_SENSORS, axis_alpha, diagnose, family_alpha, param, process_noise_param, rounded
 from .rows import Rows
-from .thresholds import (MAX_NOISE_FACTOR, MIN_RHO, MIN_RHO_FLAGGED, MIN_TAU_INT, MIN_VARIANCE_RATIO,
+from .thresholds import (MAX_DECIMATED_HZ, MAX_NOISE_FACTOR, MIN_RHO, MIN_RHO_FLAGGED, MIN_TAU_INT, MIN_VARIANCE_RATIO,
                          VR_HORIZON_S)
 from .timing import diagnosed_delay
 
@@ -80,7 +80,11 @@ def whiteness_tests(ctx) -> WhitenessEvidence | None:
     for a in range(dim):
         w = whiteness(y[:, a], seg, rec.rate_hz, decimated=ctx.stream.rate_note)
         if a == 0:
-            notes = w.notes
+            notes = list(w.notes)
+            if rec.rate_hz and rec.rate_hz < MAX_DECIMATED_HZ:
+                notes.append(f"a slowly varying error (process noise too small) adds to the variance ratio in "
+                             f"proportion to the samples per {VR_HORIZON_S:g} s sum ({m} here): a lag a full-rate "
+                             f"log shows can stay below the {MIN_VARIANCE_RATIO:g}x effect at this rate")
         n_eff, _ = effective_sample_size(y[:, a], seg)
         tau = w.n / max(n_eff, 1.0)
         vr = vrs[a] = variance_ratio(y[:, a], m, seg, rec.rate_hz)

@@ -35,3 +35,14 @@ def test_healthy_baro_and_gnss_white_by_the_variance_ratio(audited):
         rec = sensor(report, name)
         assert rec["whiteness"]["white"] and "non_white" not in rec["diagnoses"]
         assert all(e["variance_ratio"] < 1.5 for e in rec["whiteness"]["per_axis"])
+
+
+def test_q_too_small_at_2hz_says_what_the_rate_hides(audited):
+    # the same injected lag, logged at 2 Hz: a 5 s sum holds 10 baro samples instead of 100, so the
+    # slow error's excess variance ratio shrinks with them, and the record says so
+    full, _, _ = audited("q_too_small")
+    slow, _, _ = audited("q_too_small", rate="2hz")
+    vr_full = sensor(full, "baro_hgt")["whiteness"]["per_axis"][0]["variance_ratio"]
+    rec = sensor(slow, "baro_hgt")["whiteness"]
+    assert rec["per_axis"][0]["variance_ratio"] - 1 < 0.5 * (vr_full - 1)
+    assert any("variance ratio" in n and "5 s sum" in n for n in rec["notes"])
