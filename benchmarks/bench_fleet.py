@@ -1,13 +1,16 @@
 """Fleet benchmark (issue 12, "Benchmark"): serial in-process loop vs ``ekf-audit fleet --workers 1/2``.
 
-    /work/venv/bin/python benchmarks/bench_fleet.py [--sim 32] [--repeat 1]
+    /work/venv/bin/python benchmarks/bench_fleet.py [--sim 32] [--durations 60,240,900] [--peer PYTHON]
 
 1. Builds benchmarks/_work/fleet/ (gitignored): ``--sim`` simulated logs of mixed sizes (PX4 ULog
-   and ArduPilot DataFlash, 60 / 120 / 240 s flights, several scenarios) plus every real log of
-   ../shared/real_logs that is a .ulg or .bin (EKF_AUDITOR_REAL_LOGS overrides): 40+ logs.
+   and ArduPilot DataFlash, flights of ``--durations`` s in turn, several scenarios) plus every
+   real log of ../shared/real_logs that is a .ulg or .bin (EKF_AUDITOR_REAL_LOGS overrides): 40+ logs.
 2. Runs, each in its own subprocess (so each process's memory is its own):
      serial     a plain loop ``for path: auditor.fleet.task.audit_one(path)`` (the worker's own
                 function, nothing else: no Dask, no Parquet);
+     pool 2     the same function on a bare ``ProcessPoolExecutor(2)``: what two processes give on
+                this machine without Dask (and without its isolation: one crashing log loses every
+                pending task of a bare pool);
      fleet w=1  ``run_fleet(..., workers=1)`` into a fresh folder (LocalCluster start, hashing,
                 scheduling, Parquet writes, the analysis and the page included);
      fleet w=2  the same with 2 workers;
@@ -18,7 +21,13 @@
    worker, and the per-log overhead of the fleet machinery:
      overhead/log = (wall(w=1) - cluster start/stop - analysis+page - sum of the worker audit times) / logs
    (the worker audit times come from flights.audit_s; cluster start/stop and analysis are timed
-   in the child).
+   in the child), and the steady-state speed-up: serial wall / (w=2 wall - cluster start/stop -
+   analysis+page), the rate a fleet of thousands of logs sees once the fixed costs are paid.
+4. The peer, side by side: Auterion's ``batch_process_logdata_ekf`` (ecl_ekf_analysis, a serial
+   loop, PX4 ULog only) over the ULog logs, against our serial loop and ``--workers 2`` on the same
+   ULog logs. ``--peer`` names the Python that has it installed (not on PyPI: install it from its
+   GitHub repository with ``pip install --no-deps`` plus numpy scipy pyulog simplejson
+   python-intervals matplotlib); without it the peer rows are left out and the output says so.
 Targets (issue 12): w=2 at least 1.7x the serial loop; overhead under 50 ms per log; client memory
 flat in the number of logs.
 """
@@ -42,7 +51,7 @@ SCENARIOS = [("healthy", {}), ("overconfident", {"sensor": "gnss_vel", "factor":
              ("gnss_delay", {}), ("heading_bias", {}), ("underconfident", {"sensor": "baro_hgt"})]
 
 
-def build(n_sim: int) -> list[str]:
+def build(n_sim: int, durations: tuple[int, ...]) -> list[str]:
     sys.path.insert(0, str(ROOT))
     from auditor.sim import simulate
 
@@ -51,7 +60,7 @@ def build(n_sim: int) -> list[str]:
     for i in range(n_sim):
         scen, knobs = SCENARIOS[i % len(SCENARIOS)]
         ext = ".bin" if i % 2 else ".ulg"
-        dur = (60, 120, 240)[i % 3]
+        dur = durations[i % len(durations)]
         p = WORK / f"V{i % 4}" / f"sim_{i:03d}_{scen}_{dur}s{ext}"
         p.parent.mkdir(exist_ok=True)
         if not p.exists():
@@ -65,7 +74,7 @@ def build(n_sim: int) -> list[str]:
 
 # ------------------------------------------------------------------------------------- child modes
 
-def child(mode: str, listfile: str, out: str, workers: int) -> None:
+def child(mode: str, listfile: str, out: str, workers) -> None:
     sys.path.insert(0, str(ROOT))
     paths = Path(listfile).read_text().split("\n")
     t0 = time.perf_counter()
@@ -77,6 +86,26 @@ def child(mode: str, listfile: str, out: str, workers: int) -> None:
             r = audit_one(p)
             audit_s += r["flight"]["audit_s"]
         res["audit_s"] = audit_s
+    elif mode == "pool":
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        from auditor.fleet.task import audit_one, warm_up
+        with ProcessPoolExecutor(int(workers), mp_context=mp.get_context("spawn"), initializer=warm_up) as pool:
+            t0 = time.perf_counter()              # the pool's start-up is not charged (it has no cluster)
+            order = sorted(paths, key=os.path.getsize, reverse=True)
+            res["audit_s"] = sum(r["flight"]["audit_s"] for r in pool.map(audit_one, order))
+    elif mode == "peer":                          # the peer's own batch CLI over a folder of the ULogs
+        import glob
+        folder = os.path.join(out, "ulogs")
+        os.makedirs(folder)
+        for p in paths:
+            os.symlink(p, os.path.join(folder, os.path.basename(p)))
+        exe = os.path.join(os.path.dirname(str(workers)), "batch_process_logdata_ekf")
+        t0 = time.perf_counter()
+        cp = subprocess.run([exe, folder, "--overwrite"], capture_output=True, text=True)
+        res["peer_rc"] = cp.returncode
+        res["peer_json"] = len(glob.glob(os.path.join(folder, "*.json")))
     else:
         from auditor.fleet.baselines import analyse
         from auditor.fleet.page import write_page
@@ -84,6 +113,7 @@ def child(mode: str, listfile: str, out: str, workers: int) -> None:
         from auditor.fleet.store import Store
 
         t = time.perf_counter()
+        workers = int(workers)
         with dask_client(None, workers):
             pass
         res["cluster_start_stop_s"] = time.perf_counter() - t
@@ -103,7 +133,7 @@ def child(mode: str, listfile: str, out: str, workers: int) -> None:
     print("RESULT " + json.dumps(res), flush=True)
 
 
-def measure(mode: str, paths: list[str], workers: int = 0) -> dict:
+def measure(mode: str, paths: list[str], workers=0) -> dict:
     import psutil
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -137,37 +167,53 @@ def measure(mode: str, paths: list[str], workers: int = 0) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sim", type=int, default=32, help="simulated logs (plus the real ones)")
+    ap.add_argument("--durations", default="60,240,900", help="simulated flight lengths in s, in turn")
+    ap.add_argument("--peer", help="a Python with Auterion's ecl_ekf_analysis installed")
     ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         mode, listfile, out, workers = args.child
-        child(mode, listfile, out, int(workers))
+        child(mode, listfile, out, workers)
         return
-    paths = build(args.sim)
+    paths = build(args.sim, tuple(int(d) for d in args.durations.split(",")))
     mb = sum(os.path.getsize(p) for p in paths) / 1e6
     print(f"load average before: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (a shared machine: compare with care)")
     print(f"{len(paths)} logs, {mb:.0f} MB ({sum(p.endswith('.ulg') for p in paths)} ULog, "
           f"{sum(p.lower().endswith('.bin') for p in paths)} DataFlash; sizes "
           f"{min(os.path.getsize(p) for p in paths) / 1e6:.2f}-{max(os.path.getsize(p) for p in paths) / 1e6:.1f} MB)")
-    runs = [measure("serial", paths), measure("fleet", paths, 1), measure("fleet", paths, 2),
-            measure("fleet", paths[: len(paths) // 2], 2)]
+    runs = [measure("serial", paths), measure("pool", paths, 2), measure("fleet", paths, 1),
+            measure("fleet", paths, 2), measure("fleet", paths[: len(paths) // 2], 2)]
     serial = runs[0]["wall_s"]
-    names = ["serial loop", "fleet --workers 1", "fleet --workers 2", "fleet --workers 2 (half)"]
+    names = ["serial loop", "bare process pool, 2", "fleet --workers 1", "fleet --workers 2",
+             "fleet --workers 2 (half)"]
     print(f"{'case':26s} {'logs':>5s} {'wall s':>8s} {'logs/s':>7s} {'MB/s':>6s} {'x serial':>8s} "
           f"{'client MB':>9s}  worker peak MB")
     for name, r in zip(names, runs):
         print(f"{name:26s} {r['logs']:5d} {r['wall_s']:8.2f} {r['logs'] / r['wall_s']:7.2f} "
               f"{r['bytes'] / 1e6 / r['wall_s']:6.1f} {serial / r['wall_s'] if r['logs'] == len(paths) else float('nan'):8.2f} "
               f"{r['client_peak_mb']:9.0f}  {', '.join(f'{w:.0f}' for w in r['worker_peaks_mb'][:2])}")
-    w1 = runs[1]
+    w1, w2 = runs[2], runs[3]
     over = (w1["wall_s"] - w1["analysis_page_s"] - w1["audit_s"]) / w1["logs"]
-    print(f"cluster start+stop {w1['cluster_start_stop_s']:.2f} s (w=1), {runs[2]['cluster_start_stop_s']:.2f} s (w=2); "
-          f"analysis+page {w1['analysis_page_s']:.2f} s; serial audit time {runs[0]['audit_s']:.2f} s, "
-          f"w=1 worker audit time {w1['audit_s']:.2f} s")
+    steady = w2["wall_s"] - w2["cluster_start_stop_s"] - w2["analysis_page_s"]
+    print(f"cluster start+stop {w1['cluster_start_stop_s']:.2f} s (w=1), {w2['cluster_start_stop_s']:.2f} s (w=2); "
+          f"analysis+page {w1['analysis_page_s']:.2f} s (w=1), {w2['analysis_page_s']:.2f} s (w=2); serial audit "
+          f"time {runs[0]['audit_s']:.2f} s, w=1 worker audit time {w1['audit_s']:.2f} s")
+    print(f"steady state, w=2 without cluster start/stop and analysis: {steady:.2f} s, {serial / steady:.2f}x serial "
+          f"(the bare pool of 2: {serial / runs[1]['wall_s']:.2f}x)")
     print(f"per-log overhead of the fleet machinery (w=1, cluster start/stop included in the wall): {1000 * over:.0f} ms; "
           f"without the start/stop: {1000 * (over - w1['cluster_start_stop_s'] / w1['logs']):.0f} ms")
-    print(f"client peak RSS: {runs[3]['client_peak_mb']:.0f} MB for {runs[3]['logs']} logs, "
-          f"{runs[2]['client_peak_mb']:.0f} MB for {runs[2]['logs']} logs")
+    print(f"client peak RSS: {runs[4]['client_peak_mb']:.0f} MB for {runs[4]['logs']} logs, "
+          f"{w2['client_peak_mb']:.0f} MB for {w2['logs']} logs")
+    ulogs = [p for p in paths if p.endswith(".ulg")]
+    if args.peer:
+        peer = measure("peer", ulogs, args.peer)
+        ours = [measure("serial", ulogs), measure("fleet", ulogs, 2)]
+        print(f"peer, the same {len(ulogs)} ULog logs ({sum(os.path.getsize(p) for p in ulogs) / 1e6:.0f} MB): "
+              f"ecl_ekf_analysis batch {peer['wall_s']:.2f} s ({peer['peer_json']} JSON results, exit {peer['peer_rc']}); "
+              f"our serial loop {ours[0]['wall_s']:.2f} s; fleet --workers 2 {ours[1]['wall_s']:.2f} s "
+              f"({peer['wall_s'] / ours[1]['wall_s']:.2f}x the peer)")
+    else:
+        print("peer: not measured (give --peer PYTHON with Auterion's ecl_ekf_analysis installed)")
     print(f"load average after: {os.getloadavg()[0]:.1f}")
 
 

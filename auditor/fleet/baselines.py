@@ -52,6 +52,17 @@ def _fmt(metric: str, v: float) -> str:
     return f"{v:.3g}" if metric == "effect" else f"{1000 * v:+.0f} ms"
 
 
+def largest_groups(con) -> tuple[int, int]:
+    """(flights of the largest airframe x sensor, of the largest vehicle x sensor) among the rows a
+    baseline or a trend may use: why there is none, when there is none."""
+    df, metrics = _frames(con)
+    if df is None:
+        return 0, 0
+    ok = df[np.isfinite(df["effect"].astype(float)) & (df["effect"] > 0)] if "effect" in metrics else df
+    return tuple(int(ok.groupby([key, "sensor"]).size().max()) if len(ok) else 0
+                 for key in ("airframe", "vehicle_id"))
+
+
 def baselines(df, metrics) -> tuple[list[dict], list[dict]]:
     """(baseline rows, outlier findings) per airframe x sensor x metric."""
     from scipy.stats import median_abs_deviation

@@ -42,20 +42,22 @@ see docs/fleet-rules.md and <code>ekf-audit explain FLT101</code>.
 <h2 id="baselines">Baselines (per airframe and sensor, primary EKF instance)</h2>
 <p class="small">Each dot is a flight; the line is the fleet median, the band median &plusmn; {{ z }} robust sigma
 (1.4826 MAD; effect on a log scale). Red dots are outliers (FLT101/FLT102).</p>
-<table><tr><th>airframe</th><th>sensor</th><th>metric</th><th class="num">flights</th><th class="num">median</th><th>distribution</th></tr>
+{% if baselines %}<table><tr><th>airframe</th><th>sensor</th><th>metric</th><th class="num">flights</th><th class="num">median</th><th>distribution</th></tr>
 {% for b in baselines %}<tr><td>{{ b.airframe }}</td><td>{{ b.sensor }}</td><td>{{ b.metric }}</td>
 <td class="num">{{ b.flights }}</td><td class="num">{{ b.median_text }}</td><td>{{ b.svg | safe }}</td></tr>
-{% endfor %}</table>
+{% endfor %}</table>{% else %}<p>Not evaluated: a baseline needs {{ min_baseline }} audited flights of one airframe
+with the sensor evaluated (primary EKF instance); here the most for one airframe and sensor is {{ largest_airframe }}.</p>{% endif %}
 <h2 id="trends">Trends (per vehicle and sensor, flights in time order)</h2>
 <p class="small">Mann-Kendall over the vehicle's flights, Benjamini-Hochberg over all {{ n_tests }} tests;
 the line is the Theil-Sen fit.</p>
-<table><tr><th>vehicle</th><th>sensor</th><th>metric</th><th class="num">flights</th><th class="num">tau</th>
+{% if trends %}<table><tr><th>vehicle</th><th>sensor</th><th>metric</th><th class="num">flights</th><th class="num">tau</th>
 <th class="num">p</th><th class="num">BH p</th><th>flights in order</th></tr>
 {% for t in trends %}<tr><td>{{ t.vehicle_id }}</td><td>{{ t.sensor }}</td><td>{{ t.metric }}</td>
 <td class="num">{{ t.flights }}</td><td class="num">{{ '%+.2f' % t.kendall_tau }}</td>
 <td class="num">{{ '%.2g' % t.p_value }}</td><td class="num {{ 'warn' if t.significant else '' }}">{{ '%.2g' % t.p_adjusted }}</td>
 <td>{{ t.svg | safe }}</td></tr>
-{% endfor %}</table>
+{% endfor %}</table>{% else %}<p>Not evaluated: a trend needs {{ min_trend }} audited flights of one vehicle with
+the sensor evaluated (primary EKF instance); here the most for one vehicle and sensor is {{ largest_vehicle }}.</p>{% endif %}
 </body></html>
 """
 
@@ -122,7 +124,8 @@ def write_page(store, *, top: int = 200) -> str:
     from .. import __version__
     from ..report.result import SCHEMA_VERSION
     from .rank import rank
-    from .rules import OUTLIER_Z
+    from .baselines import largest_groups
+    from .rules import MIN_BASELINE_FLIGHTS, MIN_TREND_FLIGHTS, OUTLIER_Z
 
     ranking = rank(store)
     for r in ranking:
@@ -136,6 +139,7 @@ def write_page(store, *, top: int = 200) -> str:
                          "JOIN flights fl USING (sha256) WHERE f.origin = 'fleet' ORDER BY f.code, f.vehicle_id").df()
         base = con.execute("SELECT * FROM baselines ORDER BY airframe, sensor, metric").df()
         trend = con.execute("SELECT * FROM trends ORDER BY p_adjusted, vehicle_id, sensor").df()
+        largest_airframe, largest_vehicle = largest_groups(con)
     finally:
         con.close()
     fleet_findings = [dict(code=r.code, severity=r.severity, vehicle_id=r.vehicle_id, message=r.message,
@@ -144,7 +148,7 @@ def write_page(store, *, top: int = 200) -> str:
     baselines = []
     for b in base.to_dict("records"):
         log = b.get("scale") == "log"
-        b["median_text"] = f"{b['median']:.2f}" if log else f"{1000 * b['median']:+.0f} ms"
+        b["median_text"] = f"{b['median']:.3g}" if log else f"{1000 * b['median']:+.0f} ms"
         b["svg"] = _strip(list(b["values"]), b["median"], b["low"], b["high"], log)
         baselines.append(b)
     trends = []
@@ -155,7 +159,8 @@ def write_page(store, *, top: int = 200) -> str:
     html = env.from_string(TEMPLATE).render(
         n_flights=len(ranking), n_vehicles=n_vehicles, version=__version__, schema=SCHEMA_VERSION,
         counts=counts, ranking=ranking[:top], more=max(len(ranking) - top, 0), fleet_findings=fleet_findings,
-        baselines=baselines, trends=trends, z=OUTLIER_Z, n_tests=len(trends))
+        baselines=baselines, trends=trends, z=OUTLIER_Z, n_tests=len(trends), min_baseline=MIN_BASELINE_FLIGHTS,
+        min_trend=MIN_TREND_FLIGHTS, largest_airframe=largest_airframe, largest_vehicle=largest_vehicle)
     path = store.out / "index.html"
     with atomic_write(path) as fh:
         fh.write(html)

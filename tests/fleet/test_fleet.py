@@ -192,6 +192,8 @@ def test_page_escapes_log_strings(tmp_path):
                                                   "recommendations": []}}, None)
     html = Path(write_page(store)).read_text()
     assert evil not in html and "&lt;script&gt;alert(1)&lt;/script&gt;" in html
+    # one unreadable flight: no baseline and no trend, and the page says why instead of empty tables
+    assert html.count("Not evaluated: a") == 2 and "one airframe and sensor is 0." in html
 
 
 def test_resume_skips_done_and_force_reaudits(fleet_run, fleet_dir, tmp_path):
