@@ -3,7 +3,9 @@
 For every scenario x format x logging rate, over N seeds (default 20):
 
 * detection: share of (flight, faulty sensor) pairs where the auditor reports one of the injected
-  diagnoses (or an acceptable secondary one) on that sensor;
+  diagnoses (or an acceptable secondary one) on that sensor; "flights": share of flights where it
+  does so on at least one faulty sensor (a fault of the filter itself, too little process noise,
+  shows on several streams; one of them naming it tells the user);
 * false alarms: share of (flight, honest sensor) pairs with any verdict other than consistent or
   any diagnosis, unless the report marks that sensor's diagnoses as consequences of another
   stream's root fault (``consequence_of``, EKF901); those are counted apart ("as consequence");
@@ -140,11 +142,14 @@ def summarise(rows: list[dict]) -> list[dict]:
     for r in rows:
         key = (r["scenario"], r["format"], r["rate"])
         t = table.setdefault(key, {"flights": 0, "errors": 0, "det": [], "fa": [], "delay": [], "missing": 0,
-                                   "expl": [], "est": [], "est_kind": None})
+                                   "expl": [], "est": [], "est_kind": None, "flight_det": []})
         t["flights"] += 1
         if r["error"]:
             t["errors"] += 1
             continue
+        faulty = [e for e in r["sensors"].values() if e["present"] and e["faulty"]]
+        if faulty:
+            t["flight_det"].append(any(e["detected"] for e in faulty))
         for e in r["sensors"].values():
             if not e["present"]:
                 t["missing"] += 1
@@ -163,7 +168,7 @@ def summarise(rows: list[dict]) -> list[dict]:
     for (sc, fmt, rate), t in table.items():
         mean = (lambda xs: sum(xs) / len(xs) if xs else None)
         out.append({"scenario": sc, "format": fmt, "rate": rate, "flights": t["flights"], "errors": t["errors"],
-                    "detection": mean(t["det"]), "false_alarm": mean(t["fa"]),
+                    "detection": mean(t["det"]), "flight_detection": mean(t["flight_det"]), "false_alarm": mean(t["fa"]),
                     "delay_mae_s": mean(t["delay"]), "delay_n": len(t["delay"]), "missing_streams": t["missing"],
                     "as_consequence": mean(t["expl"]), "estimate_mae": mean(t["est"]), "estimate_kind": t["est_kind"],
                     "estimate_n": len(t["est"])})
@@ -175,7 +180,7 @@ def print_table(summary: list[dict], seeds: int, duration: float, elapsed: float
         return "   -" if x is None else f"{100 * x:4.0f}%"
     print(f"\nekf-auditor accuracy on simulated flights: {seeds} seeds x {duration:.0f} s per cell "
           f"({elapsed:.0f} s wall)")
-    print(f"{'scenario':20s} {'format':9s} {'rate':5s} {'flights':>7s} {'detect':>7s} {'false alarm':>11s} "
+    print(f"{'scenario':20s} {'format':9s} {'rate':5s} {'flights':>7s} {'detect':>7s} {'flights':>7s} {'false alarm':>11s} "
           f"{'as conseq.':>10s} {'delay MAE':>14s} {'estimate MAE':>16s} {'notes'}")
     for s in summary:
         delay = "-" if s["delay_mae_s"] is None else f"{1000 * s['delay_mae_s']:.0f} ms (n={s['delay_n']})"
@@ -189,10 +194,12 @@ def print_table(summary: list[dict], seeds: int, duration: float, elapsed: float
         if s["missing_streams"]:
             notes.append(f"{s['missing_streams']} streams missing")
         det = "   n/a" if s["scenario"] == "healthy" else pct(s["detection"])
-        print(f"{s['scenario']:20s} {s['format']:9s} {s['rate']:5s} {s['flights']:7d} {det:>7s} "
+        fdet = "   n/a" if s["scenario"] == "healthy" else pct(s.get("flight_detection"))
+        print(f"{s['scenario']:20s} {s['format']:9s} {s['rate']:5s} {s['flights']:7d} {det:>7s} {fdet:>7s} "
               f"{pct(s['false_alarm']):>11s} {pct(s.get('as_consequence')):>10s} {delay:>14s} {est:>16s} "
               f"{'; '.join(notes)}")
-    print("detect: injected diagnosis found on the faulty sensor; false alarm: any non-consistent verdict or "
+    print("detect: injected diagnosis found on the faulty sensor (per flight and faulty sensor); flights: found on "
+          "at least one faulty sensor of the flight; false alarm: any non-consistent verdict or "
           "diagnosis on an honest sensor not marked as a consequence of another stream's fault (the healthy rows "
           "are flights with no fault at all); as conseq.: honest sensors whose inconsistency the report attributes "
           "to the faulty one; estimate MAE: heading error (deg) or baro drift rate (relative) against the injected "
