@@ -13,8 +13,8 @@ from ..stats.heading import euler_yaw_rate
 from .base import Check, Fix, evidence, register
 from .common import ANGLE_SENSORS, diagnose, family_alpha, is_px4, param, rounded
 from .thresholds import (
-    DELAY_BLOCK_S, DELAY_BOOTSTRAP, DELAY_STEP_S, HIGHPASS_S, MAX_DELAY_SHIFT_S, MIN_DELAY_S, MIN_LEVER_M,
-    MIN_YAW_DELAY_RATE_HZ,
+    DELAY_BLOCK_S, DELAY_BOOTSTRAP, DELAY_STEP_S, HIGHPASS_S, MAX_DECIMATED_HZ, MAX_DELAY_SHIFT_S, MIN_DELAY_S,
+    MIN_LEVER_M, MIN_YAW_DELAY_RATE_HZ,
 )
 
 #: delay-parameter units per second: every known delay parameter (PX4 ``EKF2_*_DELAY``, ArduPilot
@@ -138,16 +138,39 @@ def stream_delay(ctx) -> StreamDelay | None:
     return StreamDelay(est, zsrc, unbiased)
 
 
-def delay_interval(est: DelayEstimate, alpha: float) -> tuple[float, float]:
-    """delay +- t_{1-alpha/2, B-1} sd, sd = max(bootstrap, jackknife) spread over the B blocks.
+def delay_interval(est: DelayEstimate, alpha: float, *, decimated: bool = False,
+                   one_sided: bool = False) -> tuple[float, float]:
+    """delay +- t_{q, dof} sd: the interval the diagnosis is tested on.
 
-    Student's t with B - 1 degrees of freedom: with few blocks (a short flight) the spread itself
-    is uncertain, and the interval widens accordingly.
+    ``sd`` is the nonlinear-least-squares spread (residual noise over the cost's curvature,
+    ``dof`` = effective residual samples). On a decimated stream (logged slower than
+    ``MAX_DECIMATED_HZ``) the logged samples are too sparse for that noise model (simulated
+    GNSS at 2 Hz: its spread 26 ms against 44 ms seed to seed), so the wider of it and the block
+    resampling spread (``blocks - 1`` dof) is used. ``one_sided``: only a positive delay can be
+    diagnosed (no configured delay to be too large, or a corrected reference), so the test is
+    one-sided at ``alpha`` and the interval is the two-sided one at ``2 alpha``.
     """
-    if not np.isfinite(est.sd_s) or est.blocks < 3:
+    sd, dof = est.sd_s, est.dof
+    if decimated and np.isfinite(est.sd_resampled_s) and est.sd_resampled_s > sd:
+        sd, dof = est.sd_resampled_s, est.blocks - 1
+    if not (np.isfinite(sd) and np.isfinite(dof)) or est.blocks < 3:
         return float("nan"), float("nan")
-    q = dist.t_ppf(1 - alpha / 2, est.blocks - 1)
-    return est.delay_s - q * est.sd_s, est.delay_s + q * est.sd_s
+    q = dist.t_ppf(1 - (alpha if one_sided else alpha / 2), dof)
+    return est.delay_s - q * sd, est.delay_s + q * sd
+
+
+def stream_interval(ctx, est: DelayEstimate, unbiased: bool) -> tuple[float, float]:
+    """:func:`delay_interval` of a stream at its alpha: decimated by its logged rate, one-sided
+    where :func:`delay_diagnosed` cannot diagnose a negative delay."""
+    return delay_interval(est, family_alpha(ctx), decimated=(ctx.record.rate_hz or 0.0) < MAX_DECIMATED_HZ,
+                          one_sided=one_sided(ctx, unbiased))
+
+
+def one_sided(ctx, unbiased: bool) -> bool:
+    """Only a positive delay can be diagnosed on this stream: no configured delay that could be
+    too large (the data cannot be newer than the filter assumes), or a corrected reference."""
+    cur = configured_delay_s(ctx)
+    return not unbiased or cur is None or cur <= 0
 
 
 def delay_diagnosed(est: DelayEstimate, lo: float, hi: float, current_s: float | None = None,
@@ -187,7 +210,7 @@ def diagnosed_delay(ctx) -> float | None:
     got = ctx.evidence("delay")
     if got is None:
         return None
-    lo, hi = delay_interval(got.estimate, family_alpha(ctx))
+    lo, hi = stream_interval(ctx, got.estimate, got.unbiased)
     diagnosed = delay_diagnosed(got.estimate, lo, hi, configured_delay_s(ctx), got.unbiased)
     return got.estimate.delay_s if diagnosed else None
 
@@ -252,7 +275,7 @@ class TimeDelay(Check):
         if got is None:
             return []
         est, unbiased = got.estimate, got.unbiased
-        lo, hi = delay_interval(est, family_alpha(ctx))
+        lo, hi = stream_interval(ctx, est, unbiased)
         rows = ctx.evidence("rows")
         corr = self._naive(ctx, rows)
         delay_ok = delay_diagnosed(est, lo, hi, configured_delay_s(ctx), unbiased)
@@ -261,6 +284,8 @@ class TimeDelay(Check):
             "delay_interval_s": [rounded(lo, 4), rounded(hi, 4)], "time_delay": delay_ok,
             "reference": est.reference, "observation": got.observation, "unbiased_reference": unbiased,
             "improvement": rounded(est.improvement, 4), "samples": est.n, "blocks": est.blocks,
+            "delay_sd_s": rounded(est.sd_s, 4), "delay_sd_resampled_s": rounded(est.sd_resampled_s, 4),
+            "one_sided": one_sided(ctx, unbiased),
             "naive_slope_s": corr.get("slope_s"), "notes": list(est.notes) + (
                 [] if unbiased else ["reference is the filter's own corrected output (no NED acceleration logged): "
                                      "the delay estimate is biased (simulated: -50 ms at 50 ms, +50 ms at 300 ms)"]),
@@ -341,7 +366,7 @@ class TimeDelay(Check):
         if got is None:
             return []
         est = got.estimate
-        lo, hi = delay_interval(est, family_alpha(ctx))
+        lo, hi = stream_interval(vel, est, got.unbiased)
         delay_ok = delay_diagnosed(est, lo, hi, configured_delay_s(vel), got.unbiased)
         rec = ctx.record
         rec.evidence["motion"] = {"correlated": None, "delay_s": rounded(est.delay_s, 4),

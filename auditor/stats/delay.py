@@ -20,9 +20,11 @@ varying error (IMU drift, a bias): the reference must carry the fast part of the
 right time. The best reference is the IMU-propagated one - the output predictor's acceleration
 integrated (PX4 ``vehicle_local_position.ax..az``), which contains no measurement corrections at
 all; the filter's velocity history is the fallback (it is biased low by the fraction of the lag
-the filter absorbed, reported in the result). The interval comes from a block bootstrap of the
-residual curves (blocks of ``block_s`` seconds: the residuals are autocorrelated) with a
-parabolic refinement of each minimum.
+the filter absorbed, reported in the result). The spread ``sd_s`` is that of nonlinear least
+squares: ``2 sigma^2 / H`` from the cost's curvature ``H`` at the minimum and the residual
+variance, inflated by ``N / N_eff`` (:func:`_model_sd`); a block bootstrap of the residual
+curves (blocks of ``block_s`` seconds) with a parabolic refinement of each minimum, and a
+jackknife, give ``sd_resampled_s`` and the percentile ``interval_s``.
 
 Lever arm: an antenna at body offset ``r`` not told to the filter adds ``R_nb (omega x r)`` to the
 observed velocity and ``R_nb r`` to the observed position. For yaw-dominated rotation the
@@ -170,6 +172,11 @@ class DelayEstimate:
     at_edge : the minimum is at the end of the searched range (the true delay may be larger)
     reference : what the observation was aligned with
     notes : limits (rate, range)
+    sd_s, dof : standard deviation of the delay from the cost curvature and the residual noise
+        (:func:`_model_sd`) and its degrees of freedom (effective residual samples); the
+        resampling spread where that is not available
+    sd_resampled_s : max(block-bootstrap, delete-a-group jackknife) spread, ``blocks - 1`` dof
+    coef, coef_sd : nuisance coefficients at the best shift and their bootstrap spread
     """
 
     delay_s: float
@@ -185,6 +192,9 @@ class DelayEstimate:
     sd_s: float = float("nan")
     coef: np.ndarray | None = None
     coef_sd: np.ndarray | None = None
+    dof: float = float("nan")
+    sd_resampled_s: float = float("nan")
+
 
     @property
     def significant(self) -> bool:
@@ -209,6 +219,48 @@ def _parabola_mins(taus, cost):
         ref = taus[ii] + 0.5 * h * (y0 - y2) / den
     out[good] = ref[good]
     return out, i
+
+
+def _model_sd(taus, total, best, t_need, t_ref, ref, hz, w, hp_rows, seg, F, beta, half=3):
+    """Standard deviation of the delay from the curvature of the residual and the noise level.
+
+    Nonlinear least squares: near its minimum the cost is ``Q(tau) ~ Q0 + H (tau - best)^2 / 2``
+    with ``H = 2 sum w g^2`` (``g`` the residual's sensitivity to the shift, the nuisance
+    projected out: ``Q`` is the profile over it), so ``var = 2 sigma^2 / H`` where ``sigma^2``
+    is the weighted residual variance, inflated by ``N / N_eff`` of the residuals (autocorrelated
+    residuals carry fewer independent samples). ``H`` comes from a quadratic fitted to the cost
+    over ``+-half`` grid points around the minimum.
+
+    Why not the spread over blocks: a delay is seen only while the vehicle manoeuvres, so on a
+    short flight a few blocks (the turns) hold most of the information. Resampling blocks then
+    estimates the spread from a handful of values (few degrees of freedom), and a cluster-robust
+    sandwich is biased low by those blocks' leverage (simulated heading: half the true spread).
+    The noise level, in contrast, is estimated from every sample.
+    """
+    T = len(taus)
+    j = int(np.clip(np.argmin(np.abs(taus - best)), half, T - 1 - half))
+    idx = np.arange(j - half, j + half + 1)
+    x = taus[idx] - best
+    h = float((np.linalg.pinv(np.column_stack([np.ones_like(x), x, 0.5 * x * x])) @ total[idx])[2])
+    nan = float("nan")
+    if not h > 0:
+        return nan, nan
+    k = hz.shape[1]
+    sh = np.column_stack([np.interp(t_need - best, t_ref, ref[:, a], left=np.nan, right=np.nan) for a in range(k)])
+    e = hz - hp_rows(sh)
+    p = 0
+    if F is not None and beta is not None:
+        e = e - np.einsum("nkp,p->nk", F, beta)
+        p = len(beta)
+    u = np.sqrt(w) * e
+    ok = np.all(np.isfinite(u), axis=1)
+    m = int(ok.sum()) * k
+    if m <= p + 2:
+        return nan, nan
+    sigma2 = float(np.sum(u[ok] ** 2)) / (m - p - 1)
+    n_eff = [max(effective_sample_size(u[ok, a], seg[ok])[0], 1.0) for a in range(k)]
+    infl = float(np.mean([ok.sum() / n for n in n_eff]))
+    return float(np.sqrt(2 * sigma2 / h * infl)), float(max(1.0, sum(n_eff) - p - 1))
 
 
 def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.ndarray, *,
@@ -356,16 +408,20 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
         c, _ = curves((groups[None, :] != np.arange(g)[:, None]).astype(float))
         jack, _ = _parabola_mins(taus, c)
         sd_jack = float(np.sqrt((g - 1) / g * np.sum((jack - jack.mean()) ** 2)))
-        sd = max(float(np.std(boots)), sd_jack)
+        sd_res = max(float(np.std(boots)), sd_jack)
+        sd, dof = _model_sd(taus, total, best, t_need, t_ref, ref, hzv, wv, hp_rows, seg[rows],
+                            None if F is None else Fv, coef)
+        if not np.isfinite(sd):
+            sd, dof = sd_res, nb - 1
     else:
-        lo = hi = sd = nan
+        lo = hi = sd = sd_res = dof = nan
     notes = []
     if at_edge:
         notes.append(f"minimum at the edge of the searched +-{max_shift_s:g} s: the delay may be larger")
     return DelayEstimate(delay_s=float(best), interval_s=(float(lo), float(hi)), taus_s=taus,
                          cost=total / norm, improvement=float(1 - total[i] / norm) if norm else nan,
                          n=int(valid.sum()), blocks=nb, at_edge=at_edge, reference=reference, notes=notes,
-                         sd_s=float(sd), coef=coef, coef_sd=coef_sd)
+                         sd_s=float(sd), coef=coef, coef_sd=coef_sd, dof=float(dof), sd_resampled_s=float(sd_res))
 
 
 @dataclass(frozen=True)
