@@ -46,7 +46,11 @@ MAX_LISTED_REJECTIONS = 1000     # rejected samples listed one by one in the rec
 MIN_DELAY_S = 0.040      # smaller delays are within what the estimator resolves on a short flight
 MAX_DELAY_SHIFT_S = 0.6  # delays searched in [-this, +this]
 DELAY_STEP_S = 0.02      # search grid of the delay
-HIGHPASS_S = {"velocity": 6.0, "yaw": 30.0}   # moving average removed before the delay alignment
+# moving average removed before the delay alignment. Yaw: a centred average removes the ramp of a
+# constant-rate turn, so the delay shows only at the turn's ends within half a window; 30 s keeps
+# most turns (simulated heading: seed-to-seed spread 28 ms, 45 ms at 12 s) while the
+# gyro-integrated heading's drift (bias x time) is still removed
+HIGHPASS_S = {"velocity": 6.0, "yaw": 30.0}
 DELAY_BOOTSTRAP = 200    # bootstrap replicates of the delay interval
 DELAY_BLOCK_S = 4.0      # bootstrap block length of the delay interval: residuals decorrelate within 1-2 s
 MIN_YAW_DELAY_RATE_HZ = 5.0   # heading logged slower than this: its delay is not estimable (samples 200+ ms apart)

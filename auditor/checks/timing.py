@@ -230,10 +230,20 @@ class TimeDelay(Check):
     running filter - unlike the slope of innovation on acceleration, which under-states the lag
     because the filter absorbs part of it. Where only the filter's corrected velocity is logged
     (ArduPilot), the estimate is biased and says so (simulated: -50 ms at 50 ms, +50 ms at 300 ms;
-    only positive delays are then diagnosed). The confidence interval is a block
-    bootstrap over ${DELAY_BLOCK_S} s blocks. A heading logged slower than ${MIN_YAW_DELAY_RATE_HZ} Hz gets no
-    delay estimate: the record says "not estimable at this rate". A delay is reported when its interval at the stream's alpha
-    excludes zero **and** |delay| >= ${MIN_DELAY_MS} ms. GNSS position shares the receiver's delay: its record
+    only positive delays are then diagnosed). The interval is delay +- t sd with the spread of
+    nonlinear least squares, sd^2 = 2 sigma^2 / H (sigma^2 the weighted residual variance
+    inflated by N / N_eff, H the cost's curvature at the minimum; Student's t with the effective
+    residual samples as degrees of freedom): a delay shows only in manoeuvres, so a short flight
+    has a few informative blocks, too few for a resampling spread (which under-states it by their
+    leverage or scatters with few degrees of freedom), while the noise level is measured on every
+    sample. On a stream logged slower than ${MAX_DECIMATED_HZ} Hz the sparse samples break that
+    noise model, and the wider of it and the block-bootstrap / jackknife spread over
+    ${DELAY_BLOCK_S} s blocks (t with blocks - 1 degrees of freedom) is used. A heading logged slower than
+    ${MIN_YAW_DELAY_RATE_HZ} Hz gets no delay estimate: the record says "not estimable at this rate". A delay is
+    reported when its interval at the stream's alpha excludes zero **and** |delay| >= ${MIN_DELAY_MS} ms. Where
+    only a later sensor can be diagnosed (no configured delay that could be too large, e.g.
+    ``EKF2_MAG_DELAY`` = 0, or a corrected reference) the test is one-sided at the stream's alpha
+    (``motion.one_sided``; the interval shown is then the two-sided one at twice the alpha). GNSS position shares the receiver's delay: its record
     carries the velocity stream's estimate. The naive Huber regression of the innovation on
     acceleration (GNSS) or yaw rate (heading) is kept as ``motion.correlated``.
 

@@ -48,3 +48,34 @@ def test_gnss_delay_at_2hz_is_estimated_with_a_wider_interval(audited):
     assert m is not None and m["delay_s"] is not None
     # measured at 2 Hz on 180 s flights (6 seeds x 4 delays): within +-35 ms, rms 19 ms (full rate: +-20 ms)
     assert abs(m["delay_s"] - 0.18) < 0.06
+
+
+def test_mag_delay_found_named_and_estimated(audited):
+    # 150 ms injected with EKF2_MAG_DELAY = 0; measured seed to seed on 90 s flights: sd 28 ms
+    report, label, _ = audited("mag_delay", delay=0.15)
+    hd = sensor(report, "heading")
+    m = hd["motion"]
+    assert "time_delay" in hd["diagnoses"]
+    assert abs(m["delay_s"] - 0.15) < 0.07
+    lo, hi = m["delay_interval_s"]
+    assert 0 < lo < 0.15 < hi
+    # no configured delay to be too large: only a later compass can be diagnosed, a one-sided test
+    assert m["one_sided"] is True and label["filter_assumed"]["mag_delay_s"] == 0.0
+    (f,) = [f for f in report["findings"] if f["code"] == "EKF501"]
+    assert f["sensor"] == "heading" and f["fix"]["param"] == "EKF2_MAG_DELAY"
+    assert f["fix"]["suggested"] == pytest.approx(f["fix"]["current"] + 1000 * m["delay_s"], abs=0.2)
+    assert "time_delay" not in sensor(report, "gnss_vel")["diagnoses"]
+
+
+def test_gnss_delay_test_is_two_sided_with_a_configured_delay(audited):
+    report, label, _ = audited("gnss_delay", delay=0.18)
+    assert label["filter_assumed"]["gnss_delay_s"] > 0       # EKF2_GPS_DELAY could be too large
+    assert sensor(report, "gnss_vel")["motion"]["one_sided"] is False
+
+
+def test_mag_delay_at_2hz_is_not_estimable(audited):
+    report, _, _ = audited("mag_delay", rate="2hz", delay=0.15)
+    hd = sensor(report, "heading")
+    assert hd["motion"]["estimable"] is False and hd["motion"]["delay_s"] is None
+    assert hd["motion"]["reason"].startswith("not estimable at this rate")
+    assert "time_delay" not in hd["diagnoses"]

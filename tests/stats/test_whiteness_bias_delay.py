@@ -228,3 +228,45 @@ def test_autocorrelation_equals_direct_within_segment_sums():
         same = runs[:-k] == runs[k:]
         assert pairs[k - 1] == same.sum()
         assert rho[k - 1] == pytest.approx(np.dot(x[:-k][same], x[k:][same]) / np.dot(x, x), abs=1e-12)
+
+
+def _turns(seed, delay=0.15, sigma=0.05):
+    """Heading with three 6 s turns at 20 deg/s (both ways) over 90 s: a 100 Hz reference and
+    10 Hz observations ``delay`` s late with white noise ``sigma`` rad."""
+    t = np.arange(0, 90, 0.01)
+    rate = np.zeros_like(t)
+    for start, sign in ((20.0, 1), (50.0, -1), (70.0, 1)):
+        rate[(t >= start) & (t < start + 6.0)] = sign * np.radians(20.0)
+    rate = np.convolve(rate, np.hanning(101) / np.hanning(101).sum(), mode="same")   # 1 s roll-in
+    psi = np.cumsum(rate) * 0.01
+    tz = np.arange(0.5, 89.5, 0.1)
+    z = np.interp(tz - delay, t, psi) + np.random.default_rng(seed).normal(0, sigma, len(tz))
+    return t, psi, rate, tz, z
+
+
+def test_delay_spread_is_the_least_squares_bound():
+    # hand calculation: for z = r(t - tau) + white noise, the least-squares delay has variance
+    # sigma^2 / sum_i g_i^2 with g the high-passed rate at the samples (the Cramer-Rao bound)
+    sigma, hp = 0.05, 30.0
+    t, psi, rate, tz, z = _turns(0, sigma=sigma)
+    g = highpass(tz, np.interp(tz - 0.15, t, rate), hp)
+    bound = sigma / np.sqrt(np.sum(g * g))
+    est = estimate_delay(tz, z[:, None], t, psi[:, None], highpass_s=hp, step_s=0.02, bootstrap=20, block_s=4.0)
+    assert abs(est.delay_s - 0.15) < 4 * bound
+    assert est.sd_s == pytest.approx(bound, rel=0.15)
+    assert est.dof > 500                      # the noise level comes from every sample, not from blocks
+
+
+def test_delay_spread_matches_the_seed_to_seed_spread():
+    # three turns in 22 blocks of 4 s: the spread seen over noise draws (not the formula) must
+    # match the reported one
+    t, psi, _, tz, _ = _turns(0)
+    ests = []
+    for seed in range(60):
+        _, _, _, _, z = _turns(seed)
+        ests.append(estimate_delay(tz, z[:, None], t, psi[:, None], highpass_s=30.0, step_s=0.02, bootstrap=10,
+                                   block_s=4.0))
+    spread = np.std([e.delay_s for e in ests], ddof=1)
+    reported = np.sqrt(np.mean([e.sd_s ** 2 for e in ests]))
+    assert 0.75 < reported / spread < 1.33
+    assert abs(np.mean([e.delay_s for e in ests]) - 0.15) < 3 * spread / np.sqrt(60)
