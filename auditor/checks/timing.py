@@ -263,11 +263,12 @@ class TimeDelay(Check):
     Set the delay parameter to current + estimate: PX4 ``EKF2_GPS_DELAY`` / ``EKF2_MAG_DELAY``
     (ms), ArduPilot ``GPS_DELAY_MS`` / ``GPS1_DELAY_MS`` (ms; 0 means the driver's default lag,
     then start from that default). ArduPilot's magnetometer delay is fixed in the firmware: the
-    finding then recommends fixing the sensor timing. Measured on 3-minute simulated PX4 flights
-    (6 seeds per delay): full-rate logging, 50-300 ms delays, error within +-20 ms (rms 9-13 ms,
-    no bias beyond -6 ms), diagnosed from 100 ms up (50 ms: 1 of 6); 2 Hz logging of the
-    innovations, error within +-35 ms (rms 18-19 ms), diagnosed from 180 ms up (100 ms: 3 of 6).
-    Healthy flights: 0 of 15 with a delay (or any other) diagnosis.
+    finding then recommends fixing the sensor timing. Measured on 90 s simulated flights
+    (benchmarks/accuracy.py, 20 seeds per cell; ULog full rate / ULog 2 Hz / DataFlash 10 Hz /
+    DataFlash 25 Hz): GNSS 180 ms late, diagnosed on 100 / 72 / 100 / 95 % of flights, mean
+    absolute error 14 / 35 / 13 / 15 ms; magnetometer 150 ms late, 95 / - / 95 / 95 %, error
+    25 / - / 21 / 20 ms, "not estimable at this rate" at 2 Hz (the Cramer-Rao bound of these
+    flights' turns is then 57 ms rms, against 26 ms at 10 Hz). Healthy flights: no delay diagnosis.
     """
 
     code = "EKF501"
