@@ -195,7 +195,6 @@ class DelayEstimate:
     dof: float = float("nan")
     sd_resampled_s: float = float("nan")
 
-
     @property
     def significant(self) -> bool:
         """The interval excludes zero."""
