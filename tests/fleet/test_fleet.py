@@ -256,9 +256,9 @@ def test_crash_hang_and_memory_hog_recorded_others_complete(fleet_dir, tmp_path)
     task = functools.partial(faulty_audit, crash=("crash.ulg",), hang=("hang.ulg",), hog=("hog.ulg",))
     # timeout 30 s: far above an innocent log's audit (~1 s) even on a loaded 2-core machine
     out = tmp_path / "out"
-    # one worker: the bystanders run alone. With two, a bystander can be handed to a worker that a
-    # timeout restart or another log's crash takes down at that moment (a known race, issue 12 note)
-    s = run_fleet([str(logs)], FleetOptions(out=str(out), workers=1, memory_limit="700MiB", timeout_s=30,
+    # two workers: a bystander can be handed to a worker just as another log's crash or a timeout
+    # restart takes it down; such a log is judged again alone at the end, so it must still complete
+    s = run_fleet([str(logs)], FleetOptions(out=str(out), workers=2, memory_limit="700MiB", timeout_s=30,
                                             quiet=True, analyse=False), task=task)
     got = {Path(p).name: (st, fail, err) for p, st, fail, err in
            _con(out).execute("SELECT path, status, failure, error FROM flights").fetchall()}
@@ -267,7 +267,7 @@ def test_crash_hang_and_memory_hog_recorded_others_complete(fleet_dir, tmp_path)
     assert got["hog.ulg"][:2] == ("failed", "killed")
     assert got["hang.ulg"][:2] == ("failed", "timeout") and "30 s" in got["hang.ulg"][2]
     for n in ("a.ulg", "b.ulg", "c.bin", "d.bin"):
-        assert got[n][0] in ("pass", "warn", "fail") and got[n][1] is None, n
+        assert got[n][0] in ("pass", "warn", "fail") and got[n][1] is None, (n, got[n])
     assert dict(s.failed) == {"killed": 2, "timeout": 1}
     # failures that depend on the machine are tried again by the next run; the others stay done
     again = run_fleet([str(logs)], FleetOptions(out=str(out), workers=1, quiet=True, analyse=False))
@@ -462,3 +462,20 @@ def test_reports_rendered_by_the_worker_and_linked(fleet_dir, tmp_path):
     for p in (good, bad):
         link = f"reports/{p['flight']['sha256']}.v{SCHEMA_VERSION}.html"
         assert f'href="{link}"' in html and (tmp_path / "out" / link).read_text() == p["report_html"]
+
+
+def test_local_cluster_listens_on_loopback_only():
+    """Every socket the local cluster opens (scheduler, its HTTP routes, workers, nannies) is bound to
+    127.0.0.1, and not to the fixed dashboard port 8787 that another cluster may hold."""
+    import psutil
+
+    from auditor.fleet.run import dask_client
+
+    with dask_client(None, 2) as client:
+        assert len(client.nthreads()) == 2
+        me = psutil.Process()
+        listening = [c.laddr for p in [me] + me.children(recursive=True)
+                     for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+    assert len(listening) >= 4                    # scheduler + HTTP, and each worker
+    assert {a.ip for a in listening} == {"127.0.0.1"}
+    assert 8787 not in {a.port for a in listening}
