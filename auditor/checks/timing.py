@@ -43,16 +43,20 @@ def _observation(ctx, dims):
     t = s.time_us[m] * 1e-6
     ts = st.time_us * 1e-6
     dts = float(np.median(np.diff(ts))) if len(ts) > 1 else 1.0
-    if dts <= 0.02:
-        # states at the filter rate are logged after the step's fusion: the prediction the
-        # innovation was formed against is the state one step earlier
-        t = t - dts
     if s.sensor == "gnss_vel":
-        pred = interp_columns(ts, st.velocity_ned, t)[:, dims]
+        x = st.velocity_ned[:, dims]
     elif s.sensor in ANGLE_SENSORS and st.yaw is not None:
-        pred = interp_columns(ts, unwrap_angle(st.yaw), t)
+        x = unwrap_angle(st.yaw)[:, None]
     else:
         return None, "no observation logged"
+    if dts <= 0.02:
+        # states at the filter rate are logged after the step's fusion: the prediction the
+        # innovation was formed against is the state one step earlier propagated by one step,
+        # extrapolated from the step before (the earlier state alone lags the motion by a step:
+        # simulated heading read +10 ms late)
+        pred = 2 * interp_columns(ts, x, t - dts) - interp_columns(ts, x, t - 2 * dts)
+    else:
+        pred = interp_columns(ts, x, t)
     return pred - s.innovation[m][:, dims], "filter state minus innovation (observation not logged)"
 
 
