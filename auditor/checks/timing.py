@@ -271,7 +271,7 @@ class TimeDelay(Check):
     (benchmarks/accuracy.py, 20 seeds per cell; ULog full rate / ULog 2 Hz / DataFlash 10 Hz /
     DataFlash 25 Hz): GNSS 180 ms late, diagnosed on 100 / 72 / 100 / 95 % of flights, mean
     absolute error 14 / 35 / 13 / 15 ms; magnetometer 150 ms late, 95 / - / 95 / 95 %, error
-    25 / - / 21 / 20 ms, "not estimable at this rate" at 2 Hz (the Cramer-Rao bound of these
+    21 / - / 21 / 20 ms, "not estimable at this rate" at 2 Hz (the Cramer-Rao bound of these
     flights' turns is then 57 ms rms, against 26 ms at 10 Hz). Healthy flights: no delay diagnosis.
     """
 
