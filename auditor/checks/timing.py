@@ -13,8 +13,8 @@ from ..stats.heading import euler_yaw_rate
 from .base import Check, Fix, evidence, register
 from .common import ANGLE_SENSORS, diagnose, family_alpha, is_px4, param, rounded
 from .thresholds import (
-    DELAY_BLOCK_S, DELAY_BOOTSTRAP, DELAY_STEP_S, HIGHPASS_S, MAX_DELAY_SHIFT_S, MIN_DELAY_S, MIN_LEVER_M,
-    MIN_YAW_DELAY_RATE_HZ,
+    DELAY_BLOCK_S, DELAY_BOOTSTRAP, DELAY_STEP_S, HIGHPASS_S, MAX_DECIMATED_HZ, MAX_DELAY_SHIFT_S, MIN_DELAY_S,
+    MIN_LEVER_M, MIN_YAW_DELAY_RATE_HZ,
 )
 
 #: delay-parameter units per second: every known delay parameter (PX4 ``EKF2_*_DELAY``, ArduPilot
@@ -43,16 +43,20 @@ def _observation(ctx, dims):
     t = s.time_us[m] * 1e-6
     ts = st.time_us * 1e-6
     dts = float(np.median(np.diff(ts))) if len(ts) > 1 else 1.0
-    if dts <= 0.02:
-        # states at the filter rate are logged after the step's fusion: the prediction the
-        # innovation was formed against is the state one step earlier
-        t = t - dts
     if s.sensor == "gnss_vel":
-        pred = interp_columns(ts, st.velocity_ned, t)[:, dims]
+        x = st.velocity_ned[:, dims]
     elif s.sensor in ANGLE_SENSORS and st.yaw is not None:
-        pred = interp_columns(ts, unwrap_angle(st.yaw), t)
+        x = unwrap_angle(st.yaw)[:, None]
     else:
         return None, "no observation logged"
+    if dts <= 0.02:
+        # states at the filter rate are logged after the step's fusion: the prediction the
+        # innovation was formed against is the state one step earlier propagated by one step,
+        # extrapolated from the step before (the earlier state alone lags the motion by a step:
+        # simulated heading read +10 ms late)
+        pred = 2 * interp_columns(ts, x, t - dts) - interp_columns(ts, x, t - 2 * dts)
+    else:
+        pred = interp_columns(ts, x, t)
     return pred - s.innovation[m][:, dims], "filter state minus innovation (observation not logged)"
 
 
@@ -138,16 +142,39 @@ def stream_delay(ctx) -> StreamDelay | None:
     return StreamDelay(est, zsrc, unbiased)
 
 
-def delay_interval(est: DelayEstimate, alpha: float) -> tuple[float, float]:
-    """delay +- t_{1-alpha/2, B-1} sd, sd = max(bootstrap, jackknife) spread over the B blocks.
+def delay_interval(est: DelayEstimate, alpha: float, *, decimated: bool = False,
+                   one_sided: bool = False) -> tuple[float, float]:
+    """delay +- t_{q, dof} sd: the interval the diagnosis is tested on.
 
-    Student's t with B - 1 degrees of freedom: with few blocks (a short flight) the spread itself
-    is uncertain, and the interval widens accordingly.
+    ``sd`` is the nonlinear-least-squares spread (residual noise over the cost's curvature,
+    ``dof`` = effective residual samples). On a decimated stream (logged slower than
+    ``MAX_DECIMATED_HZ``) the logged samples are too sparse for that noise model (simulated
+    GNSS at 2 Hz: its spread 26 ms against 44 ms seed to seed), so the wider of it and the block
+    resampling spread (``blocks - 1`` dof) is used. ``one_sided``: only a positive delay can be
+    diagnosed (no configured delay to be too large, or a corrected reference), so the test is
+    one-sided at ``alpha`` and the interval is the two-sided one at ``2 alpha``.
     """
-    if not np.isfinite(est.sd_s) or est.blocks < 3:
+    sd, dof = est.sd_s, est.dof
+    if decimated and np.isfinite(est.sd_resampled_s) and est.sd_resampled_s > sd:
+        sd, dof = est.sd_resampled_s, est.blocks - 1
+    if not (np.isfinite(sd) and np.isfinite(dof)) or est.blocks < 3:
         return float("nan"), float("nan")
-    q = dist.t_ppf(1 - alpha / 2, est.blocks - 1)
-    return est.delay_s - q * est.sd_s, est.delay_s + q * est.sd_s
+    q = dist.t_ppf(1 - (alpha if one_sided else alpha / 2), dof)
+    return est.delay_s - q * sd, est.delay_s + q * sd
+
+
+def stream_interval(ctx, est: DelayEstimate, unbiased: bool) -> tuple[float, float]:
+    """:func:`delay_interval` of a stream at its alpha: decimated by its logged rate, one-sided
+    where :func:`delay_diagnosed` cannot diagnose a negative delay."""
+    return delay_interval(est, family_alpha(ctx), decimated=(ctx.record.rate_hz or 0.0) < MAX_DECIMATED_HZ,
+                          one_sided=one_sided(ctx, unbiased))
+
+
+def one_sided(ctx, unbiased: bool) -> bool:
+    """Only a positive delay can be diagnosed on this stream: no configured delay that could be
+    too large (the data cannot be newer than the filter assumes), or a corrected reference."""
+    cur = configured_delay_s(ctx)
+    return not unbiased or cur is None or cur <= 0
 
 
 def delay_diagnosed(est: DelayEstimate, lo: float, hi: float, current_s: float | None = None,
@@ -187,7 +214,7 @@ def diagnosed_delay(ctx) -> float | None:
     got = ctx.evidence("delay")
     if got is None:
         return None
-    lo, hi = delay_interval(got.estimate, family_alpha(ctx))
+    lo, hi = stream_interval(ctx, got.estimate, got.unbiased)
     diagnosed = delay_diagnosed(got.estimate, lo, hi, configured_delay_s(ctx), got.unbiased)
     return got.estimate.delay_s if diagnosed else None
 
@@ -207,10 +234,20 @@ class TimeDelay(Check):
     running filter - unlike the slope of innovation on acceleration, which under-states the lag
     because the filter absorbs part of it. Where only the filter's corrected velocity is logged
     (ArduPilot), the estimate is biased and says so (simulated: -50 ms at 50 ms, +50 ms at 300 ms;
-    only positive delays are then diagnosed). The confidence interval is a block
-    bootstrap over ${DELAY_BLOCK_S} s blocks. A heading logged slower than ${MIN_YAW_DELAY_RATE_HZ} Hz gets no
-    delay estimate: the record says "not estimable at this rate". A delay is reported when its interval at the stream's alpha
-    excludes zero **and** |delay| >= ${MIN_DELAY_MS} ms. GNSS position shares the receiver's delay: its record
+    only positive delays are then diagnosed). The interval is delay +- t sd with the spread of
+    nonlinear least squares, sd^2 = 2 sigma^2 / H (sigma^2 the weighted residual variance
+    inflated by N / N_eff, H the cost's curvature at the minimum; Student's t with the effective
+    residual samples as degrees of freedom): a delay shows only in manoeuvres, so a short flight
+    has a few informative blocks, too few for a resampling spread (which under-states it by their
+    leverage or scatters with few degrees of freedom), while the noise level is measured on every
+    sample. On a stream logged slower than ${MAX_DECIMATED_HZ} Hz the sparse samples break that
+    noise model, and the wider of it and the block-bootstrap / jackknife spread over
+    ${DELAY_BLOCK_S} s blocks (t with blocks - 1 degrees of freedom) is used. A heading logged slower than
+    ${MIN_YAW_DELAY_RATE_HZ} Hz gets no delay estimate: the record says "not estimable at this rate". A delay is
+    reported when its interval at the stream's alpha excludes zero **and** |delay| >= ${MIN_DELAY_MS} ms. Where
+    only a later sensor can be diagnosed (no configured delay that could be too large, e.g.
+    ``EKF2_MAG_DELAY`` = 0, or a corrected reference) the test is one-sided at the stream's alpha
+    (``motion.one_sided``; the interval shown is then the two-sided one at twice the alpha). GNSS position shares the receiver's delay: its record
     carries the velocity stream's estimate. The naive Huber regression of the innovation on
     acceleration (GNSS) or yaw rate (heading) is kept as ``motion.correlated``.
 
@@ -230,11 +267,12 @@ class TimeDelay(Check):
     Set the delay parameter to current + estimate: PX4 ``EKF2_GPS_DELAY`` / ``EKF2_MAG_DELAY``
     (ms), ArduPilot ``GPS_DELAY_MS`` / ``GPS1_DELAY_MS`` (ms; 0 means the driver's default lag,
     then start from that default). ArduPilot's magnetometer delay is fixed in the firmware: the
-    finding then recommends fixing the sensor timing. Measured on 3-minute simulated PX4 flights
-    (6 seeds per delay): full-rate logging, 50-300 ms delays, error within +-20 ms (rms 9-13 ms,
-    no bias beyond -6 ms), diagnosed from 100 ms up (50 ms: 1 of 6); 2 Hz logging of the
-    innovations, error within +-35 ms (rms 18-19 ms), diagnosed from 180 ms up (100 ms: 3 of 6).
-    Healthy flights: 0 of 15 with a delay (or any other) diagnosis.
+    finding then recommends fixing the sensor timing. Measured on 90 s simulated flights
+    (benchmarks/accuracy.py, 20 seeds per cell; ULog full rate / ULog 2 Hz / DataFlash 10 Hz /
+    DataFlash 25 Hz): GNSS 180 ms late, diagnosed on 100 / 72 / 100 / 95 % of flights, mean
+    absolute error 14 / 35 / 13 / 15 ms; magnetometer 150 ms late, 95 / - / 95 / 95 %, error
+    21 / - / 21 / 20 ms, "not estimable at this rate" at 2 Hz (the Cramer-Rao bound of these
+    flights' turns is then 57 ms rms, against 26 ms at 10 Hz). Healthy flights: no delay diagnosis.
     """
 
     code = "EKF501"
@@ -252,7 +290,7 @@ class TimeDelay(Check):
         if got is None:
             return []
         est, unbiased = got.estimate, got.unbiased
-        lo, hi = delay_interval(est, family_alpha(ctx))
+        lo, hi = stream_interval(ctx, est, unbiased)
         rows = ctx.evidence("rows")
         corr = self._naive(ctx, rows)
         delay_ok = delay_diagnosed(est, lo, hi, configured_delay_s(ctx), unbiased)
@@ -261,6 +299,8 @@ class TimeDelay(Check):
             "delay_interval_s": [rounded(lo, 4), rounded(hi, 4)], "time_delay": delay_ok,
             "reference": est.reference, "observation": got.observation, "unbiased_reference": unbiased,
             "improvement": rounded(est.improvement, 4), "samples": est.n, "blocks": est.blocks,
+            "delay_sd_s": rounded(est.sd_s, 4), "delay_sd_resampled_s": rounded(est.sd_resampled_s, 4),
+            "one_sided": one_sided(ctx, unbiased),
             "naive_slope_s": corr.get("slope_s"), "notes": list(est.notes) + (
                 [] if unbiased else ["reference is the filter's own corrected output (no NED acceleration logged): "
                                      "the delay estimate is biased (simulated: -50 ms at 50 ms, +50 ms at 300 ms)"]),
@@ -341,7 +381,7 @@ class TimeDelay(Check):
         if got is None:
             return []
         est = got.estimate
-        lo, hi = delay_interval(est, family_alpha(ctx))
+        lo, hi = stream_interval(vel, est, got.unbiased)
         delay_ok = delay_diagnosed(est, lo, hi, configured_delay_s(vel), got.unbiased)
         rec = ctx.record
         rec.evidence["motion"] = {"correlated": None, "delay_s": rounded(est.delay_s, 4),
