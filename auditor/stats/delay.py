@@ -177,6 +177,10 @@ class DelayEstimate:
         resampling spread where that is not available
     sd_resampled_s : max(block-bootstrap, delete-a-group jackknife) spread, ``blocks - 1`` dof
     coef, coef_sd : nuisance coefficients at the best shift and their bootstrap spread
+    coef_ls_sd : their least-squares spread at the best shift, ``sqrt(diag(sigma^2 (F^T W F)^-1))``
+        with ``sigma^2`` the weighted residual variance inflated by ``N / N_eff`` (as for ``sd_s``;
+        the delay held at its estimate): the block bootstrap over-states it where a few turns carry
+        the information (simulated lever arm: 2-5x the least-squares spread)
     """
 
     delay_s: float
@@ -194,6 +198,7 @@ class DelayEstimate:
     coef_sd: np.ndarray | None = None
     dof: float = float("nan")
     sd_resampled_s: float = float("nan")
+    coef_ls_sd: np.ndarray | None = None
 
     @property
     def significant(self) -> bool:
@@ -235,6 +240,9 @@ def _model_sd(taus, total, best, t_need, t_ref, ref, hz, w, hp_rows, seg, F, bet
     estimates the spread from a handful of values (few degrees of freedom), and a cluster-robust
     sandwich is biased low by those blocks' leverage (simulated heading: half the true spread).
     The noise level, in contrast, is estimated from every sample.
+
+    Returns (sd, dof, noise): ``noise`` is the inflated residual variance ``sigma^2 N / N_eff``
+    (the nuisance coefficients' covariance is ``noise (F^T W F)^-1``).
     """
     T = len(taus)
     j = int(np.clip(np.argmin(np.abs(taus - best)), half, T - 1 - half))
@@ -242,8 +250,6 @@ def _model_sd(taus, total, best, t_need, t_ref, ref, hz, w, hp_rows, seg, F, bet
     x = taus[idx] - best
     h = float((np.linalg.pinv(np.column_stack([np.ones_like(x), x, 0.5 * x * x])) @ total[idx])[2])
     nan = float("nan")
-    if not h > 0:
-        return nan, nan
     k = hz.shape[1]
     sh = np.column_stack([np.interp(t_need - best, t_ref, ref[:, a], left=np.nan, right=np.nan) for a in range(k)])
     e = hz - hp_rows(sh)
@@ -255,11 +261,13 @@ def _model_sd(taus, total, best, t_need, t_ref, ref, hz, w, hp_rows, seg, F, bet
     ok = np.all(np.isfinite(u), axis=1)
     m = int(ok.sum()) * k
     if m <= p + 2:
-        return nan, nan
+        return nan, nan, nan
     sigma2 = float(np.sum(u[ok] ** 2)) / (m - p - 1)
     n_eff = [max(effective_sample_size(u[ok, a], seg[ok])[0], 1.0) for a in range(k)]
     infl = float(np.mean([ok.sum() / n for n in n_eff]))
-    return float(np.sqrt(2 * sigma2 / h * infl)), float(max(1.0, sum(n_eff) - p - 1))
+    dof = float(max(1.0, sum(n_eff) - p - 1))
+    sd = float(np.sqrt(2 * sigma2 / h * infl)) if h > 0 else nan
+    return sd, (dof if h > 0 else nan), sigma2 * infl
 
 
 def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.ndarray, *,
@@ -389,7 +397,7 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
     at_edge = i in (0, len(taus) - 1)
     coef = None if beta_all is None else beta_all[0, i]
     rng = np.random.default_rng(seed)
-    coef_sd = None
+    coef_sd = coef_ls_sd = None
     if nb >= 3 and bootstrap >= 1:
         wts = rng.multinomial(nb, np.full(nb, 1.0 / nb), size=bootstrap).astype(float)
         c, b = curves(wts)
@@ -408,8 +416,13 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
         jack, _ = _parabola_mins(taus, c)
         sd_jack = float(np.sqrt((g - 1) / g * np.sum((jack - jack.mean()) ** 2)))
         sd_res = max(float(np.std(boots)), sd_jack)
-        sd, dof = _model_sd(taus, total, best, t_need, t_ref, ref, hzv, wv, hp_rows, seg[rows],
-                            None if F is None else Fv, coef)
+        sd, dof, noise = _model_sd(taus, total, best, t_need, t_ref, ref, hzv, wv, hp_rows, seg[rows],
+                                   None if F is None else Fv, coef)
+        if F is not None and coef is not None and np.isfinite(noise):
+            try:
+                coef_ls_sd = np.sqrt(np.diag(np.linalg.inv(A_b.sum(axis=0))) * noise)
+            except np.linalg.LinAlgError:
+                coef_ls_sd = None
         if not np.isfinite(sd):
             sd, dof = sd_res, nb - 1
     else:
@@ -420,7 +433,8 @@ def estimate_delay(t_obs: np.ndarray, z: np.ndarray, t_ref: np.ndarray, ref: np.
     return DelayEstimate(delay_s=float(best), interval_s=(float(lo), float(hi)), taus_s=taus,
                          cost=total / norm, improvement=float(1 - total[i] / norm) if norm else nan,
                          n=int(valid.sum()), blocks=nb, at_edge=at_edge, reference=reference, notes=notes,
-                         sd_s=float(sd), coef=coef, coef_sd=coef_sd, dof=float(dof), sd_resampled_s=float(sd_res))
+                         sd_s=float(sd), coef=coef, coef_sd=coef_sd, dof=float(dof), sd_resampled_s=float(sd_res),
+                         coef_ls_sd=coef_ls_sd)
 
 
 @dataclass(frozen=True)
