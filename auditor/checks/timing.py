@@ -30,6 +30,7 @@ class StreamDelay(NamedTuple):
     estimate: DelayEstimate
     observation: str
     unbiased: bool
+    lever: DelayEstimate | None = None   # GNSS velocity: the lever-arm fit (``coef``, ``coef_ls_sd``)
 
 
 def _observation(ctx, dims):
@@ -95,35 +96,42 @@ def _reference(ctx, kind):
 
 
 def _lever_features(ctx, t):
-    """Lever-arm signature for NE velocity, e = z - v ~ F @ r: the antenna at body offset r moves
-    at R (omega x r) relative to the IMU. (n, 2, 3) for r = (x, y, z) from the body rates and the
-    logged attitude; (n, 2, 2) for (x, y) from the yaw rate and yaw alone where no attitude is
-    logged. The full form also carries the roll- and pitch-rate terms (a vertical offset in a
-    roll, a forward one in a pitch) that the yaw-only form leaves in the residual: on simulated
-    90 s flights with an oracle reference the spread of the forward offset is 0.32 m against 0.52 m.
-    """
+    """(n, 2, 2) lever-arm signature of a yaw rotation for NE velocity: e = z - v ~ F @ (dx, dy)
+    (the delay's nuisance: two coefficients cost the delay estimate little)."""
     mo = ctx.log.motion
     if mo is None or mo.angular_rate is None or mo.angular_rate_time_us is None or mo.yaw is None:
         return None
     order = np.argsort(mo.angular_rate_time_us)
-    w = interp_columns(mo.angular_rate_time_us[order] * 1e-6, mo.angular_rate[order], t)
-    st = ctx.log.states.get(ctx.stream.instance)
-    if st is not None and st.attitude is not None and w.shape[1] == 3 \
-            and np.isfinite(st.attitude).all(axis=1).mean() > 0.9:
-        ok = np.isfinite(st.attitude).all(axis=1)
-        q = interp_columns(st.time_us[ok] * 1e-6, st.attitude[ok], t)
-        good = np.isfinite(q).all(axis=1) & (np.linalg.norm(q, axis=1) > 0.5)
-        R = np.full((len(t), 3, 3), np.nan)
-        R[good] = Rotation.from_quat(q[good][:, [1, 2, 3, 0]]).as_matrix()      # scipy: (x, y, z, w)
-        # d/dr R (w x r) = -R [w]x, columns per body axis
-        return np.stack([np.einsum("nij,nj->ni", R, np.cross(w, e))[:, :2] for e in np.eye(3)], axis=2)
-    wz = w[:, 2]
+    wz = interp_columns(mo.angular_rate_time_us[order] * 1e-6, mo.angular_rate[order, 2], t)[:, 0]
     psi = interp_columns(mo.time_us * 1e-6, unwrap_angle(mo.yaw), t)[:, 0]
     sp, cp = np.sin(psi), np.cos(psi)
     F = np.zeros((len(t), 2, 2))
     F[:, 0, 0], F[:, 1, 0] = -wz * sp, wz * cp     # dx (forward)
     F[:, 0, 1], F[:, 1, 1] = -wz * cp, -wz * sp    # dy (right)
     return F
+
+
+def _body_lever_features(ctx, t):
+    """(n, 2, 3) full lever-arm signature for NE velocity, e = z - v ~ F @ (x, y, z): the antenna
+    at body offset r moves at R (w x r) relative to the IMU (body rates w, logged attitude R);
+    None where no attitude or 3-axis rate is logged. Beside the yaw term it carries the roll- and
+    pitch-rate terms (a vertical offset in a roll, a forward one in a pitch) that the yaw-only form
+    leaves in the residual: simulated 90 s flights, true velocity as reference, spread of the
+    forward offset 0.32 m against 0.52 m yaw-only."""
+    mo = ctx.log.motion
+    st = ctx.log.states.get(ctx.stream.instance)
+    if mo is None or mo.angular_rate is None or mo.angular_rate_time_us is None or st is None \
+            or st.attitude is None or np.asarray(mo.angular_rate).reshape(len(mo.angular_rate), -1).shape[1] != 3 \
+            or np.isfinite(st.attitude).all(axis=1).mean() <= 0.9:
+        return None
+    order = np.argsort(mo.angular_rate_time_us)
+    w = interp_columns(mo.angular_rate_time_us[order] * 1e-6, mo.angular_rate[order], t)
+    ok = np.isfinite(st.attitude).all(axis=1)
+    q = interp_columns(st.time_us[ok] * 1e-6, st.attitude[ok], t)
+    good = np.isfinite(q).all(axis=1) & (np.linalg.norm(q, axis=1) > 0.5)
+    R = np.full((len(t), 3, 3), np.nan)
+    R[good] = Rotation.from_quat(q[good][:, [1, 2, 3, 0]]).as_matrix()      # scipy order (x, y, z, w)
+    return np.stack([np.einsum("nij,nj->ni", R, np.cross(w, e))[:, :2] for e in np.eye(3)], axis=2)
 
 
 @evidence("delay", needs=("rows",))
@@ -157,7 +165,16 @@ def stream_delay(ctx) -> StreamDelay | None:
     est = estimate_delay(rows.t, z, tr, xr, max_shift_s=MAX_DELAY_SHIFT_S, step_s=DELAY_STEP_S,
                          highpass_s=HIGHPASS_S[kind], segment=rows.seg, weights=w, bootstrap=DELAY_BOOTSTRAP,
                          reference=rname, nuisance=F, block_s=DELAY_BLOCK_S)
-    return StreamDelay(est, zsrc, unbiased)
+    lever = est if F is not None and kind == "velocity" else None
+    F3 = _body_lever_features(ctx, rows.t) if lever is not None and np.isfinite(est.delay_s) else None
+    if F3 is not None:
+        # the full (x, y, z) signature refitted at the delay found (a grid of +-3 steps around it,
+        # the least-squares spread needs the curvature): as the delay's own nuisance its roll and
+        # pitch terms cost the delay accuracy (simulated 2 Hz GNSS: 57 % found against 72 %)
+        lever = estimate_delay(rows.t - est.delay_s, z, tr, xr, max_shift_s=3 * DELAY_STEP_S, step_s=DELAY_STEP_S,
+                               highpass_s=HIGHPASS_S[kind], segment=rows.seg, weights=w, bootstrap=1,
+                               reference=rname, nuisance=F3, block_s=DELAY_BLOCK_S)
+    return StreamDelay(est, zsrc, unbiased, lever)
 
 
 def delay_interval(est: DelayEstimate, alpha: float, *, decimated: bool = False,
@@ -418,12 +435,22 @@ class LeverArm(Check):
     ----------------
     A GNSS antenna offset the filter does not know. The GNSS velocity observation minus the
     IMU-propagated velocity (high-passed, as in EKF501) is fitted jointly with the delay to the
-    lever-arm signature of a yaw rotation, e_N = -w_z (dx sin psi + dy cos psi),
-    e_E = w_z (dx cos psi - dy sin psi) (weighted least squares at every candidate shift), so a
-    delay and a lever arm are told apart as far as speed changes allow, and the filter's absorption
-    of the error does not shrink the estimate (the innovations themselves would under-state it).
-    The interval is the block-bootstrap spread. Reported when an axis's interval at the stream's
-    alpha excludes zero and the offset is at least ${MIN_LEVER_M} m.
+    lever-arm signature e_NE = [R (w x r)]_NE of the body rates w and the logged attitude R, for
+    r = (x, y, z) (z a nuisance: a vertical offset shows in rolls; where no attitude is logged, the
+    yaw-only form e_N = -w_z (x sin psi + y cos psi), e_E = w_z (x cos psi - y sin psi)), by
+    weighted least squares at every candidate shift, so a delay and a lever arm are told apart as
+    far as speed changes allow, and the filter's absorption of the error does not shrink the
+    estimate (the innovations themselves would under-state it). The interval is the
+    least-squares spread, sigma^2 (F^T W F)^-1 with the residual variance inflated by N / N_eff
+    (the block bootstrap over-states it where a few turns carry the information). Reported when an
+    axis's interval at the stream's alpha (Bonferroni over x and y) excludes zero and the
+    horizontal offset is at least ${MIN_LEVER_M} m.
+
+    What it cannot see: the signal is |w| |r| against the GNSS velocity noise. Simulated 90 s
+    flights turn at 3-6 deg/s rms: a 0.6 m offset moves the antenna by 0.05-0.08 m/s rms against
+    0.3 m/s noise, and the Cramer-Rao bound of the forward offset from the velocities is
+    0.11-0.27 m (0.18-0.54 m after the high-pass), so it is found on a minority of such flights;
+    1.5 m, or longer flights with more turns, are found.
 
     Why it matters
     --------------
@@ -452,9 +479,9 @@ class LeverArm(Check):
         if s.sensor != "gnss_vel" or not ctx.evaluation.evaluated or s.dim < 2:
             return []
         got = ctx.evidence("delay")
-        if got is None or got.estimate.coef is None or got.estimate.coef_ls_sd is None:
+        if got is None or got.lever is None or got.lever.coef is None or got.lever.coef_ls_sd is None:
             return []
-        est = got.estimate
+        est = got.lever
         b, sd = np.asarray(est.coef, float)[:2], np.asarray(est.coef_ls_sd, float)[:2]   # (x, y): z is a nuisance
         if not (np.all(np.isfinite(b)) and np.all(sd > 0)):
             return []

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import numpy as np
+
+from auditor.sim import run_scenario
 from known_faults import findings, sensor
 
 
@@ -25,3 +28,31 @@ def test_no_offset_no_finding(audited):
     vel = sensor(report, "gnss_vel")
     lo, hi = vel["motion"]["lever_arm_interval_m"][0]
     assert lo < 0 < hi or abs(vel["motion"]["lever_arm_m"][0]) < 0.2
+
+
+def _velocity_crb(res):
+    """Cramer-Rao bound of the horizontal antenna offset (x, y) from GNSS velocity alone, by hand
+    from the simulated truth: each airborne fix sees R (w x r) + n, n ~ N(0, sigma_v^2) per axis,
+    so the Fisher information is sum_t J_t^T J_t / sigma_v^2 with J_t = d[R (w x r)]_NE / d(x, y)."""
+    tr, se = res.traj, res.sensors
+    k = np.clip(np.round((se.gnss_t - se.model.gnss_lag_s) / tr.dt).astype(int), 0, len(tr.t) - 1)
+    air = tr.in_air[k]
+    R, w = tr.rot[k][air], tr.rate_body[k][air]
+    J = np.stack([np.einsum("nij,nj->ni", R, np.cross(w, e))[:, :2] for e in np.eye(3)[:2]], axis=2)
+    info = np.einsum("nab,nac->bc", J, J) / se.model.gnss_vel_sigma ** 2
+    return np.sqrt(np.diag(np.linalg.inv(info)))
+
+
+def test_default_offset_interval_is_honest_against_the_information_limit(audited):
+    # the scenario's own 0.6 m forward: the interval holds the truth, and is no narrower than the
+    # information in the velocities allows (half-width >= z_{0.995} x the Cramer-Rao bound: any
+    # test at alpha <= 1 % needs that much)
+    report, label, _ = audited("lever_arm")
+    truth = label["true_sensor_model"]["lever_arm"]
+    res = run_scenario("lever_arm", "px4", label["duration_s"], label["seed"])
+    crb = _velocity_crb(res)
+    vel = sensor(report, "gnss_vel")
+    for axis in range(2):
+        lo, hi = vel["motion"]["lever_arm_interval_m"][axis]
+        assert lo < truth[axis] < hi
+        assert (hi - lo) / 2 >= 2.576 * crb[axis]

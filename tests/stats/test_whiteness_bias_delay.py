@@ -345,3 +345,27 @@ def test_delay_spread_matches_the_seed_to_seed_spread():
     reported = np.sqrt(np.mean([e.sd_s ** 2 for e in ests]))
     assert 0.75 < reported / spread < 1.33
     assert abs(np.mean([e.delay_s for e in ests]) - 0.15) < 3 * spread / np.sqrt(60)
+
+
+def test_nuisance_least_squares_spread_matches_hand_calculation_and_replications():
+    """coef_ls_sd of a nuisance regressor fitted jointly with the delay: by hand, with white noise
+    sigma and no high-pass, sd(beta) = sigma / sqrt(sum f^2) (the shift held at its estimate);
+    and over independent noise draws the estimates scatter by that much (not by the wider block
+    bootstrap spread)."""
+    t = np.arange(0, 120, 0.01)
+    ref = np.sin(0.9 * t) + np.sin(2.3 * t)
+    tz = t[::20]
+    f = np.sin(0.37 * tz) * (np.abs(np.sin(0.05 * tz)) > 0.7)       # the regressor shows in bursts, like turns
+    sigma, beta, lag = 0.3, 0.6, 0.08
+    hand = sigma / np.sqrt(np.sum(f ** 2))
+    rng = np.random.default_rng(5)
+    est, sds = [], []
+    for _ in range(60):
+        z = np.sin(0.9 * (tz - lag)) + np.sin(2.3 * (tz - lag)) + beta * f + sigma * rng.normal(size=len(tz))
+        e = estimate_delay(tz, z[:, None], t, ref[:, None], highpass_s=None, nuisance=f[:, None, None],
+                           bootstrap=50)
+        est.append(float(e.coef[0]))
+        sds.append(float(e.coef_ls_sd[0]))
+    assert abs(np.median(sds) / hand - 1) < 0.1
+    assert abs(np.mean(est) - beta) < 3 * hand / np.sqrt(60)
+    assert 0.75 < np.std(est, ddof=1) / hand < 1.3          # chi-square(59): +-25 % holds at ~99 %
