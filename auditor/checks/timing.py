@@ -15,7 +15,7 @@ from .base import Check, Fix, evidence, register
 from .common import ANGLE_SENSORS, diagnose, family_alpha, is_px4, param, rounded
 from .thresholds import (
     DELAY_BLOCK_S, DELAY_BOOTSTRAP, DELAY_STEP_S, HIGHPASS_S, MAX_DECIMATED_HZ, MAX_DELAY_SHIFT_S, MIN_DELAY_S,
-    MIN_LEVER_M, MIN_YAW_DELAY_RATE_HZ,
+    LEVER_HIGHPASS_S, MIN_LEVER_M, MIN_YAW_DELAY_RATE_HZ,
 )
 
 #: delay-parameter units per second: every known delay parameter (PX4 ``EKF2_*_DELAY``, ArduPilot
@@ -172,7 +172,7 @@ def stream_delay(ctx) -> StreamDelay | None:
         # the least-squares spread needs the curvature): as the delay's own nuisance its roll and
         # pitch terms cost the delay accuracy (simulated 2 Hz GNSS: 57 % found against 72 %)
         lever = estimate_delay(rows.t - est.delay_s, z, tr, xr, max_shift_s=3 * DELAY_STEP_S, step_s=DELAY_STEP_S,
-                               highpass_s=HIGHPASS_S[kind], segment=rows.seg, weights=w, bootstrap=1,
+                               highpass_s=LEVER_HIGHPASS_S, segment=rows.seg, weights=w, bootstrap=1,
                                reference=rname, nuisance=F3, block_s=DELAY_BLOCK_S)
     return StreamDelay(est, zsrc, unbiased, lever)
 
@@ -433,24 +433,26 @@ class TimeDelay(Check):
 class LeverArm(Check):
     """What it detects
     ----------------
-    A GNSS antenna offset the filter does not know. The GNSS velocity observation minus the
-    IMU-propagated velocity (high-passed, as in EKF501) is fitted jointly with the delay to the
-    lever-arm signature e_NE = [R (w x r)]_NE of the body rates w and the logged attitude R, for
-    r = (x, y, z) (z a nuisance: a vertical offset shows in rolls; where no attitude is logged, the
-    yaw-only form e_N = -w_z (x sin psi + y cos psi), e_E = w_z (x cos psi - y sin psi)), by
-    weighted least squares at every candidate shift, so a delay and a lever arm are told apart as
-    far as speed changes allow, and the filter's absorption of the error does not shrink the
-    estimate (the innovations themselves would under-state it). The interval is the
+    A GNSS antenna offset the filter does not know. At the delay EKF501 finds, the GNSS velocity
+    observation minus the IMU-propagated velocity (both high-passed over ${LEVER_HIGHPASS_S} s) is fitted by
+    weighted least squares to the lever-arm signature e_NE = [R (w x r)]_NE of the body rates w
+    and the logged attitude R, for r = (x, y, z) (z a nuisance: a vertical offset shows in rolls).
+    Where no attitude is logged, the yaw-only signature e_N = -w_z (x sin psi + y cos psi),
+    e_E = w_z (x cos psi - y sin psi) fitted jointly with the delay (over its ${HIGHPASS_VELOCITY_S} s high-pass) is
+    used. Aligned with the IMU, not the filter's output, the estimate is not shrunk by the filter's
+    absorption of the error (the innovations themselves would under-state it). The interval is the
     least-squares spread, sigma^2 (F^T W F)^-1 with the residual variance inflated by N / N_eff
     (the block bootstrap over-states it where a few turns carry the information). Reported when an
     axis's interval at the stream's alpha (Bonferroni over x and y) excludes zero and the
     horizontal offset is at least ${MIN_LEVER_M} m.
 
     What it cannot see: the signal is |w| |r| against the GNSS velocity noise. Simulated 90 s
-    flights turn at 3-6 deg/s rms: a 0.6 m offset moves the antenna by 0.05-0.08 m/s rms against
-    0.3 m/s noise, and the Cramer-Rao bound of the forward offset from the velocities is
-    0.11-0.27 m (0.18-0.54 m after the high-pass), so it is found on a minority of such flights;
-    1.5 m, or longer flights with more turns, are found.
+    flights turn at 2.6-6.9 deg/s rms yaw rate (7-18 deg/s all axes): a 0.6 m offset moves the
+    antenna by 0.045-0.09 m/s rms against 0.3 m/s noise, and the Cramer-Rao bound of the forward
+    offset from the velocities is 0.11-0.27 m (median 0.15 m): even an estimator at that bound
+    would find 0.6 m on about half of such flights at the family alpha, and 90 % needs about
+    0.8 m; after a ${HIGHPASS_VELOCITY_S} s high-pass the bound is 0.17-0.69 m. 1.5 m, or longer flights with more
+    turns, are found.
 
     Why it matters
     --------------
