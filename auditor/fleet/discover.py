@@ -21,6 +21,7 @@ class Candidate:
     path: str           # absolute
     size: int           # bytes
     format: str | None  # "ulog" / "dataflash", None when the content is not a log
+    mtime_ns: int = 0   # modification time: with path and size, the resume shortcut (see .run)
 
 
 def _format(path: str) -> str | None:
@@ -43,7 +44,8 @@ def discover(paths: list[str]) -> tuple[list[Candidate], list[str]]:
             return
         fmt = _format(path)
         if fmt or explicit or path.lower().endswith(LOG_SUFFIXES):
-            found[path] = Candidate(path, os.path.getsize(path), fmt)
+            st = os.stat(path)
+            found[path] = Candidate(path, st.st_size, fmt, st.st_mtime_ns)
 
     for arg in paths:
         if os.path.isdir(arg):

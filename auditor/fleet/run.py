@@ -6,7 +6,9 @@ worker, bound to 127.0.0.1, no dashboard) or for ``--scheduler ADDR``; :func:`ru
 
 * hashes each log on the client (the resume key is its sha256 and the result schema version) and
   skips logs already recorded (``--force`` re-audits; logs whose last attempt timed out or killed
-  its worker are tried again);
+  its worker are tried again). A file recorded under the same path with the same size and
+  modification time is taken as unchanged without hashing it again (as make and rsync do: a
+  re-run over a large fleet then costs a ``stat`` per log, not a read of every byte);
 * keeps one task per worker thread in flight, so the client's memory does not grow with the
   number of logs, and submits the largest logs first;
 * writes each finished log's Parquet files as it arrives (:class:`.store.Store`, atomic,
@@ -181,12 +183,18 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None, progress_strea
     store = Store(opts.out)
     store.remove_stale_parts()
     recorded = {} if opts.force else store.recorded()
+    unchanged = {} if opts.force else store.recorded_files()
     progress = Progress(len(cands), sum(c.size for c in cands), quiet=opts.quiet, stream=progress_stream)
     seen: set[str] = set()
 
     def todo():
         """(candidate, sha) of the logs to audit, hashed lazily (skipped ones counted)."""
         for c in cands:
+            known = unchanged.get((c.path, c.size, c.mtime_ns))
+            if known and known[1] not in RETRIED_STATUS and known[0] not in seen:
+                summary.skipped += 1
+                seen.add(known[0])
+                continue
             try:
                 sha = file_sha256(c.path)
             except OSError as exc:      # vanished or unreadable since discovery: nothing to record
@@ -203,6 +211,7 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None, progress_strea
     def record(c: Candidate, sha: str, payload: dict) -> None:
         fl = payload["flight"]
         fl["sha256"] = fl.get("sha256") or sha
+        fl["mtime_ns"] = c.mtime_ns or None      # as discovered, before hashing: a later change misses
         store.write_log(payload, _now())
         if fl.get("failure"):
             summary.failed[fl["failure"]] += 1

@@ -49,7 +49,7 @@ def _types():
                 "duration_s": f, "in_air_s": f, "status": s, "findings_fail": i, "findings_warn": i,
                 "findings_info": i, "sensors_evaluated": i, "auditor_version": s, "schema_version": i,
                 "error": s, "failure": s, "audit_s": f, "worker_pid": i, "worker_peak_rss_mb": f,
-                "audited_at": pa.timestamp("us", tz="UTC"),
+                "audited_at": pa.timestamp("us", tz="UTC"), "mtime_ns": i,
             },
             "sensors": {
                 "sha256": s, "vehicle_id": s, "airframe": s, "sensor": s, "instance": i, "primary": b,
@@ -219,6 +219,25 @@ class Store:
                            "union_by_name=true)").fetchall()
         con.close()
         return dict(rows)
+
+    def recorded_files(self) -> dict[tuple[str, int, int], tuple[str, str]]:
+        """(path, size, mtime_ns) -> (sha256, status) of every log recorded under the current schema
+        version with its file's modification time."""
+        files = list((self.out / "flights").glob(f"*.v{SCHEMA_VERSION}.parquet"))
+        if not files:
+            return {}
+        import duckdb
+
+        con = duckdb.connect()
+        try:
+            src = f"read_parquet({_glob(self.out, 'flights')!r}, union_by_name=true)"
+            if "mtime_ns" not in {r[0] for r in con.execute(f"DESCRIBE SELECT * FROM {src}").fetchall()}:
+                return {}
+            rows = con.execute(f"SELECT path, size_bytes, mtime_ns, sha256, status FROM {src} "
+                               "WHERE mtime_ns IS NOT NULL AND size_bytes IS NOT NULL").fetchall()
+        finally:
+            con.close()
+        return {(p, int(n), int(m)): (sha, st) for p, n, m, sha, st in rows}
 
     def write_log(self, payload: dict, audited_at) -> str:
         """Write one log's four tables and its JSON result; the flights file last (the commit mark)."""

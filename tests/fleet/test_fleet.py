@@ -481,3 +481,29 @@ def test_local_cluster_listens_on_loopback_only():
     assert len(listening) >= 4                    # scheduler + HTTP, and each worker
     assert {a.ip for a in listening} == {"127.0.0.1"}
     assert 8787 not in {a.port for a in listening}
+
+
+def test_resume_does_not_rehash_unchanged_files(fleet_dir, tmp_path, monkeypatch):
+    """A re-run takes a file recorded under the same path, size and modification time as done
+    without reading it; a changed file (new size and time) is hashed and audited again."""
+    import parsers
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for src in (fleet_dir / "V1" / "flight_01.ulg", fleet_dir / "V4" / "flight_01.bin"):
+        shutil.copy(src, logs / src.name)
+    out = str(tmp_path / "out")
+    first = run_fleet([str(logs)], FleetOptions(out=out, workers=1, quiet=True, analyse=False))
+    assert first.audited == 2
+    hashed = []
+    real = parsers.file_sha256
+    monkeypatch.setattr(parsers, "file_sha256", lambda p: hashed.append(p) or real(p))
+    again = run_fleet([str(logs)], FleetOptions(out=out, workers=1, quiet=True, analyse=False))
+    assert (again.audited, again.skipped, again.workers, hashed) == (0, 2, 0, [])
+    changed = logs / "flight_01.bin"
+    with open(changed, "ab") as fh:             # a longer file: another size and modification time
+        fh.write(b"\0" * 16)
+    third = run_fleet([str(logs)], FleetOptions(out=out, workers=1, quiet=True, analyse=False))
+    assert (third.audited, third.skipped) == (1, 1) and hashed == [str(changed)]
+    n, d = _con(Path(out)).execute("SELECT count(*), count(DISTINCT sha256) FROM flights").fetchone()
+    assert n == d == 3                          # the old content's row stays: it is another log
