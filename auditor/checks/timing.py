@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..engine import interp_columns
 from ..stats.delay import DelayEstimate, estimate_delay, integrate, motion_regression, unwrap_angle
@@ -124,6 +123,8 @@ def _body_lever_features(ctx, t):
             or st.attitude is None or np.asarray(mo.angular_rate).reshape(len(mo.angular_rate), -1).shape[1] != 3 \
             or np.isfinite(st.attitude).all(axis=1).mean() <= 0.9:
         return None
+    from scipy.spatial.transform import Rotation     # here: scipy is imported on first use only
+
     order = np.argsort(mo.angular_rate_time_us)
     w = interp_columns(mo.angular_rate_time_us[order] * 1e-6, mo.angular_rate[order], t)
     ok = np.isfinite(st.attitude).all(axis=1)
