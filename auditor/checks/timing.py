@@ -9,7 +9,7 @@ import numpy as np
 from ..engine import interp_columns
 from ..stats.delay import DelayEstimate, estimate_delay, integrate, motion_regression, unwrap_angle
 from ..stats import distributions as dist
-from ..stats.heading import euler_yaw_rate
+from ..stats.heading import euler_yaw_rate, quat_matrix
 from .base import Check, Fix, evidence, register
 from .common import ANGLE_SENSORS, diagnose, family_alpha, is_px4, param, rounded
 from .thresholds import (
@@ -123,15 +123,13 @@ def _body_lever_features(ctx, t):
             or st.attitude is None or np.asarray(mo.angular_rate).reshape(len(mo.angular_rate), -1).shape[1] != 3 \
             or np.isfinite(st.attitude).all(axis=1).mean() <= 0.9:
         return None
-    from scipy.spatial.transform import Rotation     # here: scipy is imported on first use only
-
     order = np.argsort(mo.angular_rate_time_us)
     w = interp_columns(mo.angular_rate_time_us[order] * 1e-6, mo.angular_rate[order], t)
     ok = np.isfinite(st.attitude).all(axis=1)
     q = interp_columns(st.time_us[ok] * 1e-6, st.attitude[ok], t)
     good = np.isfinite(q).all(axis=1) & (np.linalg.norm(q, axis=1) > 0.5)
     R = np.full((len(t), 3, 3), np.nan)
-    R[good] = Rotation.from_quat(q[good][:, [1, 2, 3, 0]]).as_matrix()      # scipy order (x, y, z, w)
+    R[good] = quat_matrix(q[good])
     return np.stack([np.einsum("nij,nj->ni", R, np.cross(w, e))[:, :2] for e in np.eye(3)], axis=2)
 
 

@@ -252,6 +252,22 @@ def compass_error(yaw_error: YawError, innovation_mean: float, innovation_se: fl
                     int(yaw_error.n + innovation_n), f"{yaw_error.source} - heading innovation")
 
 
+def quat_matrix(quat: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotation matrices, body to NED, of unit quaternions ``quat`` (n, 4) = (w, x, y, z)
+    (normalised here; the Hamilton convention PX4 and ArduPilot log).
+
+    >>> np.round(quat_matrix(np.array([[np.cos(0.25 * np.pi), 0.0, 0.0, np.sin(0.25 * np.pi)]]))[0] @ [1, 0, 0], 6).tolist()
+    [0.0, 1.0, 0.0]
+    """
+    q = np.asarray(quat, float)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1)], axis=1)
+
+
 def euler_yaw_rate(rate_body: np.ndarray, quat: np.ndarray) -> np.ndarray:
     """Heading rate from body rates and attitude: ``psi_dot = (q sin(phi) + r cos(phi)) / cos(theta)``.
 

@@ -32,3 +32,11 @@ def test_no_model_no_error_on_a_short_flight():
     t = np.arange(0, 48, 0.5)
     est = angle_offset(t, np.full(len(t), 0.1), np.zeros(len(t)), np.full(len(t), 0.0025), block_s=20.0)
     assert abs(est.value - 0.1) < 1e-9 and not est.ok
+
+
+def test_quat_matrix_matches_scipy():
+    from scipy.spatial.transform import Rotation
+    from auditor.stats.heading import quat_matrix
+    q = np.random.default_rng(3).normal(size=(50, 4))
+    want = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()        # scipy's (x, y, z, w) order
+    assert np.allclose(quat_matrix(q), want, atol=1e-12)
