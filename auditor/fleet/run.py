@@ -8,7 +8,9 @@ worker, bound to 127.0.0.1, no dashboard) or for ``--scheduler ADDR``; :func:`ru
   skips logs already recorded (``--force`` re-audits; logs whose last attempt timed out or killed
   its worker are tried again). A file recorded under the same path with the same size and
   modification time is taken as unchanged without hashing it again (as make and rsync do: a
-  re-run over a large fleet then costs a ``stat`` per log, not a read of every byte);
+  re-run over a large fleet then costs a ``stat`` per log, not a read of every byte). Into an
+  empty folder (or with ``--force``) nothing needs skipping, so the client hashes nothing: the
+  worker's reader hashes the file it reads anyway, and that is the key;
 * keeps one task per worker thread in flight, so the client's memory does not grow with the
   number of logs, and submits the largest logs first;
 * writes each finished log's Parquet files as it arrives (:class:`.store.Store`, atomic,
@@ -146,7 +148,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, memory
             shutil.rmtree(scratch, ignore_errors=True)
 
 
-def _failed_payload(c: Candidate, sha: str, kind: str, message: str) -> dict:
+def _failed_payload(c: Candidate, sha: str | None, kind: str, message: str) -> dict:
     """The record of a log whose task did not return (timeout, killed worker)."""
     from .. import __version__
     from ..report.result import SCHEMA_VERSION
@@ -188,8 +190,12 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None, progress_strea
     seen: set[str] = set()
 
     def todo():
-        """(candidate, sha) of the logs to audit, hashed lazily (skipped ones counted)."""
+        """(candidate, sha or None) of the logs to audit, hashed lazily (skipped ones counted);
+        None when nothing is recorded, so nothing can be skipped (the worker's sha is the key)."""
         for c in cands:
+            if not recorded:
+                yield c, None
+                continue
             known = unchanged.get((c.path, c.size, c.mtime_ns))
             if known and known[1] not in RETRIED_STATUS and known[0] not in seen:
                 summary.skipped += 1
@@ -210,6 +216,13 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None, progress_strea
 
     def record(c: Candidate, sha: str, payload: dict) -> None:
         fl = payload["flight"]
+        if not (fl.get("sha256") or sha):        # the worker could not hash it (a failed task)
+            try:
+                sha = file_sha256(c.path)
+            except OSError as exc:
+                summary.failed["unreadable"] += 1
+                progress.stream.write(f"error: {c.path}: cannot read ({exc.strerror or exc})\n")
+                return
         fl["sha256"] = fl.get("sha256") or sha
         fl["mtime_ns"] = c.mtime_ns or None      # as discovered, before hashing: a later change misses
         store.write_log(payload, _now())
@@ -256,8 +269,8 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
     cap = opts.max_in_flight or max(sum(client.nthreads().values()), 1)
     in_flight: dict = {}                          # future -> (candidate, sha)
     suspects: list = []                           # (candidate, sha) whose worker died twice under them
-    alone: set[str] = set()                       # shas of suspects already run alone
-    lost: dict[str, int] = {}                     # sha -> results lost with a dying worker
+    alone: set[str] = set()                       # paths of suspects already run alone
+    lost: dict[str, int] = {}                     # path -> results lost with a dying worker
     started: dict[str, tuple[float, str]] = {}    # key -> (first seen running, worker)
     exhausted = False
     no_worker_since = None
@@ -273,13 +286,13 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
             submit(*item)
         if exhausted and suspects and not in_flight:
             c, sha = suspects.pop(0)
-            alone.add(sha)
+            alone.add(c.path)
             submit(c, sha)
         return exhausted
 
     def submit(c, sha) -> None:
         fut = client.submit(task, c.path, opts.vehicle_from, opts.config, opts.reports, pure=False,
-                            key=f"audit-{sha[:20]}-{time.monotonic_ns()}")
+                            key=f"audit-{(sha or 'new')[:20]}-{time.monotonic_ns()}")
         in_flight[fut] = (c, sha)
 
     while True:
@@ -301,7 +314,7 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
                 record(c, sha, fut.result())
             elif fut.status == "error":
                 exc = fut.exception()
-                if isinstance(exc, KilledWorker) and sha not in alone:
+                if isinstance(exc, KilledWorker) and c.path not in alone:
                     suspects.append((c, sha))        # perhaps a bystander: judged alone at the end
                 elif isinstance(exc, KilledWorker):
                     msg = (f"the worker process died while auditing it, {ALLOWED_FAILURES + 1} times among "
@@ -311,11 +324,11 @@ def _drive(client, queue, opts: FleetOptions, task, record, tick) -> None:
                 else:
                     msg = f"the task raised {type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
                     record(c, sha, _failed_payload(c, sha, "exception", msg))
-            elif fut.status == "lost" and sha not in alone:
+            elif fut.status == "lost" and c.path not in alone:
                 # it had finished, but its worker died (another log's crash) before the result was
                 # fetched: the log is innocent; run it again (alone, if it keeps happening)
-                lost[sha] = lost.get(sha, 0) + 1
-                if lost[sha] <= ALLOWED_FAILURES:
+                lost[c.path] = lost.get(c.path, 0) + 1
+                if lost[c.path] <= ALLOWED_FAILURES:
                     submit(c, sha)
                 else:
                     suspects.append((c, sha))

@@ -484,8 +484,9 @@ def test_local_cluster_listens_on_loopback_only():
 
 
 def test_resume_does_not_rehash_unchanged_files(fleet_dir, tmp_path, monkeypatch):
-    """A re-run takes a file recorded under the same path, size and modification time as done
-    without reading it; a changed file (new size and time) is hashed and audited again."""
+    """The client hashes nothing into an empty folder; a re-run takes a file recorded under the same
+    path, size and modification time as done without reading it; a changed file (new size and
+    time) is hashed and audited again."""
     import parsers
 
     logs = tmp_path / "logs"
@@ -493,11 +494,13 @@ def test_resume_does_not_rehash_unchanged_files(fleet_dir, tmp_path, monkeypatch
     for src in (fleet_dir / "V1" / "flight_01.ulg", fleet_dir / "V4" / "flight_01.bin"):
         shutil.copy(src, logs / src.name)
     out = str(tmp_path / "out")
-    first = run_fleet([str(logs)], FleetOptions(out=out, workers=1, quiet=True, analyse=False))
-    assert first.audited == 2
-    hashed = []
+    hashed = []                                 # files the client hashes (the workers are other processes)
     real = parsers.file_sha256
     monkeypatch.setattr(parsers, "file_sha256", lambda p: hashed.append(p) or real(p))
+    first = run_fleet([str(logs)], FleetOptions(out=out, workers=1, quiet=True, analyse=False))
+    assert first.audited == 2 and hashed == []  # an empty folder: nothing to skip, the workers' sha is the key
+    shas = {r[0] for r in _con(Path(out)).execute("SELECT sha256 FROM flights").fetchall()}
+    assert shas == {real(str(p)) for p in logs.iterdir()}
     again = run_fleet([str(logs)], FleetOptions(out=out, workers=1, quiet=True, analyse=False))
     assert (again.audited, again.skipped, again.workers, hashed) == (0, 2, 0, [])
     changed = logs / "flight_01.bin"
