@@ -27,6 +27,8 @@ def _ratio_evidence(log, instance: int, t_us: int) -> list[dict]:
         if s.instance != instance or not s.n:
             continue
         m = (s.time_us >= lo) & (s.time_us <= t_us)
+        if not m.any():                  # no sample in the window (reshape(0, -1) cannot infer)
+            continue
         tr = s.test_ratio[m].reshape(int(m.sum()), -1)
         ok = np.isfinite(tr).any(axis=1)
         r = np.nanmax(tr[ok], axis=1) if ok.any() else np.zeros(0)   # the worst axis of each sample

@@ -219,10 +219,17 @@ def read_ulog(path: str) -> FlightLog:
         ulog, parser_notes = _load(path)
         sha256 = sha.result()
     topics: dict[tuple[str, int], dict[str, np.ndarray]] = {}
+    untimed: list[str] = []
     for d in ulog.data_list:
+        if "timestamp" not in d.data:     # every ULog topic starts with it: a damaged definition
+            untimed.append(printable(d.name))
+            continue
         topics[(d.name, d.multi_id)] = d.data
     params, bad_params = _parameters(ulog.initial_parameters)
     warnings: list[str] = []
+    if untimed:
+        warnings.append(f"{len(untimed)} topic(s) without a timestamp field (a damaged format definition) "
+                        f"ignored: {', '.join(sorted(set(untimed))[:5])}")
     if ulog.file_corruption:
         warnings.append("the ULog is corrupt (bad message sizes or ids); data in corrupted sections is missing")
     damaged = getattr(ulog, "damaged_records", [])

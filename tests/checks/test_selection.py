@@ -89,3 +89,23 @@ def test_ardupilot_lane_switch_from_pi_with_error_score_and_message(tmp_path):
     assert not any(f.code == "EKF702" for f in r.findings)      # two switches 100 s apart: no whipsaw
 
 
+
+
+def test_switch_evidence_skips_a_stream_with_no_sample_in_the_window():
+    """Found by fuzzing: a stream of the outgoing instance with no sample in the 5 s before the
+    switch made reshape(0, -1) raise. It is skipped; a stream with samples there is still read."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from auditor.engine.lanes import EVIDENCE_WINDOW_S, _ratio_evidence
+
+    t_switch = 100_000_000
+    early = SimpleNamespace(instance=0, n=3, sensor="mag", nis_kind="pooled",
+                            time_us=np.array([1_000_000, 2_000_000, 3_000_000]), test_ratio=np.array([0.1, 0.2, 0.3]))
+    near = SimpleNamespace(instance=0, n=2, sensor="gnss_vel", nis_kind="pooled",
+                           time_us=np.array([t_switch - int(EVIDENCE_WINDOW_S * 1e6) // 2, t_switch]),
+                           test_ratio=np.array([[0.5, 2.0], [0.1, 0.2]]))
+    ev = _ratio_evidence(SimpleNamespace(streams=[early, near]), 0, t_switch)
+    assert [e["sensor"] for e in ev] == ["gnss_vel"]
+    assert ev[0]["max_test_ratio"] == 2.0 and ev[0]["over_gate"] == 1 and ev[0]["samples"] == 2

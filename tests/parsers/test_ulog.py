@@ -320,3 +320,19 @@ def test_ulog_cut_before_any_data_is_an_error(tmp_path, keep):
     cut.write_bytes((REPO / "sample_logs" / "sim_healthy.ulg").read_bytes()[:keep])
     with pytest.raises(LogError, match=r"cut\.ulg: no data records"):
         open_log(cut)
+
+
+def test_topic_whose_timestamp_field_is_damaged_is_ignored_with_a_warning(tmp_path):
+    """A format definition whose 'timestamp' field name is damaged (found by fuzzing: a KeyError
+    deep in the stream builder, reported as an internal parser error) drops that topic, says so,
+    and keeps the other streams."""
+    src = REPO / "sample_logs" / "flight-review-rs__ekf_failure.ulg"
+    data = src.read_bytes()
+    key = b"estimator_aid_src_baro_hgt:uint64_t timestamp;"
+    assert data.count(key) == 1
+    bad = tmp_path / "damaged.ulg"
+    bad.write_bytes(data.replace(key, b"estimator_aid_src_baro_hgt:uint64_t timestamX;"))   # same length
+    good, log = open_log(src), open_log(bad)
+    assert any("without a timestamp field" in w and "estimator_aid_src_baro_hgt" in w for w in log.warnings)
+    kept = {(s.sensor, s.instance) for s in log.streams}
+    assert {("gnss_vel", 0), ("gnss_pos", 0)} <= kept and len(kept) >= len(good.streams) - 2
