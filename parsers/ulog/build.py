@@ -600,6 +600,16 @@ def _drop_inactive(stream: InnovationStream | None, topics, flag_note: str) -> I
     return out
 
 
+def _field_safe(build, what: str, warnings: list[str]):
+    """``build()``, or None with a warning when a field it reads is missing: a format definition
+    damaged in the file renames fields (found by fuzzing; it was a KeyError, an internal error)."""
+    try:
+        return build()
+    except KeyError as exc:
+        warnings.append(printable(f"{what}: field {exc} is missing (a damaged format definition): not read"))
+        return None
+
+
 def _streams(topics, params) -> tuple[list[InnovationStream], list[str]]:
     streams: dict[tuple[int, str], InnovationStream] = {}
     warnings: list[str] = []
@@ -610,8 +620,8 @@ def _streams(topics, params) -> tuple[list[InnovationStream], list[str]]:
                 continue
             inst = int(data["estimator_instance"][0]) if "estimator_instance" in data and len(
                 data["estimator_instance"]) else multi_id
-            s = _drop_inactive(_aid_src_stream(sensor, inst, data, params, name), topics,
-                               "estimator_status_flags")
+            s = _field_safe(lambda: _drop_inactive(_aid_src_stream(sensor, inst, data, params, name), topics,
+                                                   "estimator_status_flags"), name, warnings)
             if s is not None:
                 streams[(inst, sensor)] = s
     has_aid_src = any(n.startswith("estimator_aid_src_") for n, _ in topics)
@@ -629,13 +639,16 @@ def _streams(topics, params) -> tuple[list[InnovationStream], list[str]]:
             for sensor in SNAPSHOT_FIELDS:
                 if (multi_id, sensor) in streams:
                     continue  # the aid-source topic is better (real dedup, fused/rejected flags)
-                s = _drop_inactive(_snapshot_stream(sensor, multi_id, data, variances, ratios, params,
-                                                    ecl_era=ecl_era), topics, "the control-status flags")
+                s = _field_safe(lambda: _drop_inactive(_snapshot_stream(sensor, multi_id, data, variances, ratios,
+                                                                        params, ecl_era=ecl_era),
+                                                       topics, "the control-status flags"),
+                                f"estimator_innovations {sensor}", warnings)
                 if s is not None:
                     streams[(multi_id, sensor)] = s
         elif name == "ekf2_innovations":
             status = topics.get(("estimator_status", multi_id))
-            for s in _legacy_streams(multi_id, data, status, params):
+            for s in _field_safe(lambda: list(_legacy_streams(multi_id, data, status, params)),
+                                 "ekf2_innovations", warnings) or []:
                 s = _drop_inactive(s, topics, "estimator_status.control_mode_flags")
                 if s is not None:
                     streams.setdefault((multi_id, s.sensor), s)

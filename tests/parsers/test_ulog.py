@@ -336,3 +336,21 @@ def test_topic_whose_timestamp_field_is_damaged_is_ignored_with_a_warning(tmp_pa
     assert any("without a timestamp field" in w and "estimator_aid_src_baro_hgt" in w for w in log.warnings)
     kept = {(s.sensor, s.instance) for s in log.streams}
     assert {("gnss_vel", 0), ("gnss_pos", 0)} <= kept and len(kept) >= len(good.streams) - 2
+
+
+def test_stream_whose_field_is_damaged_is_skipped_with_a_warning(tmp_path):
+    """A damaged field name inside a used topic (fuzzing: KeyError 'innovation_variance[0]', an
+    internal parser error) loses that stream only, with a warning naming the topic and the field."""
+    src = REPO / "sample_logs" / "flight-review-rs__ekf_failure.ulg"
+    data = src.read_bytes()
+    key = b"estimator_aid_src_gnss_vel:uint64_t timestamp;uint64_t timestamp_sample;uint64_t time_last_fuse;" \
+          b"uint32_t device_id;float[3] observation;float[3] observation_variance;float[3] innovation;" \
+          b"float[3] innovation_filtered;float[3] innovation_variance;"
+    assert data.count(key) == 1
+    bad = tmp_path / "damaged.ulg"
+    bad.write_bytes(data.replace(key, key[:-len(b"variance;")] + b"variancX;"))   # same length
+    good, log = open_log(src), open_log(bad)
+    assert any("estimator_aid_src_gnss_vel" in w and "innovation_variance" in w and "damaged" in w
+               for w in log.warnings)
+    kept = {(s.sensor, s.instance) for s in log.streams}
+    assert ("gnss_pos", 0) in kept and len(kept) >= len(good.streams) - 2
