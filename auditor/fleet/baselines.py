@@ -58,7 +58,7 @@ def largest_groups(con) -> tuple[int, int]:
     df, metrics = _frames(con)
     if df is None:
         return 0, 0
-    ok = df[np.isfinite(df["effect"].astype(float)) & (df["effect"] > 0)] if "effect" in metrics else df
+    ok = _usable(df, "effect") if "effect" in metrics else df
     return tuple(int(ok.groupby([key, "sensor"]).size().max()) if len(ok) else 0
                  for key in ("airframe", "vehicle_id"))
 
