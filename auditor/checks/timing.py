@@ -14,7 +14,7 @@ from .base import Check, Fix, evidence, register
 from .common import ANGLE_SENSORS, diagnose, family_alpha, is_px4, param, rounded
 from .thresholds import (
     DELAY_BLOCK_S, DELAY_BOOTSTRAP, DELAY_STEP_S, HIGHPASS_S, MAX_DECIMATED_HZ, MAX_DELAY_SHIFT_S, MIN_DELAY_S,
-    LEVER_HIGHPASS_S, MIN_LEVER_M, MIN_YAW_DELAY_RATE_HZ,
+    LEVER_HIGHPASS_S, LEVER_POS_HIGHPASS_S, MIN_LEVER_M, MIN_YAW_DELAY_RATE_HZ,
 )
 
 #: delay-parameter units per second: every known delay parameter (PX4 ``EKF2_*_DELAY``, ArduPilot
@@ -29,14 +29,17 @@ class StreamDelay(NamedTuple):
     estimate: DelayEstimate
     observation: str
     unbiased: bool
-    lever: DelayEstimate | None = None   # GNSS velocity: the lever-arm fit (``coef``, ``coef_ls_sd``)
+    lever: DelayEstimate | None = None   # GNSS velocity: the delay fit with the yaw-only lever-arm nuisance
 
 
 def _observation(ctx, dims):
     """Observation z of the used rows: logged, else the filter's state minus the innovation."""
     s = ctx.stream
     m = ctx.evaluation.mask
-    if s.observation is not None and np.isfinite(s.observation[m][:, dims]).all(axis=1).mean() > 0.9:
+    # PX4 logs the GNSS position observation as latitude / longitude: the local position is the
+    # filter's prediction minus the innovation
+    if s.observation is not None and s.sensor != "gnss_pos" \
+            and np.isfinite(s.observation[m][:, dims]).all(axis=1).mean() > 0.9:
         return s.observation[m][:, dims], "logged observation"
     st = ctx.log.states.get(s.instance)
     if st is None:
@@ -46,6 +49,8 @@ def _observation(ctx, dims):
     dts = float(np.median(np.diff(ts))) if len(ts) > 1 else 1.0
     if s.sensor == "gnss_vel":
         x = st.velocity_ned[:, dims]
+    elif s.sensor == "gnss_pos":
+        x = st.position_ned[:, dims]
     elif s.sensor in ANGLE_SENSORS and st.yaw is not None:
         x = unwrap_angle(st.yaw)[:, None]
     else:
@@ -75,6 +80,14 @@ def _reference(ctx, kind):
             return mo.time_us * 1e-6, mo.velocity_ned, "output-predictor velocity", False
         if st is not None:
             return st.time_us * 1e-6, st.velocity_ned, "filter velocity history", False
+    if kind == "position":
+        # the velocity reference integrated once more: the position the IMU alone propagates
+        # (its drift is a slow curve the high-pass removes)
+        got = _reference(ctx, "velocity")
+        if got is None:
+            return None
+        tv, v, name, unbiased = got
+        return tv, integrate(tv, np.asarray(v).reshape(len(tv), -1)), f"{name}, integrated", unbiased
     if kind == "yaw":
         if mo is not None and mo.angular_rate is not None and mo.angular_rate_time_us is not None \
                 and len(mo.angular_rate_time_us) > 20:
@@ -110,10 +123,11 @@ def _lever_features(ctx, t):
     return F
 
 
-def _body_lever_features(ctx, t):
+def _body_lever_features(ctx, t, position: bool = False):
     """(n, 2, 3) full lever-arm signature for NE velocity, e = z - v ~ F @ (x, y, z): the antenna
     at body offset r moves at R (w x r) relative to the IMU (body rates w, logged attitude R);
-    None where no attitude or 3-axis rate is logged. Beside the yaw term it carries the roll- and
+    ``position``: the signature R r of the NE position instead. None where no attitude or 3-axis
+    rate is logged. Beside the yaw term it carries the roll- and
     pitch-rate terms (a vertical offset in a roll, a forward one in a pitch) that the yaw-only form
     leaves in the residual: simulated 90 s flights, true velocity as reference, spread of the
     forward offset 0.32 m against 0.52 m yaw-only."""
@@ -130,6 +144,8 @@ def _body_lever_features(ctx, t):
     good = np.isfinite(q).all(axis=1) & (np.linalg.norm(q, axis=1) > 0.5)
     R = np.full((len(t), 3, 3), np.nan)
     R[good] = quat_matrix(q[good])
+    if position:
+        return R[:, :2, :].copy()
     return np.stack([np.einsum("nij,nj->ni", R, np.cross(w, e))[:, :2] for e in np.eye(3)], axis=2)
 
 
@@ -165,15 +181,96 @@ def stream_delay(ctx) -> StreamDelay | None:
                          highpass_s=HIGHPASS_S[kind], segment=rows.seg, weights=w, bootstrap=DELAY_BOOTSTRAP,
                          reference=rname, nuisance=F, block_s=DELAY_BLOCK_S)
     lever = est if F is not None and kind == "velocity" else None
-    F3 = _body_lever_features(ctx, rows.t) if lever is not None and np.isfinite(est.delay_s) else None
-    if F3 is not None:
-        # the full (x, y, z) signature refitted at the delay found (a grid of +-3 steps around it,
-        # the least-squares spread needs the curvature): as the delay's own nuisance its roll and
-        # pitch terms cost the delay accuracy (simulated 2 Hz GNSS: 57 % found against 72 %)
-        lever = estimate_delay(rows.t - est.delay_s, z, tr, xr, max_shift_s=3 * DELAY_STEP_S, step_s=DELAY_STEP_S,
-                               highpass_s=LEVER_HIGHPASS_S, segment=rows.seg, weights=w, bootstrap=1,
-                               reference=rname, nuisance=F3, block_s=DELAY_BLOCK_S)
     return StreamDelay(est, zsrc, unbiased, lever)
+
+
+class LeverEstimate(NamedTuple):
+    """The antenna offset (body x, y, z, m) the GNSS streams imply, its least-squares spread, and
+    the estimate of each stream that went into it (``parts``: name -> (coef, sd)); ``coef`` and
+    ``sd`` have 2 entries (x, y) where only the yaw-rate term could be fitted."""
+
+    coef: np.ndarray
+    sd: np.ndarray
+    parts: dict
+
+
+def _lever_refit(t, z, ref, seg, w, delay_s, F, highpass_s):
+    """(coef, sd) of the lever-arm nuisance ``F`` refitted at ``delay_s`` (a grid of +-3 steps
+    around it: the least-squares spread needs the curvature), or None."""
+    tr, xr, rname, _ = ref
+    fit = estimate_delay(t - delay_s, z, tr, xr, max_shift_s=3 * DELAY_STEP_S, step_s=DELAY_STEP_S,
+                         highpass_s=highpass_s, segment=seg, weights=w, bootstrap=1, reference=rname,
+                         nuisance=F, block_s=DELAY_BLOCK_S)
+    if fit.coef is None or fit.coef_ls_sd is None:
+        return None
+    b, sd = np.asarray(fit.coef, float), np.asarray(fit.coef_ls_sd, float)
+    return (b, sd) if np.all(np.isfinite(b)) and np.all(sd > 0) else None
+
+
+@evidence("lever", needs=("delay", "rows", "rows_outside_bursts"))
+def lever_estimate(ctx) -> LeverEstimate | None:
+    """The antenna offset of the receiver of a GNSS velocity or position stream (one estimate per
+    receiver, from both streams), or None where it cannot be fitted."""
+    s = ctx.stream
+    vctx = ctx if s.sensor == "gnss_vel" else ctx.peer("gnss_vel") if s.sensor == "gnss_pos" else None
+    if vctx is None or vctx.stream.dim < 2 or not vctx.evaluation.evaluated:
+        return None
+    got = vctx.evidence("delay")
+    if got is None or got.lever is None or not np.isfinite(got.estimate.delay_s):
+        return None
+    delay = got.estimate.delay_s
+    parts = {}
+    rows = vctx.evidence("rows")
+    F3 = _body_lever_features(vctx, rows.t)
+    if F3 is None:
+        # no attitude: the yaw-only (x, y) signature fitted jointly with the delay
+        if got.lever.coef is None or got.lever.coef_ls_sd is None:
+            return None
+        parts["velocity"] = (np.asarray(got.lever.coef, float)[:2], np.asarray(got.lever.coef_ls_sd, float)[:2])
+    else:
+        # the full (x, y, z) signature refitted at the delay found: as the delay's own nuisance its
+        # roll and pitch terms cost the delay accuracy (simulated 2 Hz GNSS: 57 % found against 72 %)
+        z, _ = _observation(vctx, [0, 1])
+        ref = _reference(vctx, "velocity")
+        if z is not None and ref is not None:
+            xr = np.asarray(ref[1]).reshape(len(ref[0]), -1)[:, :2]
+            fit = _lever_refit(rows.t, z, (ref[0], xr) + ref[2:], rows.seg, 1.0 / rows.S[:, :2], delay, F3,
+                               LEVER_HIGHPASS_S)
+            if fit is not None:
+                parts["velocity"] = fit
+        pos = _position_lever(vctx, delay)
+        if pos is not None:
+            parts["position"] = pos
+    if not parts:
+        return None
+    k = min(len(b) for b, _ in parts.values())
+    info = sum(1.0 / sd[:k] ** 2 for _, sd in parts.values())
+    coef = sum(b[:k] / sd[:k] ** 2 for b, sd in parts.values()) / info
+    return LeverEstimate(coef, 1.0 / np.sqrt(info), parts)
+
+
+def _position_lever(vctx, delay_s):
+    """(coef, sd) of the antenna offset from the receiver's NE positions against the IMU-propagated
+    position, or None (no position stream, no IMU reference, no attitude)."""
+    pctx = vctx.peer("gnss_pos")
+    if pctx is None or not pctx.evaluation.evaluated or pctx.stream.dim < 2 or pctx.record.reason:
+        return None
+    ref = _reference(vctx, "position")
+    if ref is None or not ref[3]:
+        # only the filter's corrected output: it follows the antenna's position, hiding the offset
+        return None
+    prow = pctx.evidence("rows")
+    rows = pctx.evidence("rows_outside_bursts")       # a position glitch is not a lever arm
+    z, _ = _observation(pctx, [0, 1])
+    if z is None:
+        return None
+    keep = np.isin(prow.t, rows.t)
+    F = _body_lever_features(pctx, rows.t, position=True)
+    if F is None:
+        return None
+    xr = np.asarray(ref[1]).reshape(len(ref[0]), -1)[:, :2]
+    return _lever_refit(rows.t, z[keep], (ref[0], xr) + ref[2:], rows.seg, 1.0 / rows.S[:, :2], delay_s, F,
+                        LEVER_POS_HIGHPASS_S)
 
 
 def delay_interval(est: DelayEstimate, alpha: float, *, decimated: bool = False,
@@ -436,22 +533,33 @@ class LeverArm(Check):
     observation minus the IMU-propagated velocity (both high-passed over ${LEVER_HIGHPASS_S} s) is fitted by
     weighted least squares to the lever-arm signature e_NE = [R (w x r)]_NE of the body rates w
     and the logged attitude R, for r = (x, y, z) (z a nuisance: a vertical offset shows in rolls).
-    Where no attitude is logged, the yaw-only signature e_N = -w_z (x sin psi + y cos psi),
-    e_E = w_z (x cos psi - y sin psi) fitted jointly with the delay (over its ${HIGHPASS_VELOCITY_S} s high-pass) is
-    used. Aligned with the IMU, not the filter's output, the estimate is not shrunk by the filter's
-    absorption of the error (the innovations themselves would under-state it). The interval is the
-    least-squares spread, sigma^2 (F^T W F)^-1 with the residual variance inflated by N / N_eff
-    (the block bootstrap over-states it where a few turns carry the information). Reported when an
-    axis's interval at the stream's alpha (Bonferroni over x and y) excludes zero and the
-    horizontal offset is at least ${MIN_LEVER_M} m.
+    The receiver's position fixes carry the offset too, as R r: the NE position (the filter's
+    prediction minus the innovation) minus the IMU-propagated position (the acceleration integrated
+    twice), both high-passed over ${LEVER_POS_HIGHPASS_S} s (the double integral drifts beyond that), is fitted
+    to R r the same way (glitch bursts left out), and the two independent estimates are combined
+    by their inverse variances. Where no attitude is logged, the yaw-only signature
+    e_N = -w_z (x sin psi + y cos psi), e_E = w_z (x cos psi - y sin psi) fitted jointly with the
+    delay (over its ${HIGHPASS_VELOCITY_S} s high-pass) is used alone; where only the filter's corrected output is
+    logged (ArduPilot: no NED acceleration), so is the velocity fit (the filter's position follows
+    the antenna, hiding the offset from the position fit). Aligned with the IMU, not the filter's
+    output, the estimate is not shrunk by the filter's absorption of the error (the innovations
+    themselves would under-state it). Each interval is the least-squares spread,
+    sigma^2 (F^T W F)^-1 with the residual variance inflated by N / N_eff (the block bootstrap
+    over-states it where a few turns carry the information). Reported when an axis's interval at
+    the stream's alpha (Bonferroni over x and y) excludes zero and the horizontal offset is at least
+    ${MIN_LEVER_M} m; the velocity and the position stream of the receiver carry the same estimate and are
+    both diagnosed ``non_white``, the finding and the fix are raised once, on the velocity stream.
 
-    What it cannot see: the signal is |w| |r| against the GNSS velocity noise. Simulated 90 s
-    flights turn at 2.6-6.9 deg/s rms yaw rate (7-18 deg/s all axes): a 0.6 m offset moves the
-    antenna by 0.045-0.09 m/s rms against 0.3 m/s noise, and the Cramer-Rao bound of the forward
-    offset from the velocities is 0.11-0.27 m (median 0.15 m): even an estimator at that bound
-    would find 0.6 m on about half of such flights at the family alpha, and 90 % needs about
-    0.8 m; after a ${HIGHPASS_VELOCITY_S} s high-pass the bound is 0.17-0.69 m. 1.5 m, or longer flights with more
-    turns, are found.
+    What it cannot see: the signal is |w| |r| against the GNSS velocity noise, and the heading's
+    turn within ${LEVER_POS_HIGHPASS_S} s against the position noise. Simulated 90 s flights turn at 2.6-6.9 deg/s
+    rms yaw rate (7-18 deg/s all axes): a 0.6 m offset moves the antenna by 0.045-0.09 m/s rms
+    against 0.3 m/s noise. The Cramer-Rao bound of the forward offset from the velocities is
+    0.11-0.27 m (median 0.15 m), 0.15-0.35 m after the ${LEVER_HIGHPASS_S} s high-pass, which the velocity fit
+    attains (spread 0.14-0.33 m, rms of (estimate - truth) / sd 1.02 forward, 1.29 right over 20
+    seeds); the position fit adds 0.26-0.88 m (median spread of the combination 0.17 m against
+    0.185 m from the velocities alone). At the family alpha a 0.6 m offset is then found on about
+    a third of such flights; 90 % needs about 0.8 m. 1.5 m, or longer flights with more turns, are
+    found.
 
     Why it matters
     --------------
@@ -472,31 +580,33 @@ class LeverArm(Check):
 
     code = "EKF502"
     name = "lever-arm"
-    needs = ("delay",)
+    needs = ("lever",)
 
     def run(self, ctx):
         rec = ctx.record
         s = ctx.stream
-        if s.sensor != "gnss_vel" or not ctx.evaluation.evaluated or s.dim < 2:
+        if s.sensor not in ("gnss_vel", "gnss_pos") or not ctx.evaluation.evaluated or s.dim < 2:
             return []
-        got = ctx.evidence("delay")
-        if got is None or got.lever is None or got.lever.coef is None or got.lever.coef_ls_sd is None:
+        est = ctx.evidence("lever")
+        if est is None:
             return []
-        est = got.lever
-        b, sd = np.asarray(est.coef, float)[:2], np.asarray(est.coef_ls_sd, float)[:2]   # (x, y): z is a nuisance
-        if not (np.all(np.isfinite(b)) and np.all(sd > 0)):
-            return []
+        b, sd = est.coef[:2], est.sd[:2]   # (x, y): z is a nuisance
         zq = dist.norm_ppf(1 - family_alpha(ctx) / 4)          # two axes
         p = float(min(1.0, 2 * np.min(2 * dist.norm_sf(np.abs(b / sd)))))
         motion = rec.evidence.setdefault("motion", {})
         motion["lever_arm_m"] = [rounded(v, 3) for v in b]
         motion["lever_arm_interval_m"] = [[rounded(v - zq * e, 3), rounded(v + zq * e, 3)] for v, e in zip(b, sd)]
         motion["lever_arm_p"] = p
+        motion["lever_arm_from"] = {name: {"m": [rounded(v, 3) for v in pb[:2]], "sd_m": [rounded(v, 3) for v in ps[:2]]}
+                                    for name, (pb, ps) in est.parts.items()}
         sig = bool(np.any(np.abs(b) > zq * sd) and float(np.hypot(*b)) >= MIN_LEVER_M)
         if not sig:
             return []
         motion["correlated"] = True
-        diagnose(rec, "non_white")   # motion-correlated innovations in turns
+        # motion-correlated innovations in turns: the offset rotates with the vehicle in both streams
+        diagnose(rec, "non_white")
+        if s.sensor == "gnss_pos":
+            return []   # the finding (and the fix) is raised once, on gnss_vel
         if is_px4(ctx.log):
             names = ("EKF2_GPS_POS_X", "EKF2_GPS_POS_Y")
         else:
@@ -506,7 +616,8 @@ class LeverArm(Check):
         cur = param(ctx.log, names[i])
         sug = round(cur + float(b[i]), 3) if cur is not None else None
         t = ctx.evaluation.time_s
-        msg = (f"{s.sensor} (EKF {s.instance}): the velocity observations carry a yaw-rate term like an antenna "
+        src = " and ".join(est.parts)
+        msg = (f"{s.sensor} (EKF {s.instance}): the GNSS {src} carry a rotation term like an antenna "
                f"offset of ({b[0]:+.2f}, {b[1]:+.2f}) m (x forward, y right; +-{zq * sd[0]:.2f}, +-{zq * sd[1]:.2f}) "
                f"that the filter does not know (p = {p:.1e})")
         repair = Fix(names[i], cur, sug,

@@ -56,3 +56,49 @@ def test_default_offset_interval_is_honest_against_the_information_limit(audited
         lo, hi = vel["motion"]["lever_arm_interval_m"][axis]
         assert lo < truth[axis] < hi
         assert (hi - lo) / 2 >= 2.576 * crb[axis]
+
+
+def _position_crb(res):
+    """Cramer-Rao bound of the horizontal antenna offset (x, y) from GNSS position alone, by hand
+    from the simulated truth: each airborne fix sees p + R r + n, n ~ N(0, sigma_p^2) per axis, with
+    an unknown constant position per axis (the EKF origin) profiled out, so the information is
+    sum_t (J_t - mean J)^T (J_t - mean J) / sigma_p^2 with J_t = d[R r]_NE / d(x, y)."""
+    tr, se = res.traj, res.sensors
+    k = np.clip(np.round((se.gnss_t - se.model.gnss_lag_s) / tr.dt).astype(int), 0, len(tr.t) - 1)
+    J = tr.rot[k][tr.in_air[k]][:, :2, :2]
+    J = J - J.mean(axis=0)
+    info = np.einsum("nab,nac->bc", J, J) / se.model.gnss_pos_sigma ** 2
+    return np.sqrt(np.diag(np.linalg.inv(info)))
+
+
+def test_position_stream_shares_the_receivers_offset(audited):
+    # the antenna offset moves the position fix by R r as well: the position stream holds the same
+    # estimate (one per receiver), is diagnosed with the velocity stream, and raises no second finding
+    report, label, _ = audited("lever_arm", lever_x=1.5)
+    vel, pos = sensor(report, "gnss_vel"), sensor(report, "gnss_pos")
+    assert pos["motion"]["lever_arm_m"] == vel["motion"]["lever_arm_m"]
+    assert "non_white" in pos["diagnoses"]
+    assert not findings(report, "EKF502", "gnss_pos")
+    # both streams contributed, each with its own estimate holding the injected 1.5 m (3.29 sd: 99.9 %)
+    parts = vel["motion"]["lever_arm_from"]
+    assert set(parts) == {"velocity", "position"}
+    for part in parts.values():
+        assert abs(part["m"][0] - 1.5) < 3.29 * part["sd_m"][0]
+        assert abs(part["m"][1] - 0.0) < 3.29 * part["sd_m"][1]
+
+
+def test_position_part_is_no_tighter_than_its_information_limit(audited):
+    report, label, _ = audited("lever_arm")
+    res = run_scenario("lever_arm", "px4", label["duration_s"], label["seed"])
+    crb = _position_crb(res)
+    part = sensor(report, "gnss_vel")["motion"]["lever_arm_from"]["position"]
+    for axis in range(2):
+        assert part["sd_m"][axis] >= crb[axis]
+
+
+def test_healthy_position_stream_has_no_lever_arm(audited):
+    report, _, _ = audited("healthy")
+    pos = sensor(report, "gnss_pos")
+    assert "non_white" not in (pos.get("diagnoses") or [])
+    lo, hi = pos["motion"]["lever_arm_interval_m"][0]
+    assert lo < 0 < hi
