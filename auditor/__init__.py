@@ -17,20 +17,37 @@ rules and evidence registered in :mod:`auditor.checks`.
 
 from __future__ import annotations
 
-from parsers import LogError, open_log
-from parsers.model import FlightLog, printable
-
-from .checks import all_checks, all_evidence
-from .engine import AuditConfig, Evaluation, StreamEvaluation, run
-from .report.result import AuditResult
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
 __all__ = ["audit", "audit_path", "evaluate", "AuditConfig", "AuditResult", "Evaluation", "StreamEvaluation",
            "__version__"]
 
+if TYPE_CHECKING:
+    from parsers.model import FlightLog
+
+    from .engine import AuditConfig, Evaluation, StreamEvaluation
+    from .report.result import AuditResult
+
+#: imported on first use: a process that needs one submodule (the fleet client, which writes
+#: and reads results but audits nothing; ``--help``) does not load every check (0.2 s)
+_LAZY = {"AuditConfig": ".engine", "Evaluation": ".engine", "StreamEvaluation": ".engine",
+         "AuditResult": ".report.result"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name], __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 def evaluate(log: FlightLog, config: AuditConfig | None = None) -> Evaluation:
     """Audit one flight log with every registered check: the typed result and its per-stream arrays."""
+    from .checks import all_checks, all_evidence
+    from .engine import run
+
     return run(log, config, all_checks(), all_evidence())
 
 
@@ -42,6 +59,10 @@ def audit(log: FlightLog, config: AuditConfig | None = None) -> AuditResult:
 def audit_path(path, config: AuditConfig | None = None) -> AuditResult:
     """Open and audit one log; a log that cannot be read, or whose audit fails, gives an error
     result with one line, never a raise (batch screening and the web page go on with the next log)."""
+    from parsers import LogError, open_log
+
+    from .report.result import AuditResult
+
     try:
         log = open_log(path)
     except LogError as exc:
@@ -54,4 +75,6 @@ def audit_path(path, config: AuditConfig | None = None) -> AuditResult:
 
 def internal_error(path: str, exc: Exception) -> str:
     """The one-line message of an audit that raised (an auditor bug, not a bad log)."""
+    from parsers.model import printable
+
     return printable(f"{path}: internal error in the audit ({type(exc).__name__}: {exc}); please report it with this log")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..stats.trend import bh_adjust, mann_kendall, robust_scale, theil_sen
 from . import rules as R
 
 METRICS = {  # column -> (label, transform, inverse, outlier rule, trend rule, least departure)
@@ -65,8 +66,6 @@ def largest_groups(con) -> tuple[int, int]:
 
 def baselines(df, metrics) -> tuple[list[dict], list[dict]]:
     """(baseline rows, outlier findings) per airframe x sensor x metric."""
-    from scipy.stats import median_abs_deviation
-
     rows, findings = [], []
     for (frame, sensor), g in df.groupby(["airframe", "sensor"]):
         for m in metrics:
@@ -76,7 +75,7 @@ def baselines(df, metrics) -> tuple[list[dict], list[dict]]:
                 continue
             x = fwd(ok[m].to_numpy(float))
             med = float(np.median(x))
-            mad = float(median_abs_deviation(x, scale="normal"))
+            mad = robust_scale(x)
             z = (x - med) / mad if mad > 0 else np.zeros_like(x)
             if m == "effect":
                 big = np.abs(x - med) >= np.log(R.OUTLIER_MIN_RATIO)
@@ -111,8 +110,6 @@ def flight_order(g):
 
 def trends(df, metrics) -> tuple[list[dict], list[dict]]:
     """(trend rows, trend findings): Mann-Kendall per vehicle x sensor x metric, BH over all."""
-    from scipy.stats import false_discovery_control, kendalltau, theilslopes
-
     tests = []
     for (vehicle, sensor), g in df.groupby(["vehicle_id", "sensor"]):
         g = flight_order(g)
@@ -122,16 +119,15 @@ def trends(df, metrics) -> tuple[list[dict], list[dict]]:
             if len(ok) < R.MIN_TREND_FLIGHTS:
                 continue
             y = fwd(ok[m].to_numpy(float))
-            order = np.arange(len(y), dtype=float)
-            tau, p = kendalltau(order, y)
+            tau, p = mann_kendall(y)
             if not np.isfinite(p):
                 continue
-            slope, icpt, _, _ = theilslopes(y, order)
+            slope, icpt = theil_sen(y)
             tests.append(dict(vehicle=vehicle, sensor=sensor, m=m, label=label, rule=rule, ok=ok, y=y,
                               tau=float(tau), p=float(p), slope=float(slope), icpt=float(icpt)))
     if not tests:
         return [], []
-    adj = false_discovery_control([t["p"] for t in tests], method="bh")
+    adj = bh_adjust([t["p"] for t in tests])
     rows, findings = [], []
     for t, q in zip(tests, adj):
         m, ok = t["m"], t["ok"]

@@ -127,11 +127,9 @@ def write_page(store, *, top: int = 200) -> str:
     from .baselines import largest_groups
     from .rules import MIN_BASELINE_FLIGHTS, MIN_TREND_FLIGHTS, OUTLIER_Z
 
-    ranking = rank(store)
-    for r in ranking:
-        r["href"], r["name"] = _href(store, r["sha256"]), os.path.basename(r["path"] or "")
     con = store.connect()
     try:
+        ranking = rank(store, con=con)
         n_vehicles = con.execute("SELECT count(DISTINCT vehicle_id) FROM flights").fetchone()[0]
         counts = ", ".join(f"{n} {s}" for s, n in con.execute(
             "SELECT status, count(*) FROM flights GROUP BY status ORDER BY status").fetchall())
@@ -139,9 +137,12 @@ def write_page(store, *, top: int = 200) -> str:
                          "JOIN flights fl USING (sha256) WHERE f.origin = 'fleet' ORDER BY f.code, f.vehicle_id").df()
         base = con.execute("SELECT * FROM baselines ORDER BY airframe, sensor, metric").df()
         trend = con.execute("SELECT * FROM trends ORDER BY p_adjusted, vehicle_id, sensor").df()
-        largest_airframe, largest_vehicle = largest_groups(con)
+        # what the "not evaluated" notes of an empty table need (a second read of every sensor row)
+        largest_airframe, largest_vehicle = largest_groups(con) if base.empty or trend.empty else (0, 0)
     finally:
         con.close()
+    for r in ranking:
+        r["href"], r["name"] = _href(store, r["sha256"]), os.path.basename(r["path"] or "")
     fleet_findings = [dict(code=r.code, severity=r.severity, vehicle_id=r.vehicle_id, message=r.message,
                            href=_href(store, r.sha256), name=os.path.basename(r.path))
                       for r in ff.itertuples()]

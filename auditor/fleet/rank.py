@@ -20,16 +20,19 @@ import math
 W_EFFECT, W_BURST, W_DIAG, W_FAIL, W_WARN, W_ERROR = 4.0, 2.0, 1.0, 3.0, 1.0, 10.0
 
 
-def rank(store, top: int | None = None) -> list[dict]:
-    """Flights ordered by score: dicts with rank, sha256, path, vehicle_id, score, reason, status."""
-    con = store.connect()
+def rank(store, top: int | None = None, con=None) -> list[dict]:
+    """Flights ordered by score: dicts with rank, sha256, path, vehicle_id, score, reason, status.
+    ``con``: an open :meth:`Store.connect` connection to use (else one is opened and closed)."""
+    own = con is None
+    con = store.connect() if own else con
     try:
         flights = con.execute("SELECT sha256, path, vehicle_id, airframe, status, error, start_utc FROM flights").df()
         sensors = con.execute("SELECT sha256, sensor, instance, verdict, effect, diagnoses, rejected_longest_s "
                               "FROM sensors").df()
         findings = con.execute("SELECT sha256, severity, origin, code, sensor FROM findings").df()
     finally:
-        con.close()
+        if own:
+            con.close()
     by_sensor = {k: g for k, g in sensors.groupby("sha256")} if len(sensors) else {}
     by_finding = {k: g for k, g in findings.groupby("sha256")} if len(findings) else {}
     out = []

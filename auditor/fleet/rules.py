@@ -75,8 +75,8 @@ class NisTrend(FleetRule):
     """
     **What it detects.** A vehicle whose NIS effect for one sensor changes monotonically over its
     flights in time order (UTC start from the GPS clock; the file path where the log has none):
-    Mann-Kendall test (Kendall's tau of ln effect against flight order, scipy.stats.kendalltau),
-    with the slope from Theil-Sen (scipy.stats.theilslopes). At least 6 flights; the p-values of
+    Mann-Kendall test (Kendall's tau of ln effect against flight order, `auditor.stats.trend`),
+    with the slope from Theil-Sen. At least 6 flights; the p-values of
     every vehicle x sensor x metric are controlled together with Benjamini-Hochberg at a 5 %
     false-discovery rate. The finding is attached to the vehicle's latest flight; it is a
     warning when the effect moves away from 1 (getting worse), information when it moves towards 1.
