@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-__all__ = ["robust_scale", "mann_kendall", "theil_sen", "bh_adjust"]
+__all__ = ["bh_adjust", "mann_kendall", "robust_scale", "theil_sen"]
 
 #: 1 / Phi^-1(3/4): the MAD of a normal sample is this many times smaller than its sigma
 MAD_TO_SIGMA = 1.482602218505602

@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from auditor.stats.trend import EXACT_MAX_N, bh_adjust, mann_kendall, robust_scale, theil_sen
+from auditor.stats.trend import (
+    EXACT_MAX_N,
+    bh_adjust,
+    mann_kendall,
+    robust_scale,
+    theil_sen,
+)
 
 RNG = np.random.default_rng(20261217)
 
