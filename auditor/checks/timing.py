@@ -515,10 +515,11 @@ class TimeDelay(Check):
         lo, hi = stream_interval(vel, est, got.unbiased)
         delay_ok = delay_diagnosed(est, lo, hi, configured_delay_s(vel), got.unbiased)
         rec = ctx.record
-        rec.evidence["motion"] = {"correlated": None, "delay_s": rounded(est.delay_s, 4),
-                                  "delay_interval_s": [rounded(lo, 4), rounded(hi, 4)],
-                                  "time_delay": delay_ok, "reference": est.reference,
-                                  "notes": ["the receiver's delay, estimated from its velocity stream (gnss_vel)"]}
+        # update, not replace: EKF502 records the receiver's lever arm in the same place
+        rec.evidence.setdefault("motion", {}).update({
+            "correlated": rec.evidence.get("motion", {}).get("correlated"), "delay_s": rounded(est.delay_s, 4),
+            "delay_interval_s": [rounded(lo, 4), rounded(hi, 4)], "time_delay": delay_ok, "reference": est.reference,
+            "notes": ["the receiver's delay, estimated from its velocity stream (gnss_vel)"]})
         if not delay_ok:
             return []
         diagnose(rec, "time_delay")
