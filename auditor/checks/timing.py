@@ -555,12 +555,18 @@ class LeverArm(Check):
     turn within ${LEVER_POS_HIGHPASS_S} s against the position noise. Simulated 90 s flights turn at 2.6-6.9 deg/s
     rms yaw rate (7-18 deg/s all axes): a 0.6 m offset moves the antenna by 0.045-0.09 m/s rms
     against 0.3 m/s noise. The Cramer-Rao bound of the forward offset from the velocities is
-    0.11-0.27 m (median 0.15 m), 0.15-0.35 m after the ${LEVER_HIGHPASS_S} s high-pass, which the velocity fit
-    attains (spread 0.14-0.33 m, rms of (estimate - truth) / sd 1.02 forward, 1.29 right over 20
-    seeds); the position fit adds 0.26-0.88 m (median spread of the combination 0.17 m against
-    0.185 m from the velocities alone). At the family alpha a 0.6 m offset is then found on about
-    a third of such flights; 90 % needs about 0.8 m. 1.5 m, or longer flights with more turns, are
-    found.
+    0.13-0.28 m (median 0.17 m), 0.15-0.35 m after the ${LEVER_HIGHPASS_S} s high-pass, which the velocity fit
+    attains; with the positions after their ${LEVER_POS_HIGHPASS_S} s high-pass the bound is 0.12-0.28 m (median
+    0.156 m) and the combined fit reaches 0.13-0.31 m (median 0.172 m; rms of (estimate - truth) /
+    sd 0.97 / 1.07 forward / right on 40 healthy seeds, 1.15 / 1.20 on 20 with the offset). The
+    positions would hold far more (0.02 m on a perfect reference: the offset turns with the
+    heading against 0.5 m noise), but only against an antenna-free position of the vehicle at
+    periods of tens of seconds, which no log has: the IMU integrated twice drifts, and the filter's
+    position follows the antenna. At the family alpha an estimator at the bound finds 0.6 m on
+    47 % of such flights (this one: 40 %); 90 % needs about 0.8 m. 1.5 m, or longer flights with
+    more turns, are found. On ArduPilot logs the velocity observation is rebuilt from the XKF1
+    state (10-25 Hz) minus the innovation, which adds 0.16-0.22 m/s rms of error to the 0.3 m/s
+    noise (simulated), so the offset's spread is about 0.27 m there.
 
     Why it matters
     --------------
