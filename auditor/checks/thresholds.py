@@ -64,7 +64,9 @@ LEVER_HIGHPASS_S = 15.0
 #: high-pass of the lever-arm fit on GNSS position (EKF502), s: the IMU-propagated position (the
 #: acceleration integrated twice) drifts beyond it. Simulated 90 s healthy flights, 20 seeds: the
 #: residual is at the 0.5 m noise at 6 s, 0.5-0.73 m at 15 s, 0.74-1.6 m at 30 s; at 10 s the
-#: position's own offset spread is 0.26-0.88 m, rms z 0.94 / 0.63 (x / y)
+#: position's own offset spread is 0.26-0.9 m (median 0.5 m), rms of estimate / sd 0.83 / 0.67
+#: (x / y, 40 seeds); a body-frame accelerometer-bias nuisance (its double integral) did not
+#: help: 0.38 m at 10 s but rms 1.28, 0.75 m at 30 s
 LEVER_POS_HIGHPASS_S = 10.0
 MIN_LEVER_M = 0.2        # smallest antenna offset reported
 
@@ -87,7 +89,8 @@ QUOTED = {
     "MIN_REJECTION_EXCESS": f"{MIN_REJECTION_EXCESS:g}", "MAX_LISTED_REJECTIONS": f"{MAX_LISTED_REJECTIONS}",
     "MIN_DELAY_MS": f"{1000 * MIN_DELAY_S:g}", "MAX_DELAY_SHIFT_S": f"{MAX_DELAY_SHIFT_S:g}",
     "HIGHPASS_VELOCITY_S": f"{HIGHPASS_S['velocity']:g}", "HIGHPASS_YAW_S": f"{HIGHPASS_S['yaw']:g}",
-    "MIN_LEVER_M": f"{MIN_LEVER_M:g}", "LEVER_HIGHPASS_S": f"{LEVER_HIGHPASS_S:g}", "LEVER_POS_HIGHPASS_S": f"{LEVER_POS_HIGHPASS_S:g}", "NEES_UNSEEN_FACTOR": f"{NEES_UNSEEN_FACTOR:g}",
+    "MIN_LEVER_M": f"{MIN_LEVER_M:g}", "LEVER_HIGHPASS_S": f"{LEVER_HIGHPASS_S:g}",
+    "LEVER_POS_HIGHPASS_S": f"{LEVER_POS_HIGHPASS_S:g}", "NEES_UNSEEN_FACTOR": f"{NEES_UNSEEN_FACTOR:g}",
     "DELAY_BLOCK_S": f"{DELAY_BLOCK_S:g}", "MIN_YAW_DELAY_RATE_HZ": f"{MIN_YAW_DELAY_RATE_HZ:g}",
     "MIN_HEADING_ERROR_DEG": f"{MIN_HEADING_ERROR_DEG:g}", "ORIENTATION_ERROR_DEG": f"{ORIENTATION_ERROR_DEG:g}",
     "HEADING_HIGHPASS_S": f"{HEADING_HIGHPASS_S:g}", "GSF_BLOCK_S": f"{GSF_BLOCK_S:g}",

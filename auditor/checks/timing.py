@@ -604,7 +604,8 @@ class LeverArm(Check):
         motion["lever_arm_m"] = [rounded(v, 3) for v in b]
         motion["lever_arm_interval_m"] = [[rounded(v - zq * e, 3), rounded(v + zq * e, 3)] for v, e in zip(b, sd)]
         motion["lever_arm_p"] = p
-        motion["lever_arm_from"] = {name: {"m": [rounded(v, 3) for v in pb[:2]], "sd_m": [rounded(v, 3) for v in ps[:2]]}
+        motion["lever_arm_from"] = {name: {"m": [rounded(v, 3) for v in pb[:2]],
+                                           "sd_m": [rounded(v, 3) for v in ps[:2]]}
                                     for name, (pb, ps) in est.parts.items()}
         sig = bool(np.any(np.abs(b) > zq * sd) and float(np.hypot(*b)) >= MIN_LEVER_M)
         if not sig:
