@@ -156,7 +156,7 @@ def trends(df, metrics) -> tuple[list[dict], list[dict]]:
 
 def analyse(store) -> dict:
     """Compute and write baselines, trends and the fleet findings; returns counts."""
-    con = store.connect()
+    con = store.connect(("sensors",), memory=("flights",))
     try:
         df, metrics = _frames(con)
     finally:

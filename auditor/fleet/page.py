@@ -127,7 +127,7 @@ def write_page(store, *, top: int = 200) -> str:
     from .baselines import largest_groups
     from .rules import MIN_BASELINE_FLIGHTS, MIN_TREND_FLIGHTS, OUTLIER_Z
 
-    con = store.connect()
+    con = store.connect(("sensors", "findings", "baselines", "trends"), memory=("flights", "findings"))
     try:
         ranking = rank(store, con=con)
         n_vehicles = con.execute("SELECT count(DISTINCT vehicle_id) FROM flights").fetchone()[0]

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 W_EFFECT, W_BURST, W_DIAG, W_FAIL, W_WARN, W_ERROR = 4.0, 2.0, 1.0, 3.0, 1.0, 10.0
 
 
@@ -24,7 +26,7 @@ def rank(store, top: int | None = None, con=None) -> list[dict]:
     """Flights ordered by score: dicts with rank, sha256, path, vehicle_id, score, reason, status.
     ``con``: an open :meth:`Store.connect` connection to use (else one is opened and closed)."""
     own = con is None
-    con = store.connect() if own else con
+    con = store.connect(("sensors", "findings")) if own else con
     try:
         flights = con.execute("SELECT sha256, path, vehicle_id, airframe, status, error, start_utc FROM flights").df()
         sensors = con.execute("SELECT sha256, sensor, instance, verdict, effect, diagnoses, rejected_longest_s "
@@ -33,36 +35,25 @@ def rank(store, top: int | None = None, con=None) -> list[dict]:
     finally:
         if own:
             con.close()
-    by_sensor = {k: g for k, g in sensors.groupby("sha256")} if len(sensors) else {}
-    by_finding = {k: g for k, g in findings.groupby("sha256")} if len(findings) else {}
+    worst, burst, diags, counts = _per_flight(sensors, findings)
     out = []
     for f in flights.itertuples(index=False):
         terms: list[tuple[float, str]] = []
         if f.status in ("error", "failed"):
             terms.append((W_ERROR, f"not audited: {_short(f.error)}"))
-        s = by_sensor.get(f.sha256)
-        if s is not None:
-            ev = s[(s["verdict"] != "not_evaluated") & (s["effect"] > 0)]
-            if len(ev):
-                lg = ev["effect"].map(lambda e: abs(math.log2(e)))
-                w = ev.loc[lg.idxmax()]
-                terms.append((W_EFFECT * lg.max(), f"{w['sensor']} (EKF {w['instance']}) {w['verdict']}: "
-                                                    f"NIS effect {w['effect']:.3g}"))
-            longest = s["rejected_longest_s"].fillna(0)
-            if len(longest) and longest.max() > 0:
-                w = s.loc[longest.idxmax()]
-                terms.append((W_BURST * math.log2(1 + longest.max()),
-                              f"{w['sensor']} rejected fixes for {longest.max():.1f} s in a row"))
-            diags = sorted({d for ds in s["diagnoses"] if ds is not None for d in ds})
-            if diags:
-                terms.append((W_DIAG * len(diags), "diagnoses " + ", ".join(diags)))
-        g = by_finding.get(f.sha256)
-        if g is not None:
-            n_fail, n_warn = int((g["severity"] == "fail").sum()), int((g["severity"] == "warn").sum())
-            fleet = sorted(set(g.loc[g["origin"] == "fleet", "code"]))
-            if n_fail or n_warn:
-                terms.append((W_FAIL * n_fail + W_WARN * n_warn,
-                              f"{n_fail} fail, {n_warn} warn findings" + (f" (fleet: {', '.join(fleet)})" if fleet else "")))
+        if f.sha256 in worst:
+            w = worst[f.sha256]
+            terms.append((W_EFFECT * w.lg, f"{w.sensor} (EKF {w.instance}) {w.verdict}: NIS effect {w.effect:.3g}"))
+        if f.sha256 in burst:
+            w = burst[f.sha256]
+            terms.append((W_BURST * math.log2(1 + w.rejected_longest_s),
+                          f"{w.sensor} rejected fixes for {w.rejected_longest_s:.1f} s in a row"))
+        if diags.get(f.sha256):
+            terms.append((W_DIAG * len(diags[f.sha256]), "diagnoses " + ", ".join(diags[f.sha256])))
+        n_fail, n_warn, fleet = counts.get(f.sha256, (0, 0, []))
+        if n_fail or n_warn:
+            terms.append((W_FAIL * n_fail + W_WARN * n_warn,
+                          f"{n_fail} fail, {n_warn} warn findings" + (f" (fleet: {', '.join(fleet)})" if fleet else "")))
         score = sum(t for t, _ in terms)
         reason = "; ".join(text for _, text in sorted(terms, key=lambda t: -t[0])[:3]) or "nothing found"
         out.append({"sha256": f.sha256, "path": f.path, "vehicle_id": f.vehicle_id, "airframe": f.airframe,
@@ -71,6 +62,33 @@ def rank(store, top: int | None = None, con=None) -> list[dict]:
     for i, r in enumerate(out, 1):
         r["rank"] = i
     return out[:top] if top else out
+
+
+def _per_flight(sensors, findings):
+    """Per sha256, each computed once over the whole table (a per-flight pandas filter costs a
+    millisecond, 25 s over 3,180 flights): the sensor row of the worst |log2 effect|, the row of
+    the longest rejected burst, the sorted distinct diagnoses, and (fail, warn, fleet codes)."""
+    worst, burst, diags, counts = {}, {}, {}, {}
+    if len(sensors):
+        ev = sensors[(sensors["verdict"] != "not_evaluated") & (sensors["effect"] > 0)].copy()
+        if len(ev):
+            ev["lg"] = np.abs(np.log2(ev["effect"].to_numpy(float)))
+            for r in ev.loc[ev.groupby("sha256")["lg"].idxmax()].itertuples(index=False):
+                worst[r.sha256] = r
+        rej = sensors[sensors["rejected_longest_s"].fillna(0) > 0]
+        if len(rej):
+            for r in rej.loc[rej.groupby("sha256")["rejected_longest_s"].idxmax()].itertuples(index=False):
+                burst[r.sha256] = r
+        for sha, ds in zip(sensors["sha256"], sensors["diagnoses"]):
+            if ds is not None and len(ds):
+                diags.setdefault(sha, set()).update(ds)
+        diags = {k: sorted(v) for k, v in diags.items()}
+    if len(findings):
+        sev = findings.groupby(["sha256", "severity"]).size().unstack(fill_value=0)
+        fleet = findings[findings["origin"] == "fleet"].groupby("sha256")["code"].agg(lambda c: sorted(set(c)))
+        for sha, row in sev.iterrows():
+            counts[sha] = (int(row.get("fail", 0)), int(row.get("warn", 0)), fleet.get(sha, []))
+    return worst, burst, diags, counts
 
 
 def _short(text) -> str:

@@ -186,6 +186,10 @@ def write_table(path: Path, table) -> None:
 # The store
 
 
+#: the tables :meth:`Store.connect` defines: the per-log ones and the fleet-level ones
+VIEWS = (*TABLES, "baselines", "trends")
+
+
 class Store:
     """The output folder; the client is its only writer."""
 
@@ -264,23 +268,25 @@ class Store:
         fixed = fixed if fixed is not None else _types().get(table, {})
         write_table(table_file(self.out, table, FLEET_NAME), to_table(rows, fixed))
 
-    def connect(self):
+    def connect(self, tables: tuple = VIEWS, memory: tuple = ()):
         """A DuckDB connection with the views ``flights``, ``sensors``, ``findings``,
-        ``recommendations`` (rows of recorded logs only), ``baselines`` and ``trends``."""
+        ``recommendations`` (rows of recorded logs only), ``baselines`` and ``trends``.
+
+        ``tables``: define only these (``flights`` always). ``memory``: load these into memory once
+        (temporary tables of the same names) instead, for tables queried several times. Defining a
+        view reads every file's footer and each query through it reads the files again: a
+        per-file cost, 1-4 ms with thousands of logs, that a query's projection keeps small
+        (measured on 3,180 logs: all sensor columns 10 s, two of them 3 s)."""
         import duckdb
 
         con = duckdb.connect()
-        flights = _glob(self.out, "flights")
-        if any((self.out / "flights").glob(f"*.v{SCHEMA_VERSION}.parquet")):
-            con.execute(f"CREATE VIEW flights AS SELECT * FROM read_parquet({flights!r}, union_by_name=true)")
-        else:
-            cols = ", ".join(f"NULL::{_duck(t)} AS {n}" for n, t in _types()["flights"].items())
-            con.execute(f"CREATE VIEW flights AS SELECT {cols} WHERE false")
-        for t in ("sensors", "findings", "recommendations", "baselines", "trends"):
+        con.execute("SET enable_progress_bar = false")     # DuckDB's own bar would go to our stdout
+        for t in ("flights", *(t for t in VIEWS if t in tables and t != "flights")):
             if any((self.out / t).glob(f"*.v{SCHEMA_VERSION}.parquet")):
                 src = f"read_parquet({_glob(self.out, t)!r}, union_by_name=true)"
-                con.execute(f"CREATE VIEW {t} AS SELECT * FROM {src} "
-                            + ("" if t in ("baselines", "trends") else
+                kind = "TEMP TABLE" if t in memory else "VIEW"
+                con.execute(f"CREATE {kind} {t} AS SELECT * FROM {src} "
+                            + ("" if t in ("flights", "baselines", "trends") else
                                "WHERE sha256 IN (SELECT sha256 FROM flights)"))
             else:
                 cols = ", ".join(f"NULL::{_duck(typ)} AS {n}" for n, typ in _types().get(t, {"sha256": None}).items())

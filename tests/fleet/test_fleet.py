@@ -169,6 +169,25 @@ def test_query_cli_json_and_csv(fleet_run):
     assert cp.returncode == 2 and len(cp.stderr.strip().splitlines()) == 1 and "nope" in cp.stderr
 
 
+def test_connect_memory_tables_hold_the_views_rows(fleet_run):
+    """The analysis and the page load some tables into memory: the same rows as the views."""
+    import duckdb
+    import pandas as pd
+
+    out, _ = fleet_run
+    views = Store(out).connect()
+    mem = Store(out).connect(("sensors", "findings"), memory=("flights", "sensors", "findings"))
+    for t in ("flights", "sensors", "findings"):
+        q = f"SELECT * FROM {t} ORDER BY ALL"
+        pd.testing.assert_frame_equal(mem.execute(q).df(), views.execute(q).df())
+    kinds = dict(mem.execute("SELECT table_name, table_type FROM information_schema.tables").fetchall())
+    assert kinds == {"flights": "LOCAL TEMPORARY", "sensors": "LOCAL TEMPORARY", "findings": "LOCAL TEMPORARY"}
+    with pytest.raises(duckdb.CatalogException):
+        mem.execute("SELECT * FROM recommendations")          # not asked for
+    # DuckDB's own progress bar (queries over 2 s) would print into `fleet query --json`
+    assert views.execute("SELECT current_setting('enable_progress_bar')").fetchone()[0] is False
+
+
 def test_fleet_page_is_self_contained_and_escaped(fleet_run):
     out, _ = fleet_run
     html = (out / "index.html").read_text()
