@@ -1,6 +1,7 @@
 """Fleet benchmark (issue 12, "Benchmark"): serial in-process loop vs ``ekf-audit fleet --workers 1/2``.
 
     /work/venv/bin/python benchmarks/bench_fleet.py [--sim 32] [--durations 60,240,900] [--peer PYTHON]
+    /work/venv/bin/python benchmarks/bench_fleet.py --scale 3000     # the fleet tables at thousands of logs
 
 1. Builds benchmarks/_work/fleet/ (gitignored): ``--sim`` simulated logs of mixed sizes (PX4 ULog
    and ArduPilot DataFlash, flights of ``--durations`` s in turn, several scenarios) plus every
@@ -28,6 +29,9 @@
    ULog logs. ``--peer`` names the Python that has it installed (not on PyPI: install it from its
    GitHub repository with ``pip install --no-deps`` plus numpy scipy pyulog simplejson
    python-intervals matplotlib); without it the peer rows are left out and the output says so.
+5. ``--scale N`` instead: audits the set once into a store, copies its per-log Parquet files under
+   new keys up to N logs (distinct flights to DuckDB), then times the analysis and the page, and
+   one ``fleet query`` in its own process, with the client's peak RSS.
 Targets (issue 12): w=2 at least 1.7x the serial loop; overhead under 50 ms per log; client memory
 flat in the number of logs.
 """
@@ -94,6 +98,38 @@ def child(mode: str, listfile: str, out: str, workers) -> None:
             t0 = time.perf_counter()              # the pool's start-up is not charged (it has no cluster)
             order = sorted(paths, key=os.path.getsize, reverse=True)
             res["audit_s"] = sum(r["flight"]["audit_s"] for r in pool.map(audit_one, order))
+    elif mode == "scale":                         # analysis, page and a query over a store of `workers` logs
+        import pyarrow.parquet as pq
+
+        from auditor.fleet.baselines import analyse
+        from auditor.fleet.page import write_page
+        from auditor.fleet.run import FleetOptions, run_fleet
+        from auditor.fleet.store import TABLES, Store, table_file
+
+        run_fleet(paths, FleetOptions(out=out, workers=2, quiet=True, analyse=False))
+        store = Store(out)
+        shas = [r[0] for r in store.connect().execute("SELECT sha256 FROM flights").fetchall()]
+        n = 0
+        for k in range(1, int(workers) // len(shas)):     # copies under new keys: distinct flights
+            for sha in shas:
+                new = f"{k:04x}{sha[4:]}"
+                for t in TABLES:
+                    src = table_file(out, t, sha)
+                    if src.exists():
+                        tab = pq.read_table(src)
+                        tab = tab.set_column(tab.schema.get_field_index("sha256"), "sha256",
+                                             pa_array([new] * tab.num_rows))
+                        pq.write_table(tab, table_file(out, t, new))
+                n += 1
+        res["logs"] = len(shas) + n
+        t0 = time.perf_counter()
+        analyse(store)
+        write_page(store)
+        res["analysis_page_s"] = time.perf_counter() - t0
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "auditor", "fleet", "query", out,
+                        "SELECT sensor, median(effect) FROM sensors GROUP BY ALL"], check=True, capture_output=True)
+        res["query_s"] = time.perf_counter() - t
     elif mode == "peer":                          # the peer's own batch CLI over a folder of the ULogs
         import glob
         folder = os.path.join(out, "ulogs")
@@ -132,6 +168,11 @@ def child(mode: str, listfile: str, out: str, workers) -> None:
     print("RESULT " + json.dumps(res), flush=True)
 
 
+def pa_array(values):
+    import pyarrow as pa
+    return pa.array(values, pa.string())
+
+
 def measure(mode: str, paths: list[str], workers=0) -> dict:
     import psutil
 
@@ -168,6 +209,9 @@ def main() -> None:
     ap.add_argument("--sim", type=int, default=32, help="simulated logs (plus the real ones)")
     ap.add_argument("--durations", default="60,240,900", help="simulated flight lengths in s, in turn")
     ap.add_argument("--peer", help="a Python with Auterion's ecl_ekf_analysis installed")
+    ap.add_argument("--scale", type=int, default=0,
+                    help="instead of the runs: time the analysis, the page and a query over a store of "
+                         "this many logs (the set's results copied under new keys), with the client's RSS")
     ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -180,6 +224,12 @@ def main() -> None:
     print(f"{len(paths)} logs, {mb:.0f} MB ({sum(p.endswith('.ulg') for p in paths)} ULog, "
           f"{sum(p.lower().endswith('.bin') for p in paths)} DataFlash; sizes "
           f"{min(os.path.getsize(p) for p in paths) / 1e6:.2f}-{max(os.path.getsize(p) for p in paths) / 1e6:.1f} MB)")
+    if args.scale:
+        r = measure("scale", paths, args.scale)
+        print(f"store of {r['logs']} logs: analysis+page {r['analysis_page_s']:.1f} s, a query (its own process) "
+              f"{r['query_s']:.1f} s; client peak RSS {r['client_peak_mb']:.0f} MB "
+              f"(the audits of the first {len(paths)} included)")
+        return
     runs = [measure("serial", paths), measure("pool", paths, 2), measure("fleet", paths, 1),
             measure("fleet", paths, 2), measure("fleet", paths[: len(paths) // 2], 2)]
     serial = runs[0]["wall_s"]

@@ -145,13 +145,23 @@ def recommendation_rows(sha: str, flight: dict, result: dict) -> list[dict]:
             for r in result.get("recommendations", [])]
 
 
-def to_table(rows: list[dict], fixed: dict):
-    """A pyarrow table: the fixed columns with their types, any other column typed by its values
-    (bool, float64 for every number, string; lists of strings; a column of nulls only is left out)."""
+#: the one table whose columns vary from log to log (every scalar of the sensor record); every
+#: other table has exactly its fixed columns, so DuckDB reads it without unifying schemas by
+#: name, which holds every file's reader in memory (3,180 flights files: 256 MB against 85 MB)
+OPEN_SCHEMA = ("sensors",)
+#: the file in a store's folder that says its tables were written so (a store without it is read
+#: by name everywhere)
+CLOSED_MARK = ".closed-schemas"
+
+
+def to_table(rows: list[dict], fixed: dict, open_schema: bool = False):
+    """A pyarrow table: the fixed columns with their types and, with ``open_schema``, any other
+    column typed by its values (bool, float64 for every number, string; lists of strings; a column
+    of nulls only is left out)."""
     import pyarrow as pa
 
     names: dict[str, None] = dict.fromkeys(fixed)
-    for r in rows:
+    for r in rows if open_schema else ():
         names.update(dict.fromkeys(r))
     arrays, fields = [], []
     for n in names:
@@ -197,6 +207,16 @@ class Store:
         self.out = Path(out)
         for t in TABLES + ("results", "baselines", "trends", "reports"):
             (self.out / t).mkdir(parents=True, exist_ok=True)
+        mark = self.out / CLOSED_MARK
+        if not mark.exists() and not any((self.out / "flights").glob("*.parquet")):
+            mark.touch()        # a new store: only OPEN_SCHEMA tables have other columns than the fixed
+        #: tables outside OPEN_SCHEMA have exactly their fixed columns (else: a store written before)
+        self.closed = mark.exists()
+
+    def _read(self, table: str) -> str:
+        """The DuckDB table function over a table's files (by name across files only where the
+        columns can differ)."""
+        return f"read_parquet({_glob(self.out, table)!r}, union_by_name={table in OPEN_SCHEMA or not self.closed})"
 
     def remove_stale_parts(self) -> int:
         """Delete the temporary files a killed run left (``.<name>.<random>.part``; never visible to
@@ -219,8 +239,7 @@ class Store:
         import duckdb
 
         con = duckdb.connect()
-        rows = con.execute(f"SELECT sha256, status FROM read_parquet({_glob(self.out, 'flights')!r}, "
-                           "union_by_name=true)").fetchall()
+        rows = con.execute(f"SELECT sha256, status FROM {self._read('flights')}").fetchall()
         con.close()
         return dict(rows)
 
@@ -234,7 +253,7 @@ class Store:
 
         con = duckdb.connect()
         try:
-            src = f"read_parquet({_glob(self.out, 'flights')!r}, union_by_name=true)"
+            src = self._read("flights")
             if "mtime_ns" not in {r[0] for r in con.execute(f"DESCRIBE SELECT * FROM {src}").fetchall()}:
                 return {}
             rows = con.execute(f"SELECT path, size_bytes, mtime_ns, sha256, status FROM {src} "
@@ -249,7 +268,7 @@ class Store:
         flight = dict(payload["flight"], audited_at=audited_at)
         result = payload["result"]
         sha = flight["sha256"]
-        write_table(table_file(self.out, "sensors", sha), to_table(sensor_rows(sha, flight, result), T["sensors"]))
+        write_table(table_file(self.out, "sensors", sha), to_table(sensor_rows(sha, flight, result), T["sensors"], True))
         write_table(table_file(self.out, "findings", sha),
                     to_table([finding_row(sha, flight, f) for f in result.get("findings", [])], T["findings"]))
         write_table(table_file(self.out, "recommendations", sha),
@@ -283,7 +302,7 @@ class Store:
         con.execute("SET enable_progress_bar = false")     # DuckDB's own bar would go to our stdout
         for t in ("flights", *(t for t in VIEWS if t in tables and t != "flights")):
             if any((self.out / t).glob(f"*.v{SCHEMA_VERSION}.parquet")):
-                src = f"read_parquet({_glob(self.out, t)!r}, union_by_name=true)"
+                src = self._read(t)
                 kind = "TEMP TABLE" if t in memory else "VIEW"
                 con.execute(f"CREATE {kind} {t} AS SELECT * FROM {src} "
                             + ("" if t in ("flights", "baselines", "trends") else

@@ -188,6 +188,34 @@ def test_connect_memory_tables_hold_the_views_rows(fleet_run):
     assert views.execute("SELECT current_setting('enable_progress_bar')").fetchone()[0] is False
 
 
+def test_closed_schemas_and_a_store_written_before(tmp_path):
+    """Every table but sensors is written with exactly its fixed columns (read without unifying
+    names); a store written before that (no marker) is still read by name."""
+    import pyarrow as pa
+
+    from auditor.fleet.store import OPEN_SCHEMA, _types
+
+    new = Store(tmp_path / "new")
+    assert new.closed and OPEN_SCHEMA == ("sensors",)
+    sha = "cd" * 32
+    flight = {"sha256": sha, "path": "/x/a.ulg", "vehicle_id": "V9", "vehicle_id_source": "folder",
+              "status": "error", "error": "/x/a.ulg: not a log", "failure": "unreadable", "schema_version": 1,
+              "not_a_column": 7}
+    new.write_log({"flight": flight, "result": {"status": "error", "sensors": [], "findings": [],
+                                                "recommendations": []}}, None)
+    assert pq.read_schema(table_file(new.out, "flights", sha)).names == list(_types()["flights"])
+    old_dir = tmp_path / "old"
+    (old_dir / "flights").mkdir(parents=True)
+    pq.write_table(pa.table({"sha256": ["ef" * 32], "path": ["/x/b.ulg"], "status": ["pass"]}),
+                   table_file(old_dir, "flights", "ef" * 32))
+    shutil.copy(table_file(new.out, "flights", sha), table_file(old_dir, "flights", sha))
+    old = Store(old_dir)
+    assert not old.closed and not (old_dir / ".closed-schemas").exists()
+    rows = old.connect().execute("SELECT path, status, vehicle_id FROM flights ORDER BY path").fetchall()
+    assert rows == [("/x/a.ulg", "error", "V9"), ("/x/b.ulg", "pass", None)]
+    assert old.recorded() == {sha: "error", "ef" * 32: "pass"}
+
+
 def test_fleet_page_is_self_contained_and_escaped(fleet_run):
     out, _ = fleet_run
     html = (out / "index.html").read_text()
