@@ -31,7 +31,7 @@
    python-intervals matplotlib); without it the peer rows are left out and the output says so.
 5. ``--scale N`` instead: audits the set once into a store, copies its per-log Parquet files under
    new keys up to N logs (distinct flights to DuckDB), then times the analysis and the page, and
-   one ``fleet query`` in its own process, with the client's peak RSS.
+   one ``fleet query``, each in its own process, with that process's peak RSS.
 Targets (issue 12): w=2 at least 1.7x the serial loop; overhead under 50 ms per log; client memory
 flat in the number of logs.
 """
@@ -101,8 +101,6 @@ def child(mode: str, listfile: str, out: str, workers) -> None:
     elif mode == "scale":                         # analysis, page and a query over a store of `workers` logs
         import pyarrow.parquet as pq
 
-        from auditor.fleet.baselines import analyse
-        from auditor.fleet.page import write_page
         from auditor.fleet.run import FleetOptions, run_fleet
         from auditor.fleet.store import TABLES, Store, table_file
 
@@ -122,14 +120,18 @@ def child(mode: str, listfile: str, out: str, workers) -> None:
                         pq.write_table(tab, table_file(out, t, new))
                 n += 1
         res["logs"] = len(shas) + n
+        # each in its own process, which prints its own peak RSS (this one's includes the copying)
+        peak = "import resource, sys; print('PEAK', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)"
+        steps = {"analysis_page": "from auditor.fleet.store import Store; from auditor.fleet.baselines import analyse; "
+                                  f"from auditor.fleet.page import write_page; s = Store({out!r}); analyse(s); write_page(s)",
+                 "query": "from auditor.cli import main; main(['fleet', 'query', "
+                          f"{out!r}, 'SELECT sensor, median(effect) FROM sensors GROUP BY ALL'])"}
+        for name, code in steps.items():
+            t = time.perf_counter()
+            cp = subprocess.run([sys.executable, "-c", f"{code}\n{peak}"], check=True, capture_output=True, text=True)
+            res[f"{name}_s"] = time.perf_counter() - t
+            res[f"{name}_peak_mb"] = int(cp.stderr.split("PEAK")[-1]) / 1024
         t0 = time.perf_counter()
-        analyse(store)
-        write_page(store)
-        res["analysis_page_s"] = time.perf_counter() - t0
-        t = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "auditor", "fleet", "query", out,
-                        "SELECT sensor, median(effect) FROM sensors GROUP BY ALL"], check=True, capture_output=True)
-        res["query_s"] = time.perf_counter() - t
     elif mode == "peer":                          # the peer's own batch CLI over a folder of the ULogs
         import glob
         folder = os.path.join(out, "ulogs")
@@ -226,9 +228,9 @@ def main() -> None:
           f"{min(os.path.getsize(p) for p in paths) / 1e6:.2f}-{max(os.path.getsize(p) for p in paths) / 1e6:.1f} MB)")
     if args.scale:
         r = measure("scale", paths, args.scale)
-        print(f"store of {r['logs']} logs: analysis+page {r['analysis_page_s']:.1f} s, a query (its own process) "
-              f"{r['query_s']:.1f} s; client peak RSS {r['client_peak_mb']:.0f} MB "
-              f"(the audits of the first {len(paths)} included)")
+        print(f"store of {r['logs']} logs: analysis+page {r['analysis_page_s']:.1f} s, peak RSS "
+              f"{r['analysis_page_peak_mb']:.0f} MB; a query {r['query_s']:.1f} s, peak RSS {r['query_peak_mb']:.0f} MB "
+              "(each in its own process, imports included)")
         return
     runs = [measure("serial", paths), measure("pool", paths, 2), measure("fleet", paths, 1),
             measure("fleet", paths, 2), measure("fleet", paths[: len(paths) // 2], 2)]

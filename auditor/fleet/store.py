@@ -213,10 +213,21 @@ class Store:
         #: tables outside OPEN_SCHEMA have exactly their fixed columns (else: a store written before)
         self.closed = mark.exists()
 
-    def _read(self, table: str) -> str:
-        """The DuckDB table function over a table's files (by name across files only where the
-        columns can differ)."""
-        return f"read_parquet({_glob(self.out, table)!r}, union_by_name={table in OPEN_SCHEMA or not self.closed})"
+    def _read(self, con, table: str) -> str:
+        """The DuckDB source over a table's files. A table of one schema is one ``read_parquet``;
+        an open one (or any, in a store written before the tables were closed) is a union by name
+        of one ``read_parquet`` per group of files with the same columns. DuckDB's own
+        ``union_by_name`` holds every file's reader in memory, 0.23 MB per file (3,180 sensors
+        files: 741 MB), where the groups take 50 MB for reading the footers once."""
+        glob = _glob(self.out, table)
+        if self.closed and table not in OPEN_SCHEMA:
+            return f"read_parquet({_sql(glob)})"
+        groups = con.execute(
+            "SELECT list(file_name ORDER BY file_name) FROM (SELECT file_name, string_agg(name || ':' || "
+            f"duckdb_type, ',' ORDER BY column_id) AS cols FROM parquet_schema({_sql(glob)}) GROUP BY file_name) "
+            "GROUP BY cols ORDER BY min(file_name)").fetchall()
+        parts = [f"SELECT * FROM read_parquet([{', '.join(_sql(f) for f in files)}])" for (files,) in groups]
+        return "(" + " UNION ALL BY NAME ".join(parts) + ")"
 
     def remove_stale_parts(self) -> int:
         """Delete the temporary files a killed run left (``.<name>.<random>.part``; never visible to
@@ -236,10 +247,8 @@ class Store:
         files = list((self.out / "flights").glob(f"*.v{SCHEMA_VERSION}.parquet"))
         if not files:
             return {}
-        import duckdb
-
-        con = duckdb.connect()
-        rows = con.execute(f"SELECT sha256, status FROM {self._read('flights')}").fetchall()
+        con = _duckdb()
+        rows = con.execute(f"SELECT sha256, status FROM {self._read(con, 'flights')}").fetchall()
         con.close()
         return dict(rows)
 
@@ -249,11 +258,9 @@ class Store:
         files = list((self.out / "flights").glob(f"*.v{SCHEMA_VERSION}.parquet"))
         if not files:
             return {}
-        import duckdb
-
-        con = duckdb.connect()
+        con = _duckdb()
         try:
-            src = self._read("flights")
+            src = self._read(con, "flights")
             if "mtime_ns" not in {r[0] for r in con.execute(f"DESCRIBE SELECT * FROM {src}").fetchall()}:
                 return {}
             rows = con.execute(f"SELECT path, size_bytes, mtime_ns, sha256, status FROM {src} "
@@ -296,13 +303,10 @@ class Store:
         view reads every file's footer and each query through it reads the files again: a
         per-file cost, 1-4 ms with thousands of logs, that a query's projection keeps small
         (measured on 3,180 logs: all sensor columns 10 s, two of them 3 s)."""
-        import duckdb
-
-        con = duckdb.connect()
-        con.execute("SET enable_progress_bar = false")     # DuckDB's own bar would go to our stdout
+        con = _duckdb()
         for t in ("flights", *(t for t in VIEWS if t in tables and t != "flights")):
             if any((self.out / t).glob(f"*.v{SCHEMA_VERSION}.parquet")):
-                src = self._read(t)
+                src = self._read(con, t)
                 kind = "TEMP TABLE" if t in memory else "VIEW"
                 con.execute(f"CREATE {kind} {t} AS SELECT * FROM {src} "
                             + ("" if t in ("flights", "baselines", "trends") else
@@ -311,6 +315,24 @@ class Store:
                 cols = ", ".join(f"NULL::{_duck(typ)} AS {n}" for n, typ in _types().get(t, {"sha256": None}).items())
                 con.execute(f"CREATE VIEW {t} AS SELECT {cols} WHERE false")
         return con
+
+
+def _duckdb():
+    """A DuckDB connection for reading the store. Rows come in no particular order unless the
+    query orders them: keeping the files' order holds their rows in memory as they are read
+    (a table of 3,180 flights files: 764 MB against 191 MB without). No progress bar: DuckDB's
+    own would print into ``fleet query``'s output."""
+    import duckdb
+
+    con = duckdb.connect()
+    con.execute("SET enable_progress_bar = false")
+    con.execute("SET preserve_insertion_order = false")
+    return con
+
+
+def _sql(text: str) -> str:
+    """A SQL string literal (a path may hold a quote)."""
+    return "'" + text.replace("'", "''") + "'"
 
 
 def _glob(out: Path, table: str) -> str:

@@ -204,7 +204,7 @@ def test_closed_schemas_and_a_store_written_before(tmp_path):
     new.write_log({"flight": flight, "result": {"status": "error", "sensors": [], "findings": [],
                                                 "recommendations": []}}, None)
     assert pq.read_schema(table_file(new.out, "flights", sha)).names == list(_types()["flights"])
-    old_dir = tmp_path / "old"
+    old_dir = tmp_path / "the pilot's old store"      # a quote in the path: SQL literals escaped
     (old_dir / "flights").mkdir(parents=True)
     pq.write_table(pa.table({"sha256": ["ef" * 32], "path": ["/x/b.ulg"], "status": ["pass"]}),
                    table_file(old_dir, "flights", "ef" * 32))
