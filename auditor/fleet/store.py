@@ -145,13 +145,23 @@ def recommendation_rows(sha: str, flight: dict, result: dict) -> list[dict]:
             for r in result.get("recommendations", [])]
 
 
-def to_table(rows: list[dict], fixed: dict):
-    """A pyarrow table: the fixed columns with their types, any other column typed by its values
-    (bool, float64 for every number, string; lists of strings; a column of nulls only is left out)."""
+#: the one table whose columns vary from log to log (every scalar of the sensor record); every
+#: other table has exactly its fixed columns, so DuckDB reads it without unifying schemas by
+#: name, which holds every file's reader in memory (3,180 flights files: 256 MB against 85 MB)
+OPEN_SCHEMA = ("sensors",)
+#: the file in a store's folder that says its tables were written so (a store without it is read
+#: by name everywhere)
+CLOSED_MARK = ".closed-schemas"
+
+
+def to_table(rows: list[dict], fixed: dict, open_schema: bool = False):
+    """A pyarrow table: the fixed columns with their types and, with ``open_schema``, any other
+    column typed by its values (bool, float64 for every number, string; lists of strings; a column
+    of nulls only is left out)."""
     import pyarrow as pa
 
     names: dict[str, None] = dict.fromkeys(fixed)
-    for r in rows:
+    for r in rows if open_schema else ():
         names.update(dict.fromkeys(r))
     arrays, fields = [], []
     for n in names:
@@ -186,6 +196,10 @@ def write_table(path: Path, table) -> None:
 # The store
 
 
+#: the tables :meth:`Store.connect` defines: the per-log ones and the fleet-level ones
+VIEWS = (*TABLES, "baselines", "trends")
+
+
 class Store:
     """The output folder; the client is its only writer."""
 
@@ -193,6 +207,27 @@ class Store:
         self.out = Path(out)
         for t in TABLES + ("results", "baselines", "trends", "reports"):
             (self.out / t).mkdir(parents=True, exist_ok=True)
+        mark = self.out / CLOSED_MARK
+        if not mark.exists() and not any((self.out / "flights").glob("*.parquet")):
+            mark.touch()        # a new store: only OPEN_SCHEMA tables have other columns than the fixed
+        #: tables outside OPEN_SCHEMA have exactly their fixed columns (else: a store written before)
+        self.closed = mark.exists()
+
+    def _read(self, con, table: str) -> str:
+        """The DuckDB source over a table's files. A table of one schema is one ``read_parquet``;
+        an open one (or any, in a store written before the tables were closed) is a union by name
+        of one ``read_parquet`` per group of files with the same columns. DuckDB's own
+        ``union_by_name`` holds every file's reader in memory, 0.23 MB per file (3,180 sensors
+        files: 741 MB), where the groups take 50 MB for reading the footers once."""
+        glob = _glob(self.out, table)
+        if self.closed and table not in OPEN_SCHEMA:
+            return f"read_parquet({_sql(glob)})"
+        groups = con.execute(
+            "SELECT list(file_name ORDER BY file_name) FROM (SELECT file_name, string_agg(name || ':' || "
+            f"duckdb_type, ',' ORDER BY column_id) AS cols FROM parquet_schema({_sql(glob)}) GROUP BY file_name) "
+            "GROUP BY cols ORDER BY min(file_name)").fetchall()
+        parts = [f"SELECT * FROM read_parquet([{', '.join(_sql(f) for f in files)}])" for (files,) in groups]
+        return "(" + " UNION ALL BY NAME ".join(parts) + ")"
 
     def remove_stale_parts(self) -> int:
         """Delete the temporary files a killed run left (``.<name>.<random>.part``; never visible to
@@ -212,11 +247,8 @@ class Store:
         files = list((self.out / "flights").glob(f"*.v{SCHEMA_VERSION}.parquet"))
         if not files:
             return {}
-        import duckdb
-
-        con = duckdb.connect()
-        rows = con.execute(f"SELECT sha256, status FROM read_parquet({_glob(self.out, 'flights')!r}, "
-                           "union_by_name=true)").fetchall()
+        con = _duckdb()
+        rows = con.execute(f"SELECT sha256, status FROM {self._read(con, 'flights')}").fetchall()
         con.close()
         return dict(rows)
 
@@ -226,11 +258,9 @@ class Store:
         files = list((self.out / "flights").glob(f"*.v{SCHEMA_VERSION}.parquet"))
         if not files:
             return {}
-        import duckdb
-
-        con = duckdb.connect()
+        con = _duckdb()
         try:
-            src = f"read_parquet({_glob(self.out, 'flights')!r}, union_by_name=true)"
+            src = self._read(con, "flights")
             if "mtime_ns" not in {r[0] for r in con.execute(f"DESCRIBE SELECT * FROM {src}").fetchall()}:
                 return {}
             rows = con.execute(f"SELECT path, size_bytes, mtime_ns, sha256, status FROM {src} "
@@ -245,7 +275,7 @@ class Store:
         flight = dict(payload["flight"], audited_at=audited_at)
         result = payload["result"]
         sha = flight["sha256"]
-        write_table(table_file(self.out, "sensors", sha), to_table(sensor_rows(sha, flight, result), T["sensors"]))
+        write_table(table_file(self.out, "sensors", sha), to_table(sensor_rows(sha, flight, result), T["sensors"], True))
         write_table(table_file(self.out, "findings", sha),
                     to_table([finding_row(sha, flight, f) for f in result.get("findings", [])], T["findings"]))
         write_table(table_file(self.out, "recommendations", sha),
@@ -264,28 +294,45 @@ class Store:
         fixed = fixed if fixed is not None else _types().get(table, {})
         write_table(table_file(self.out, table, FLEET_NAME), to_table(rows, fixed))
 
-    def connect(self):
+    def connect(self, tables: tuple = VIEWS, memory: tuple = ()):
         """A DuckDB connection with the views ``flights``, ``sensors``, ``findings``,
-        ``recommendations`` (rows of recorded logs only), ``baselines`` and ``trends``."""
-        import duckdb
+        ``recommendations`` (rows of recorded logs only), ``baselines`` and ``trends``.
 
-        con = duckdb.connect()
-        flights = _glob(self.out, "flights")
-        if any((self.out / "flights").glob(f"*.v{SCHEMA_VERSION}.parquet")):
-            con.execute(f"CREATE VIEW flights AS SELECT * FROM read_parquet({flights!r}, union_by_name=true)")
-        else:
-            cols = ", ".join(f"NULL::{_duck(t)} AS {n}" for n, t in _types()["flights"].items())
-            con.execute(f"CREATE VIEW flights AS SELECT {cols} WHERE false")
-        for t in ("sensors", "findings", "recommendations", "baselines", "trends"):
+        ``tables``: define only these (``flights`` always). ``memory``: load these into memory once
+        (temporary tables of the same names) instead, for tables queried several times. Defining a
+        view reads every file's footer and each query through it reads the files again: a
+        per-file cost, 1-4 ms with thousands of logs, that a query's projection keeps small
+        (measured on 3,180 logs: all sensor columns 10 s, two of them 3 s)."""
+        con = _duckdb()
+        for t in ("flights", *(t for t in VIEWS if t in tables and t != "flights")):
             if any((self.out / t).glob(f"*.v{SCHEMA_VERSION}.parquet")):
-                src = f"read_parquet({_glob(self.out, t)!r}, union_by_name=true)"
-                con.execute(f"CREATE VIEW {t} AS SELECT * FROM {src} "
-                            + ("" if t in ("baselines", "trends") else
+                src = self._read(con, t)
+                kind = "TEMP TABLE" if t in memory else "VIEW"
+                con.execute(f"CREATE {kind} {t} AS SELECT * FROM {src} "
+                            + ("" if t in ("flights", "baselines", "trends") else
                                "WHERE sha256 IN (SELECT sha256 FROM flights)"))
             else:
                 cols = ", ".join(f"NULL::{_duck(typ)} AS {n}" for n, typ in _types().get(t, {"sha256": None}).items())
                 con.execute(f"CREATE VIEW {t} AS SELECT {cols} WHERE false")
         return con
+
+
+def _duckdb():
+    """A DuckDB connection for reading the store. Rows come in no particular order unless the
+    query orders them: keeping the files' order holds their rows in memory as they are read
+    (a table of 3,180 flights files: 764 MB against 191 MB without). No progress bar: DuckDB's
+    own would print into ``fleet query``'s output."""
+    import duckdb
+
+    con = duckdb.connect()
+    con.execute("SET enable_progress_bar = false")
+    con.execute("SET preserve_insertion_order = false")
+    return con
+
+
+def _sql(text: str) -> str:
+    """A SQL string literal (a path may hold a quote)."""
+    return "'" + text.replace("'", "''") + "'"
 
 
 def _glob(out: Path, table: str) -> str:
