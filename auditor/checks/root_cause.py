@@ -16,9 +16,9 @@ import numpy as np
 from parsers.model import hold_onto
 
 from ..engine import air_samples, segments
-from ..stats.coupling import shared_error
+from ..stats.coupling import shared_error, trailing_mean
 from .base import Check, register
-from .thresholds import MIN_SHARED_R
+from .thresholds import MIN_SHARED_R, SHARED_ALPHA, SHARED_MEMORY_S
 
 #: diagnosis -> the finding codes that report it (downgraded on a consequence stream)
 CODES = {"overconfident": ("EKF101",), "non_white": ("EKF201",), "biased": ("EKF301",),
@@ -64,23 +64,36 @@ def _slow_only(rec) -> bool:
     return bool(bad) and all(e.get("by") == "variance_ratio" for e in bad)
 
 
-def _shares_state_error(log, baro, vel) -> tuple[bool, float | None]:
+def _shares_state_error(log, baro, vel) -> tuple[bool, dict | None]:
     """Do the baro innovations carry the same vertical error as the GNSS vertical velocity's?
-    (normalised innovations, baro held onto the GNSS times, in air; Bartlett-corrected
-    correlation test at 1 %, r >= 0.2; ``auditor.stats.coupling``)."""
+
+    H0: the normalised baro innovations ``x`` (held onto the GNSS times, in air) are independent
+    of the mean of the normalised GNSS vertical-velocity innovations over the last
+    ``SHARED_MEMORY_S`` seconds ``y`` (the velocity error a height error accumulates; samples the
+    filter rejected are left out of the mean). Test: Fisher's z of their correlation with
+    Bartlett's ``n_eff = n / (1 + 2 sum_k rho_x(k) rho_y(k))`` (``auditor.stats.coupling``), two
+    sided at ``SHARED_ALPHA``; a shared error also needs ``r >= MIN_SHARED_R`` (positive: both
+    innovations are predicted - observed of the same vertical state). Returns (shared, evidence).
+    """
     if vel is None or vel.dim < 3 or baro.n < 30:
         return False, None
     air = air_samples(log, vel.time_us, False)
     t = vel.time_us[air]
     with np.errstate(invalid="ignore", divide="ignore"):
-        y = vel.innovation[air][:, 2] / np.sqrt(vel.innovation_variance[air][:, 2])
+        yv = vel.innovation[air][:, 2] / np.sqrt(vel.innovation_variance[air][:, 2])
         xb = baro.innovation[:, 0] / np.sqrt(baro.innovation_variance[:, 0])
     okb = np.isfinite(xb)
     if okb.sum() < 30:
         return False, None
+    seg = segments(t, log.in_air, 10.0)
     x = hold_onto(baro.time_us[okb], xb[okb], t, max_age_us=1_000_000)
-    c = shared_error(x, y, segments(t, log.in_air, 10.0))
-    return c.shared(0.01, MIN_SHARED_R), None if not np.isfinite(c.r) else round(c.r, 3)
+    y = trailing_mean(yv, t, SHARED_MEMORY_S, seg)
+    c = shared_error(x, y, seg)
+    if not np.isfinite(c.r):
+        return False, None
+    return c.shared(SHARED_ALPHA, MIN_SHARED_R), {"r": round(c.r, 3), "p_value": float(f"{c.p_value:.3g}"),
+                                                   "n": c.n, "n_eff": round(c.n_eff, 1),
+                                                   "velocity_window_s": SHARED_MEMORY_S}
 
 
 @register
@@ -93,7 +106,9 @@ class RootCause(Check):
     non-whiteness; a drifting barometer explains a GNSS vertical-velocity bias; GNSS velocity that
     is overconfident or non-white explains a non-white or overconfident barometer *when the baro
     innovations carry the same vertical error as the GNSS vertical-velocity innovations*
-    (correlation of the normalised innovations >= ${MIN_SHARED_R}, Fisher test with Bartlett's n_eff at 1 %,
+    (correlation of the normalised baro innovation with the mean normalised GNSS vertical-velocity
+    innovation of the last ${SHARED_MEMORY_S} s, the velocity error a height error accumulates,
+    >= ${MIN_SHARED_R}; Fisher test with Bartlett's n_eff at ${SHARED_ALPHA_PCT} %,
     ``auditor/stats/coupling.py``): the two sensors have independent noise, so a shared error is
     in the filter's vertical state - the prediction misses the motion (unmodelled dynamics,
     process noise too small) - not in the barometer; GNSS velocity that is overconfident explains a
@@ -146,8 +161,9 @@ class RootCause(Check):
                     if rule.motion_model:
                         if set(rec.diagnoses) & {"biased", "drifting", "glitches", "time_delay"}:
                             continue      # a fault of its own, not only the motion
-                        ok, rr = _shares_state_error(log, r.stream, root.stream)
-                        rec.evidence["shared_error_r"] = rr
+                        ok, shared = _shares_state_error(log, r.stream, root.stream)
+                        rec.evidence["shared_error_r"] = shared and shared["r"]
+                        rec.evidence["shared_error"] = shared
                         if not ok:
                             continue
                     rec.evidence["consequences"] = sorted(follow)

@@ -65,6 +65,13 @@ MIN_LEVER_M = 0.2        # smallest antenna offset reported
 
 # EKF9xx root cause
 MIN_SHARED_R = 0.2       # baro / GNSS vertical-velocity innovation correlation that is a shared state error
+SHARED_ALPHA = 0.01      # level of the shared-error test (Fisher z with Bartlett's n_eff)
+#: the baro is compared with the mean GNSS vertical-velocity innovation over this many past seconds: a
+#: height error is the velocity error accumulated until the baro's slow corrections remove it. The
+#: lagged correlation of the two on unmodelled-dynamics flights stays near its peak from 0 to 3 s
+#: (20 seeds, every format); 3 s of the same innovations found the shared error on 20/20 flights at
+#: ULog 2 Hz against 10/20 with the current sample alone
+SHARED_MEMORY_S = 3.0
 
 # EKF6xx NEES
 NEES_UNSEEN_FACTOR = 3.0  # NEES ratio above this multiple of the NIS ratio: "a direction no sensor sees"
@@ -87,5 +94,6 @@ QUOTED = {
     "MIN_HEADING_ERROR_DEG": f"{MIN_HEADING_ERROR_DEG:g}", "ORIENTATION_ERROR_DEG": f"{ORIENTATION_ERROR_DEG:g}",
     "HEADING_HIGHPASS_S": f"{HEADING_HIGHPASS_S:g}", "GSF_BLOCK_S": f"{GSF_BLOCK_S:g}",
     "MIN_HEIGHT_DRIFT_M_S": f"{MIN_HEIGHT_DRIFT_M_S:g}", "MIN_HEIGHT_CHANGE_M": f"{MIN_HEIGHT_CHANGE_M:g}",
-    "MIN_SHARED_R": f"{MIN_SHARED_R:g}",
+    "MIN_SHARED_R": f"{MIN_SHARED_R:g}", "SHARED_ALPHA_PCT": f"{100 * SHARED_ALPHA:g}",
+    "SHARED_MEMORY_S": f"{SHARED_MEMORY_S:g}",
 }

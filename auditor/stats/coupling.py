@@ -10,6 +10,12 @@ autocorrelated, so ``n_eff = n / (1 + 2 sum_k rho_x(k) rho_y(k))`` (Bartlett's f
 variance of a cross-correlation of two independent autocorrelated series), the sum over lags
 while both autocorrelations stay positive.
 
+One stream may carry the error integrated: a height the prediction gets wrong is the velocity
+error accumulated over the seconds the height corrections take to remove it. Its innovations
+then match the *recent mean* of the velocity innovations (:func:`trailing_mean`) far better than
+the current one; smoothing y is a fixed linear filter, so under independence the test above still
+holds, with y's larger autocorrelation lowering ``n_eff`` accordingly.
+
 References
 ----------
 .. [1] Bartlett, M. S., "Some aspects of the time-correlation problem in regard to tests of
@@ -25,9 +31,9 @@ import numpy as np
 
 from . import distributions as dist
 
-from .whiteness import autocorrelation
+from .whiteness import autocorrelation, segment_bounds
 
-__all__ = ["Coupling", "shared_error"]
+__all__ = ["Coupling", "shared_error", "trailing_mean"]
 
 
 @dataclass(frozen=True)
@@ -70,3 +76,29 @@ def shared_error(x: np.ndarray, y: np.ndarray, segment: np.ndarray | None = None
     n_eff = float(np.clip(n / (1 + 2 * np.sum(prod[:m])), 4.0, n))
     z = np.arctanh(np.clip(r, -0.999999, 0.999999)) * np.sqrt(n_eff - 3)
     return Coupling(r, float(2 * dist.norm_sf(abs(z))), n, n_eff)
+
+
+def trailing_mean(y: np.ndarray, time_us: np.ndarray, window_s: float, segment: np.ndarray | None = None) -> np.ndarray:
+    """Mean of the finite ``y`` over the last ``window_s`` seconds, the current sample included,
+    within each segment (NaN where the window holds none: a sample the filter rejected is left out,
+    not counted as zero).
+
+    >>> t = np.arange(5) * 500_000                              # 2 Hz
+    >>> trailing_mean(np.array([1.0, 3.0, np.nan, 5.0, 7.0]), t, 1.0).tolist()
+    [1.0, 2.0, 2.0, 4.0, 6.0]
+    """
+    y = np.asarray(y, float)
+    t = np.asarray(time_us, np.int64)
+    out = np.full(len(y), np.nan)
+    w = int(round(window_s * 1e6))
+    for a, b in segment_bounds(segment, len(y)):
+        ys, ts = y[a:b], t[a:b]
+        ok = np.isfinite(ys)
+        csum = np.concatenate([[0.0], np.cumsum(np.where(ok, ys, 0.0))])
+        cnt = np.concatenate([[0], np.cumsum(ok)])
+        lo = np.searchsorted(ts, ts - w, side="left")       # window [t - w, t]
+        hi = np.arange(1, b - a + 1)
+        k = cnt[hi] - cnt[lo]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[a:b] = np.where(k > 0, (csum[hi] - csum[lo]) / k, np.nan)
+    return out
