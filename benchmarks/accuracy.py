@@ -21,6 +21,7 @@ has no ``diagnoses`` list, only its ``verdict`` (overconfident / underconfident)
 
     python benchmarks/accuracy.py                 # 20 seeds, 90 s flights, 2 workers
     python benchmarks/accuracy.py --seeds 5 --scenarios healthy gnss_delay --json out.json
+    python benchmarks/accuracy.py --scenarios overconfident:sensor=baro_hgt   # a scenario with knobs
 """
 
 from __future__ import annotations
@@ -89,9 +90,16 @@ def _delay(rec: dict):
     return None if v is None else float(v)
 
 
+def _knobs(spec: str) -> tuple[str, dict]:
+    """``"overconfident:sensor=baro_hgt,factor=3"`` -> ("overconfident", {"sensor": "baro_hgt", "factor": "3"})."""
+    name, _, rest = spec.partition(":")
+    return name, dict(kv.split("=", 1) for kv in rest.split(",") if kv)
+
+
 def run_one(task: tuple) -> list[dict]:
     """One scenario and seed: simulate once per autopilot, write every combo, audit each."""
-    scenario, seed, duration, combos = task
+    spec, seed, duration, combos = task
+    scenario, knobs = _knobs(spec)
     from auditor import audit
     from auditor.sim import run_scenario, write_log
     from parsers import open_log
@@ -102,10 +110,10 @@ def run_one(task: tuple) -> list[dict]:
         for fmt, rate in combos:
             ap = "px4" if fmt == "ulog" else "ardupilot"
             if ap not in sims:
-                sims[ap] = run_scenario(scenario, ap, duration, seed)
+                sims[ap] = run_scenario(scenario, ap, duration, seed, **knobs)
             path = os.path.join(tmp, f"{fmt}_{rate}.{'ulg' if fmt == 'ulog' else 'bin'}")
             label = write_log(sims[ap], path, fmt, rate, truth_json=False)
-            row = {"scenario": scenario, "seed": seed, "format": fmt, "rate": rate, "error": None, "sensors": {}}
+            row = {"scenario": spec, "seed": seed, "format": fmt, "rate": rate, "error": None, "sensors": {}}
             try:
                 report = audit(open_log(path)).to_dict()
             except Exception as exc:                       # a broken auditor still gives a table

@@ -64,7 +64,7 @@ def _slow_only(rec) -> bool:
     return bool(bad) and all(e.get("by") == "variance_ratio" for e in bad)
 
 
-def _shares_state_error(log, baro, vel) -> tuple[bool, dict | None]:
+def shares_state_error(log, baro, vel) -> tuple[bool, dict | None]:
     """Do the baro innovations carry the same vertical error as the GNSS vertical velocity's?
 
     H0: the normalised baro innovations ``x`` (held onto the GNSS times, in air) are independent
@@ -161,7 +161,7 @@ class RootCause(Check):
                     if rule.motion_model:
                         if set(rec.diagnoses) & {"biased", "drifting", "glitches", "time_delay"}:
                             continue      # a fault of its own, not only the motion
-                        ok, shared = _shares_state_error(log, r.stream, root.stream)
+                        ok, shared = shares_state_error(log, r.stream, root.stream)
                         rec.evidence["shared_error_r"] = shared and shared["r"]
                         rec.evidence["shared_error"] = shared
                         if not ok:
