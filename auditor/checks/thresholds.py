@@ -70,7 +70,8 @@ SHARED_ALPHA = 0.01      # level of the shared-error test (Fisher z with Bartlet
 #: height error is the velocity error accumulated until the baro's slow corrections remove it. The
 #: lagged correlation of the two on unmodelled-dynamics flights stays near its peak from 0 to 3 s
 #: (20 seeds, every format); 3 s of the same innovations found the shared error on 20/20 flights at
-#: ULog 2 Hz against 10/20 with the current sample alone
+#: ULog 2 Hz against 10/20 with the current sample alone, and on none of the 80 flights per format where a
+#: baro fault of its own (over/underconfident, drifting) or an honest baro was flown on the same path
 SHARED_MEMORY_S = 3.0
 
 # EKF6xx NEES
