@@ -20,6 +20,9 @@ from ..stats.coupling import shared_error, trailing_mean
 from .base import Check, register
 from .thresholds import MIN_SHARED_R, SHARED_ALPHA, SHARED_MEMORY_S
 
+#: other height streams a vertical state error must show in with the baro's sign
+OTHER_HEIGHTS = ("gnss_hgt", "rng_hgt", "ev_hgt")
+
 #: diagnosis -> the finding codes that report it (downgraded on a consequence stream)
 CODES = {"overconfident": ("EKF101",), "non_white": ("EKF201",), "biased": ("EKF301",),
          "drifting": ("EKF302",), "time_delay": ("EKF501",)}
@@ -73,7 +76,11 @@ def shares_state_error(log, baro, vel) -> tuple[bool, dict | None]:
     filter rejected are left out of the mean). Test: Fisher's z of their correlation with
     Bartlett's ``n_eff = n / (1 + 2 sum_k rho_x(k) rho_y(k))`` (``auditor.stats.coupling``), two
     sided at ``SHARED_ALPHA``; a shared error also needs ``r >= MIN_SHARED_R`` (positive: both
-    innovations are predicted - observed of the same vertical state). Returns (shared, evidence).
+    innovations are predicted - observed of the same vertical state). A vertical state error shows
+    with the same sign in every height innovation: where another height stream is logged (``OTHER_HEIGHTS``)
+    and its innovations move significantly *against* the baro's (same test, r < 0), baro and that
+    sensor disagree with each other - an error of one of them, not of the state - and the baro is
+    not a consequence. Returns (shared, evidence).
     """
     if vel is None or vel.dim < 3 or baro.n < 30:
         return False, None
@@ -91,9 +98,22 @@ def shares_state_error(log, baro, vel) -> tuple[bool, dict | None]:
     c = shared_error(x, y, seg)
     if not np.isfinite(c.r):
         return False, None
-    return c.shared(SHARED_ALPHA, MIN_SHARED_R), {"r": round(c.r, 3), "p_value": float(f"{c.p_value:.3g}"),
-                                                   "n": c.n, "n_eff": round(c.n_eff, 1),
-                                                   "velocity_window_s": SHARED_MEMORY_S}
+    ev = {"r": round(c.r, 3), "p_value": float(f"{c.p_value:.3g}"), "n": c.n, "n_eff": round(c.n_eff, 1),
+          "velocity_window_s": SHARED_MEMORY_S}
+    shared = c.shared(SHARED_ALPHA, MIN_SHARED_R)
+    for h in log.streams:
+        if h.sensor not in OTHER_HEIGHTS or h.instance != baro.instance or h.n < 30:
+            continue
+        with np.errstate(invalid="ignore", divide="ignore"):
+            xh = h.innovation[:, 0] / np.sqrt(h.innovation_variance[:, 0])
+        okh = np.isfinite(xh)
+        if okh.sum() < 30:
+            continue
+        d = shared_error(x, hold_onto(h.time_us[okh], xh[okh], t, max_age_us=1_000_000), seg)
+        if np.isfinite(d.p_value) and d.p_value < SHARED_ALPHA and d.r < 0:
+            ev["against"] = {"sensor": h.sensor, "r": round(d.r, 3), "p_value": float(f"{d.p_value:.3g}")}
+            shared = False
+    return shared, ev
 
 
 @register
@@ -109,7 +129,8 @@ class RootCause(Check):
     (correlation of the normalised baro innovation with the mean normalised GNSS vertical-velocity
     innovation of the last ${SHARED_MEMORY_S} s, the velocity error a height error accumulates,
     >= ${MIN_SHARED_R}; Fisher test with Bartlett's n_eff at ${SHARED_ALPHA_PCT} %,
-    ``auditor/stats/coupling.py``): the two sensors have independent noise, so a shared error is
+    ``auditor/stats/coupling.py``), and no other height stream (GNSS, range finder, vision) whose innovations
+    move significantly against the baro's: the two sensors have independent noise, so a shared error is
     in the filter's vertical state - the prediction misses the motion (unmodelled dynamics,
     process noise too small) - not in the barometer; GNSS velocity that is overconfident explains a
     barometer that is non-white by the variance ratio alone (EKF201: a long tail of small

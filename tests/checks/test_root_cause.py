@@ -103,3 +103,24 @@ def test_a_faulty_baro_on_the_same_path_shares_no_error_with_the_motion(tmp_path
     # the control: the constant-velocity flight's own barometer does share it
     shared, ev = shares_state_error(cv_log, _stream(cv_log, "baro_hgt"), _stream(cv_log, "gnss_vel"))
     assert shared, ev
+
+
+@pytest.mark.parametrize("sign", [-1.0, 1.0])
+def test_a_height_that_moves_against_the_baro_vetoes_the_shared_error(tmp_path_factory, sign):
+    # the constant-velocity flight's baro shares the vertical error (control above); add a GNSS height
+    # stream built from the baro innovations: agreeing (sign +1) a state error shows in both, so the
+    # baro stays a consequence; moving against it (sign -1) baro and GNSS height disagree with each
+    # other, an error of a sensor, so the baro is not a consequence
+    import dataclasses
+    from auditor.checks.root_cause import shares_state_error
+    log, _ = _flight(tmp_path_factory, "unmodelled_dynamics", "ulog", "2hz", 0)
+    baro = _stream(log, "baro_hgt")
+    rng = np.random.default_rng(7)
+    nu = sign * baro.innovation + rng.normal(0, 0.3 * np.nanstd(baro.innovation), baro.innovation.shape)
+    hgt = dataclasses.replace(baro, sensor="gnss_hgt", innovation=nu)
+    shared, ev = shares_state_error(dataclasses.replace(log, streams=log.streams + [hgt]), baro, _stream(log, "gnss_vel"))
+    assert shared == (sign > 0), ev
+    if sign < 0:
+        assert ev["against"]["sensor"] == "gnss_hgt" and ev["against"]["r"] < -0.5
+    else:
+        assert "against" not in ev
