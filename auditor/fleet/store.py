@@ -218,7 +218,7 @@ class Store:
         an open one (or any, in a store written before the tables were closed) is a union by name
         of one ``read_parquet`` per group of files with the same columns. DuckDB's own
         ``union_by_name`` holds every file's reader in memory, 0.23 MB per file (3,180 sensors
-        files: 741 MB), where the groups take 50 MB for reading the footers once."""
+        files: 741 MB), where grouping reads the footers once in about 80 MB."""
         glob = _glob(self.out, table)
         if self.closed and table not in OPEN_SCHEMA:
             return f"read_parquet({_sql(glob)})"
