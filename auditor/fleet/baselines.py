@@ -9,10 +9,15 @@ sensor x metric tested) and the fleet findings (``findings`` rows with ``origin 
 
 from __future__ import annotations
 
+import itertools
+import math
+import re
+
 import numpy as np
 
 from ..stats.trend import bh_adjust, mann_kendall, robust_scale, theil_sen
 from . import rules as R
+from .store import records
 
 METRICS = {  # column -> (label, transform, inverse, outlier rule, trend rule, least departure)
     "effect": ("effect", np.log, np.exp, R.NisOutlier, R.NisTrend),
@@ -20,26 +25,37 @@ METRICS = {  # column -> (label, transform, inverse, outlier rule, trend rule, l
 }
 
 
-def _usable(g, m: str):
-    """The rows of ``g`` with a finite ``m`` (and, for the effect, a positive one: it is logged)."""
-    return g[np.isfinite(g[m].astype(float)) & ((g[m] > 0) if m == "effect" else True)]
+def _usable(rows: list[dict], m: str) -> list[dict]:
+    """The rows with a finite ``m`` (and, for the effect, a positive one: it is logged)."""
+    return [r for r in rows if r[m] is not None and math.isfinite(r[m]) and (m != "effect" or r[m] > 0)]
 
-def _frames(con):
+
+def _groups(rows: list[dict], *keys: str) -> list[tuple[tuple, list[dict]]]:
+    """``(key values, rows)`` per distinct value of ``keys``, in key order; rows keep their order
+    within a group, and a row with a None key is in no group."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        k = tuple(r[c] for c in keys)
+        if None not in k:
+            groups.setdefault(k, []).append(r)
+    return sorted(groups.items(), key=lambda kv: kv[0])
+
+
+def _frames(con) -> tuple[list[dict] | None, list[str]]:
+    """One row per audited flight x sensor (primary EKF instance, evaluated): sha256, sensor, the
+    metrics, vehicle_id, airframe ("unknown" when not known), path, start_us (UTC start in
+    microseconds, or None), ordered by sha256 and sensor; aggregated by DuckDB."""
     cols = {r[0] for r in con.execute("DESCRIBE sensors").fetchall()}
     metrics = [m for m in METRICS if m in cols]
     if not metrics:
         return None, []
-    q = (f"SELECT s.sha256, s.sensor, {', '.join('s.' + m for m in metrics)}, f.vehicle_id, f.airframe, "
-         "f.start_utc, f.path FROM sensors s JOIN flights f USING (sha256) "
-         "WHERE s.\"primary\" AND s.verdict <> 'not_evaluated' AND f.status IN ('pass', 'warn', 'fail')")
-    df = con.execute(q).df()
-    if df.empty:
-        return None, metrics
-    df["airframe"] = df["airframe"].fillna("unknown")
-    # one value per flight x sensor (a flight whose primary changed has two primary rows)
-    df = df.groupby(["sha256", "sensor", "vehicle_id", "airframe", "path"], dropna=False,
-                    as_index=False).agg({**{m: "mean" for m in metrics}, "start_utc": "first"})
-    return df, metrics
+    # one value per flight x sensor: the mean of its primary rows (a flight whose primary changed has two)
+    q = (f"SELECT s.sha256, s.sensor, {', '.join(f'avg(s.{m}) AS {m}' for m in metrics)}, f.vehicle_id, "
+         "coalesce(f.airframe, 'unknown') AS airframe, f.path, epoch_us(f.start_utc) AS start_us "
+         "FROM sensors s JOIN flights f USING (sha256) "
+         "WHERE s.\"primary\" AND s.verdict <> 'not_evaluated' AND f.status IN ('pass', 'warn', 'fail') "
+         "GROUP BY ALL ORDER BY s.sha256, s.sensor")
+    return (records(con, q) or None), metrics
 
 
 def _finding(rule, sha, row, severity, message) -> dict:
@@ -56,24 +72,23 @@ def _fmt(metric: str, v: float) -> str:
 def largest_groups(con) -> tuple[int, int]:
     """(flights of the largest airframe x sensor, of the largest vehicle x sensor) among the rows a
     baseline or a trend may use: why there is none, when there is none."""
-    df, metrics = _frames(con)
-    if df is None:
+    rows, metrics = _frames(con)
+    if rows is None:
         return 0, 0
-    ok = _usable(df, "effect") if "effect" in metrics else df
-    return tuple(int(ok.groupby([key, "sensor"]).size().max()) if len(ok) else 0
-                 for key in ("airframe", "vehicle_id"))
+    ok = _usable(rows, "effect") if "effect" in metrics else rows
+    return tuple(max((len(g) for _, g in _groups(ok, key, "sensor")), default=0) for key in ("airframe", "vehicle_id"))
 
 
-def baselines(df, metrics) -> tuple[list[dict], list[dict]]:
+def baselines(flights: list[dict], metrics) -> tuple[list[dict], list[dict]]:
     """(baseline rows, outlier findings) per airframe x sensor x metric."""
     rows, findings = [], []
-    for (frame, sensor), g in df.groupby(["airframe", "sensor"]):
+    for (frame, sensor), g in _groups(flights, "airframe", "sensor"):
         for m in metrics:
             label, fwd, inv, rule, _ = METRICS[m]
             ok = _usable(g, m)
             if len(ok) < R.MIN_BASELINE_FLIGHTS:
                 continue
-            x = fwd(ok[m].to_numpy(float))
+            x = fwd(np.array([r[m] for r in ok], float))
             med = float(np.median(x))
             mad = robust_scale(x)
             z = (x - med) / mad if mad > 0 else np.zeros_like(x)
@@ -83,11 +98,11 @@ def baselines(df, metrics) -> tuple[list[dict], list[dict]]:
                 big = np.abs(x - med) >= R.OUTLIER_MIN_DELAY_S
             out = (np.abs(z) > R.OUTLIER_Z) & big
             rows.append({"airframe": frame, "sensor": sensor, "metric": label, "flights": int(len(ok)),
-                         "vehicles": int(ok["vehicle_id"].nunique()), "median": float(inv(med)),
+                         "vehicles": len({r["vehicle_id"] for r in ok} - {None}), "median": float(inv(med)),
                          "mad": mad, "scale": "log" if m == "effect" else "linear",
                          "low": float(inv(med - R.OUTLIER_Z * mad)), "high": float(inv(med + R.OUTLIER_Z * mad)),
-                         "outliers": int(out.sum()), "values": [float(v) for v in ok[m]]})
-            for (_, r), zi in zip(ok[out].iterrows(), z[out]):
+                         "outliers": int(out.sum()), "values": [float(r[m]) for r in ok]})
+            for r, zi in zip(itertools.compress(ok, out), z[out]):
                 findings.append(_finding(rule, r["sha256"], r, "warn",
                                          f"{sensor} {label} {_fmt(m, r[m])} is an outlier among {len(ok)} {frame} "
                                          f"flights (fleet median {_fmt(m, inv(med))}, robust z {zi:+.1f}, "
@@ -95,30 +110,25 @@ def baselines(df, metrics) -> tuple[list[dict], list[dict]]:
     return rows, findings
 
 
-def flight_order(g):
+def flight_order(g: list[dict]) -> list[dict]:
     """A vehicle's flights in time order: UTC start where known, then the path (natural order of
-    numbered file names)."""
-    import re
-
+    numbered file names); a stable sort."""
     def natural(p):
         return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p)]
-    def when(t):
-        return (0, t.timestamp()) if t is not None and t == t else (1, 0.0)   # NaT != NaT
-    keys = [(when(t), natural(p)) for t, p in zip(g["start_utc"], g["path"])]
-    return g.iloc[sorted(range(len(g)), key=keys.__getitem__)]
+    return sorted(g, key=lambda r: ((0, r["start_us"]) if r["start_us"] is not None else (1, 0), natural(r["path"])))
 
 
-def trends(df, metrics) -> tuple[list[dict], list[dict]]:
+def trends(flights: list[dict], metrics) -> tuple[list[dict], list[dict]]:
     """(trend rows, trend findings): Mann-Kendall per vehicle x sensor x metric, BH over all."""
     tests = []
-    for (vehicle, sensor), g in df.groupby(["vehicle_id", "sensor"]):
+    for (vehicle, sensor), g in _groups(flights, "vehicle_id", "sensor"):
         g = flight_order(g)
         for m in metrics:
             label, fwd, inv, _, rule = METRICS[m]
             ok = _usable(g, m)
             if len(ok) < R.MIN_TREND_FLIGHTS:
                 continue
-            y = fwd(ok[m].to_numpy(float))
+            y = fwd(np.array([r[m] for r in ok], float))
             tau, p = mann_kendall(y)
             if not np.isfinite(p):
                 continue
@@ -139,15 +149,15 @@ def trends(df, metrics) -> tuple[list[dict], list[dict]]:
                      "flights": int(len(ok)), "kendall_tau": t["tau"], "p_value": t["p"], "p_adjusted": float(q),
                      "tests": len(tests), "theil_sen_slope": t["slope"], "scale": "log" if m == "effect" else "linear",
                      "fitted_first": float(inv(first)), "fitted_last": float(inv(last)), "significant": significant,
-                     "worse": worse, "latest_sha256": ok["sha256"].iloc[-1],
-                     "shas": list(ok["sha256"]), "values": [float(v) for v in ok[m]]})
+                     "worse": worse, "latest_sha256": ok[-1]["sha256"],
+                     "shas": [r["sha256"] for r in ok], "values": [float(r[m]) for r in ok]})
         if not significant:
             continue
         direction = "rising" if t["slope"] > 0 else "falling"
         step = (f"x{np.exp(t['slope']):.2f} per flight, {inv(first):.2f} -> {inv(last):.2f}" if m == "effect"
                 else f"{1000 * t['slope']:+.1f} ms per flight")
-        row = {"vehicle_id": t["vehicle"], "airframe": ok["airframe"].iloc[-1], "sensor": t["sensor"]}
-        findings.append(_finding(t["rule"], ok["sha256"].iloc[-1], row, "warn" if worse else "info",
+        row = {"vehicle_id": t["vehicle"], "airframe": ok[-1]["airframe"], "sensor": t["sensor"]}
+        findings.append(_finding(t["rule"], ok[-1]["sha256"], row, "warn" if worse else "info",
                                  f"{t['sensor']} {t['label']} {direction} over the last {len(ok)} flights of vehicle "
                                  f"{t['vehicle']} (Mann-Kendall tau {t['tau']:+.2f}, p = {t['p']:.2g}, "
                                  f"BH-adjusted {q:.2g} over {len(tests)} tests; Theil-Sen {step})"))
@@ -158,13 +168,13 @@ def analyse(store) -> dict:
     """Compute and write baselines, trends and the fleet findings; returns counts."""
     con = store.connect(("sensors",), memory=("flights",))
     try:
-        df, metrics = _frames(con)
+        flights, metrics = _frames(con)
     finally:
         con.close()
     base, out_f, trend, trend_f = [], [], [], []
-    if df is not None:
-        base, out_f = baselines(df, metrics)
-        trend, trend_f = trends(df, metrics)
+    if flights is not None:
+        base, out_f = baselines(flights, metrics)
+        trend, trend_f = trends(flights, metrics)
     store.write_fleet("findings", out_f + trend_f)
     store.write_fleet("baselines", base)
     store.write_fleet("trends", trend)

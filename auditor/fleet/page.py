@@ -11,7 +11,7 @@ import math
 import os
 
 from ..atomic import atomic_write
-from .store import file_key
+from .store import file_key, records
 
 TEMPLATE = """<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>ekf-audit fleet</title>
@@ -133,29 +133,24 @@ def write_page(store, *, top: int = 200) -> str:
         n_vehicles = con.execute("SELECT count(DISTINCT vehicle_id) FROM flights").fetchone()[0]
         counts = ", ".join(f"{n} {s}" for s, n in con.execute(
             "SELECT status, count(*) FROM flights GROUP BY status ORDER BY status").fetchall())
-        ff = con.execute("SELECT f.code, f.severity, f.vehicle_id, f.message, f.sha256, fl.path FROM findings f "
-                         "JOIN flights fl USING (sha256) WHERE f.origin = 'fleet' ORDER BY f.code, f.vehicle_id").df()
-        base = con.execute("SELECT * FROM baselines ORDER BY airframe, sensor, metric").df()
-        trend = con.execute("SELECT * FROM trends ORDER BY p_adjusted, vehicle_id, sensor").df()
+        ff = records(con, "SELECT f.code, f.severity, f.vehicle_id, f.message, f.sha256, fl.path FROM findings f "
+                          "JOIN flights fl USING (sha256) WHERE f.origin = 'fleet' ORDER BY f.code, f.vehicle_id")
+        baselines = records(con, "SELECT * FROM baselines ORDER BY airframe, sensor, metric")
+        trends = records(con, "SELECT * FROM trends ORDER BY p_adjusted, vehicle_id, sensor")
         # what the "not evaluated" notes of an empty table need (a second read of every sensor row)
-        largest_airframe, largest_vehicle = largest_groups(con) if base.empty or trend.empty else (0, 0)
+        largest_airframe, largest_vehicle = largest_groups(con) if not baselines or not trends else (0, 0)
     finally:
         con.close()
     for r in ranking:
         r["href"], r["name"] = _href(store, r["sha256"]), os.path.basename(r["path"] or "")
-    fleet_findings = [dict(code=r.code, severity=r.severity, vehicle_id=r.vehicle_id, message=r.message,
-                           href=_href(store, r.sha256), name=os.path.basename(r.path))
-                      for r in ff.itertuples()]
-    baselines = []
-    for b in base.to_dict("records"):
+    fleet_findings = [dict(code=r["code"], severity=r["severity"], vehicle_id=r["vehicle_id"], message=r["message"],
+                           href=_href(store, r["sha256"]), name=os.path.basename(r["path"])) for r in ff]
+    for b in baselines:
         log = b.get("scale") == "log"
         b["median_text"] = f"{b['median']:.3g}" if log else f"{1000 * b['median']:+.0f} ms"
         b["svg"] = _strip(list(b["values"]), b["median"], b["low"], b["high"], log)
-        baselines.append(b)
-    trends = []
-    for t in trend.to_dict("records"):
+    for t in trends:
         t["svg"] = _spark(list(t["values"]), t["fitted_first"], t["fitted_last"], t.get("scale") == "log")
-        trends.append(t)
     env = jinja2.Environment(autoescape=True)
     html = env.from_string(TEMPLATE).render(
         n_flights=len(ranking), n_vehicles=n_vehicles, version=__version__, schema=SCHEMA_VERSION,

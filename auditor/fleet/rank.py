@@ -28,66 +28,61 @@ def rank(store, top: int | None = None, con=None) -> list[dict]:
     own = con is None
     con = store.connect(("sensors", "findings")) if own else con
     try:
-        flights = con.execute("SELECT sha256, path, vehicle_id, airframe, status, error, start_utc FROM flights").df()
-        sensors = con.execute("SELECT sha256, sensor, instance, verdict, effect, diagnoses, rejected_longest_s "
-                              "FROM sensors").df()
-        findings = con.execute("SELECT sha256, severity, origin, code, sensor FROM findings").df()
+        flights = con.execute("SELECT sha256, path, vehicle_id, airframe, status, error FROM flights").fetchall()
+        worst, burst, diags, counts = _per_flight(con)
     finally:
         if own:
             con.close()
-    worst, burst, diags, counts = _per_flight(sensors, findings)
     out = []
-    for f in flights.itertuples(index=False):
+    for sha, path, vehicle_id, airframe, status, error in flights:
         terms: list[tuple[float, str]] = []
-        if f.status in ("error", "failed"):
-            terms.append((W_ERROR, f"not audited: {_short(f.error)}"))
-        if f.sha256 in worst:
-            w = worst[f.sha256]
-            terms.append((W_EFFECT * w.lg, f"{w.sensor} (EKF {w.instance}) {w.verdict}: NIS effect {w.effect:.3g}"))
-        if f.sha256 in burst:
-            w = burst[f.sha256]
-            terms.append((W_BURST * math.log2(1 + w.rejected_longest_s),
-                          f"{w.sensor} rejected fixes for {w.rejected_longest_s:.1f} s in a row"))
-        if diags.get(f.sha256):
-            terms.append((W_DIAG * len(diags[f.sha256]), "diagnoses " + ", ".join(diags[f.sha256])))
-        n_fail, n_warn, fleet = counts.get(f.sha256, (0, 0, []))
+        if status in ("error", "failed"):
+            terms.append((W_ERROR, f"not audited: {_short(error)}"))
+        if sha in worst:
+            lg, sensor, instance, verdict, effect = worst[sha]
+            terms.append((W_EFFECT * lg, f"{sensor} (EKF {instance}) {verdict}: NIS effect {effect:.3g}"))
+        if sha in burst:
+            longest, sensor = burst[sha]
+            terms.append((W_BURST * math.log2(1 + longest), f"{sensor} rejected fixes for {longest:.1f} s in a row"))
+        if diags.get(sha):
+            terms.append((W_DIAG * len(diags[sha]), "diagnoses " + ", ".join(diags[sha])))
+        n_fail, n_warn, fleet = counts.get(sha, (0, 0, []))
         if n_fail or n_warn:
             terms.append((W_FAIL * n_fail + W_WARN * n_warn,
                           f"{n_fail} fail, {n_warn} warn findings" + (f" (fleet: {', '.join(fleet)})" if fleet else "")))
         score = sum(t for t, _ in terms)
         reason = "; ".join(text for _, text in sorted(terms, key=lambda t: -t[0])[:3]) or "nothing found"
-        out.append({"sha256": f.sha256, "path": f.path, "vehicle_id": f.vehicle_id, "airframe": f.airframe,
-                    "status": f.status, "score": round(score, 3), "reason": reason})
+        out.append({"sha256": sha, "path": path, "vehicle_id": vehicle_id, "airframe": airframe,
+                    "status": status, "score": round(score, 3), "reason": reason})
     out.sort(key=lambda r: (-r["score"], r["path"]))
     for i, r in enumerate(out, 1):
         r["rank"] = i
     return out[:top] if top else out
 
 
-def _per_flight(sensors, findings):
-    """Per sha256, each computed once over the whole table (a per-flight pandas filter costs a
-    millisecond, 25 s over 3,180 flights): the sensor row of the worst |log2 effect|, the row of
-    the longest rejected burst, the sorted distinct diagnoses, and (fail, warn, fleet codes)."""
-    worst, burst, diags, counts = {}, {}, {}, {}
-    if len(sensors):
-        ev = sensors[(sensors["verdict"] != "not_evaluated") & (sensors["effect"] > 0)].copy()
-        if len(ev):
-            ev["lg"] = np.abs(np.log2(ev["effect"].to_numpy(float)))
-            for r in ev.loc[ev.groupby("sha256")["lg"].idxmax()].itertuples(index=False):
-                worst[r.sha256] = r
-        rej = sensors[sensors["rejected_longest_s"].fillna(0) > 0]
-        if len(rej):
-            for r in rej.loc[rej.groupby("sha256")["rejected_longest_s"].idxmax()].itertuples(index=False):
-                burst[r.sha256] = r
-        for sha, ds in zip(sensors["sha256"], sensors["diagnoses"]):
-            if ds is not None and len(ds):
-                diags.setdefault(sha, set()).update(ds)
-        diags = {k: sorted(v) for k, v in diags.items()}
-    if len(findings):
-        sev = findings.groupby(["sha256", "severity"]).size().unstack(fill_value=0)
-        fleet = findings[findings["origin"] == "fleet"].groupby("sha256")["code"].agg(lambda c: sorted(set(c)))
-        for sha, row in sev.iterrows():
-            counts[sha] = (int(row.get("fail", 0)), int(row.get("warn", 0)), fleet.get(sha, []))
+def _per_flight(con):
+    """Per sha256, each from one query over the whole table: (|log2 effect|, sensor, instance,
+    verdict, effect) of the sensor row of the worst |log2 effect|, (seconds, sensor) of the longest
+    rejected burst, the sorted distinct diagnoses, and (fail, warn, fleet codes). Rows and lists
+    from DuckDB directly: pandas (0.45 s to import) is not needed by the fleet client. Of rows
+    that tie, the first in the table's order wins."""
+    worst, burst = {}, {}
+    ev = con.execute("SELECT sha256, sensor, instance, verdict, effect FROM sensors "
+                     "WHERE verdict IS DISTINCT FROM 'not_evaluated' AND effect > 0").fetchall()
+    lgs = np.abs(np.log2(np.array([r[4] for r in ev], float))).tolist()
+    for (sha, *row), lg in zip(ev, lgs):
+        if sha not in worst or lg > worst[sha][0]:
+            worst[sha] = (lg, *row)
+    for sha, longest, sensor in con.execute(
+            "SELECT sha256, rejected_longest_s, sensor FROM sensors WHERE rejected_longest_s > 0").fetchall():
+        if sha not in burst or longest > burst[sha][0]:
+            burst[sha] = (longest, sensor)
+    diags = {sha: sorted(ds) for sha, ds in con.execute(
+        "SELECT sha256, list(DISTINCT d) FROM (SELECT sha256, unnest(diagnoses) AS d FROM sensors) GROUP BY sha256"
+    ).fetchall()}
+    counts = {sha: (n_fail, n_warn, sorted(fleet or [])) for sha, n_fail, n_warn, fleet in con.execute(
+        "SELECT sha256, count(*) FILTER (WHERE severity = 'fail'), count(*) FILTER (WHERE severity = 'warn'), "
+        "list(DISTINCT code) FILTER (WHERE origin = 'fleet') FROM findings GROUP BY sha256").fetchall()}
     return worst, burst, diags, counts
 
 

@@ -21,8 +21,10 @@ of logs whose flights file exists, so a half-recorded log is never visible.
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import math
+import operator
 import os
 from pathlib import Path
 
@@ -180,9 +182,53 @@ def to_table(rows: list[dict], fixed: dict, open_schema: bool = False):
             else:
                 typ, vals = pa.string(), [None if v is None else (v if isinstance(v, str) else json.dumps(v))
                                           for v in vals]
-        arrays.append(pa.array(vals, type=typ))
+        arrays.append(to_array(vals, typ))
         fields.append(pa.field(n, typ))
     return pa.Table.from_arrays(arrays, schema=pa.schema(fields))
+
+
+_EPOCH, _US = dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc), dt.timedelta(microseconds=1)
+
+
+def to_array(values: list, typ):
+    """``pa.array(values, type=typ)`` for the store's types (string, float64, int64, bool,
+    timestamp[us, UTC], list of strings; None is null), built from its buffers. ``pa.array`` on a
+    Python list imports pandas (pyarrow checks every input for a pandas object, importing pandas
+    to do so: 0.45 s), and nothing else in the fleet client needs pandas. Values convert as
+    ``pa.array`` converts them: a number into a float column, a whole float into an int one
+    (2.5 raises), a naive datetime as UTC."""
+    import numpy as np
+    import pyarrow as pa
+
+    n = len(values)
+    valid = np.array([v is not None for v in values], bool)
+    nulls = n - int(valid.sum())
+    bitmap = pa.py_buffer(np.packbits(valid, bitorder="little")) if nulls else None
+
+    def offsets(lengths):
+        return pa.py_buffer(np.concatenate(([0], np.cumsum(lengths, dtype=np.int64))).astype(np.int32))
+
+    if pa.types.is_string(typ):
+        data = [b"" if v is None else str.encode(v) for v in values]
+        return pa.Array.from_buffers(typ, n, [bitmap, offsets([len(b) for b in data]), pa.py_buffer(b"".join(data))],
+                                     nulls)
+    if pa.types.is_list(typ):
+        child = to_array([x for v in values if v is not None for x in v], typ.value_type)
+        return pa.Array.from_buffers(typ, n, [bitmap, offsets([0 if v is None else len(v) for v in values])], nulls,
+                                     children=[child])
+    if pa.types.is_boolean(typ):
+        data = np.packbits(np.array([bool(v) for v in values], bool), bitorder="little")
+    elif pa.types.is_timestamp(typ) and typ.unit == "us":     # since 1970 UTC (a naive datetime is UTC)
+        data = np.array([0 if v is None else (v.replace(tzinfo=v.tzinfo or dt.timezone.utc) - _EPOCH) // _US
+                         for v in values], np.int64)
+    elif pa.types.is_int64(typ):
+        data = np.array([0 if v is None else int(v) if isinstance(v, float) and v.is_integer() else operator.index(v)
+                         for v in values], np.int64)
+    elif pa.types.is_float64(typ):
+        data = np.array([0.0 if v is None else v for v in values], np.float64)
+    else:
+        raise TypeError(f"no store column of type {typ}")
+    return pa.Array.from_buffers(typ, n, [bitmap, pa.py_buffer(data)], nulls)
 
 
 def write_table(path: Path, table) -> None:
@@ -328,6 +374,14 @@ def _duckdb():
     con.execute("SET enable_progress_bar = false")
     con.execute("SET preserve_insertion_order = false")
     return con
+
+
+def records(con, query: str) -> list[dict]:
+    """The rows of a DuckDB query as dicts of column name -> value. Plain rows, not ``.df()``: the
+    fleet client (run, analysis, page, ranking) never imports pandas (0.45 s of a run's fixed cost)."""
+    cur = con.execute(query)
+    names = [d[0] for d in cur.description]
+    return [dict(zip(names, r)) for r in cur.fetchall()]
 
 
 def _sql(text: str) -> str:

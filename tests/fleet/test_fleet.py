@@ -557,3 +557,49 @@ def test_resume_does_not_rehash_unchanged_files(fleet_dir, tmp_path, monkeypatch
     assert (third.audited, third.skipped) == (1, 1) and hashed == [str(changed)]
     n, d = _con(Path(out)).execute("SELECT count(*), count(DISTINCT sha256) FROM flights").fetchone()
     assert n == d == 3                          # the old content's row stays: it is another log
+
+
+def test_fleet_client_does_not_import_pandas(fleet_dir, tmp_path):
+    """A fleet run (audits, Parquet writes, analysis, page) and the ranking leave pandas unimported
+    in the client: the workers need it, the client does not (its import is 0.45 s of the run's
+    fixed cost)."""
+    logs = [str(fleet_dir / "V1" / "flight_01.ulg"), str(fleet_dir / "V4" / "flight_01.bin")]
+    code = ("import sys\nfrom auditor.fleet.run import FleetOptions, run_fleet\nfrom auditor.fleet.rank import rank\n"
+            "from auditor.fleet.store import Store\n"
+            f"s = run_fleet({logs!r}, FleetOptions(out={str(tmp_path / 'out')!r}, workers=1, quiet=True))\n"
+            f"print(s.audited, len(rank(Store({str(tmp_path / 'out')!r}))), 'pandas' in sys.modules)")
+    cp = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=300)
+    assert cp.returncode == 0, cp.stderr[-2000:]
+    assert cp.stdout.split() == ["2", "2", "False"]
+    assert (tmp_path / "out" / "index.html").exists()
+
+
+def test_store_arrays_are_the_arrays_pyarrow_builds():
+    """:func:`to_array` (built from buffers, no pandas import) gives what ``pa.array`` gives for
+    every column type of the store, nulls, empty input and conversions included."""
+    import datetime as dt
+
+    import numpy as np
+    import pyarrow as pa
+
+    from auditor.fleet.store import to_array
+
+    utc = dt.timezone.utc
+    cases = [
+        (pa.string(), ["gnss_vel", None, "é€ \"'<", ""]), (pa.string(), []), (pa.string(), [None, None]),
+        (pa.float64(), [1.5, None, 3, np.float64(-2.25), True, -0.0, float("inf")]),
+        (pa.int64(), [1, None, 3.0, np.int32(-4), 2 ** 62]),
+        (pa.bool_(), [True, None, False, np.bool_(True)] * 5),
+        (pa.timestamp("us", tz="UTC"), [dt.datetime(2020, 1, 1, 1, 2, 3, 456789, tzinfo=utc), None,
+                                        dt.datetime(2020, 1, 1), dt.datetime(1960, 1, 1, 0, 0, 0, 1),
+                                        dt.datetime(2021, 6, 1, tzinfo=dt.timezone(dt.timedelta(hours=-5)))]),
+        (pa.list_(pa.string()), [["a", "b"], None, [], ["c", None], ("d",)]), (pa.list_(pa.string()), []),
+    ]
+    for typ, values in cases:
+        got = to_array(values, typ)
+        got.validate(full=True)
+        assert got.type == typ and got.equals(pa.array(values, type=typ)), (typ, got)
+    nan = to_array([float("nan"), None], pa.float64()).to_pylist()
+    assert np.isnan(nan[0]) and nan[1] is None                 # NaN stays a value, None is the null
+    with pytest.raises(TypeError):
+        to_array([2.5], pa.int64())                              # pa.array refuses to truncate too
