@@ -42,6 +42,7 @@ import logging
 import os
 import shutil
 import tempfile
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -94,7 +95,8 @@ class Summary:
     skipped: int = 0
     failed: Counter = field(default_factory=Counter)   # failure kind -> count
     bytes: int = 0
-    wall_s: float = 0.0
+    wall_s: float = 0.0                 # from the start until every log is recorded
+    analysis_s: float = 0.0             # baselines, trends and the page (the cluster stops meanwhile)
     unmatched: list[str] = field(default_factory=list)
     workers: int = 0
 
@@ -136,14 +138,21 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, memory
         n = workers or os.cpu_count() or 1
         scratch = tempfile.mkdtemp(prefix="ekf-audit-dask-")
         try:
-            with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                              dashboard_address=None, memory_limit=memory_limit or _default_memory_limit(n),
-                              # the scheduler's HTTP routes (health, metrics) start anyway: on a free
-                              # loopback port, not on 8787 (taken by any other cluster: a warning)
-                              scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                              local_directory=scratch, silence_logs=logging.ERROR) as cluster, \
-                    Client(cluster) as client:
-                yield client
+            # the scheduler's folder in the scratch one too (else a dask-scratch-space is left behind)
+            with dask.config.set({"temporary-directory": scratch}), \
+                    LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                 dashboard_address=None, memory_limit=memory_limit or _default_memory_limit(n),
+                                 # the scheduler's HTTP routes (health, metrics) start anyway: on a free
+                                 # loopback port, not on 8787 (taken by any other cluster: a warning)
+                                 scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                                 local_directory=scratch, silence_logs=logging.ERROR) as cluster:
+                # not ``with Client(...)``: that makes it the context's current client, a token
+                # only the thread that set it may reset, and run_fleet stops the cluster in another
+                client = Client(cluster)
+                try:
+                    yield client
+                finally:
+                    client.close()
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
 
@@ -237,20 +246,55 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None, progress_strea
 
     queue = todo()
     first = next(queue, None)           # nothing to audit (all done): no cluster is started
+    closing = None                      # the thread stopping the local cluster
     if first is not None:
-        with dask_client(opts.scheduler, opts.workers, opts.memory_limit) as client:
+        cluster = contextlib.ExitStack()
+        client = cluster.enter_context(dask_client(opts.scheduler, opts.workers, opts.memory_limit))
+        try:
             summary.workers = len(client.nthreads())
             _drive(client, itertools.chain([first], queue), opts, task, record, tick)
-    tick()
-    progress.close()
-    summary.wall_s = time.monotonic() - t0
-    if opts.analyse:
-        from .baselines import analyse
-        from .page import write_page
+        except BaseException:           # an error or Ctrl-C: stop the cluster here, then propagate
+            cluster.close()
+            raise
+        if opts.scheduler or not opts.analyse:
+            cluster.close()             # an existing cluster: only our client to close, at once
+        else:
+            # stopping a LocalCluster (its nannies, worker processes, scheduler) is about half a
+            # second of waiting, a fixed cost of every run: every result is written by now, so it
+            # runs in a thread while this one does the analysis and the page, and is joined below
+            closing = _close_in_background(cluster, progress.stream)
+    try:
+        tick()
+        progress.close()
+        summary.wall_s = time.monotonic() - t0      # every log recorded (the analysis not included)
+        if opts.analyse:
+            from .baselines import analyse
+            from .page import write_page
 
-        analyse(store)
-        write_page(store)
+            t = time.monotonic()
+            analyse(store)
+            write_page(store)
+            summary.analysis_s = time.monotonic() - t
+    finally:                            # also on Ctrl-C: the cluster is stopped before we return
+        if closing is not None:
+            closing.join()
     return summary
+
+
+def _close_in_background(cluster: contextlib.ExitStack, stream) -> threading.Thread:
+    """``cluster.close()`` (the cluster's shutdown, then its scratch folder's removal) in a thread
+    of its own. A failure there is one warning line on ``stream``: the results are complete."""
+    def close() -> None:
+        try:
+            cluster.close()
+        except Exception as exc:  # noqa: BLE001 - the run's results are written: report, do not raise
+            stream.write(f"warning: stopping the local Dask cluster failed ({type(exc).__name__}: "
+                         f"{' '.join(str(exc).split())[:200]}); the results are complete\n")
+
+    # not a daemon: if the main thread dies first, the interpreter still waits for the cluster to stop
+    thread = threading.Thread(target=close, name="ekf-audit-cluster-close")
+    thread.start()
+    return thread
 
 
 

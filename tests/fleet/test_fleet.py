@@ -603,3 +603,44 @@ def test_store_arrays_are_the_arrays_pyarrow_builds():
     assert np.isnan(nan[0]) and nan[1] is None                 # NaN stays a value, None is the null
     with pytest.raises(TypeError):
         to_array([2.5], pa.int64())                              # pa.array refuses to truncate too
+
+
+def test_cluster_stopped_while_the_page_is_written_and_a_failed_stop_loses_nothing(fleet_dir, tmp_path, monkeypatch):
+    """The local cluster stops in a thread while the client writes the analysis and the page:
+    when run_fleet returns, no worker process is left and the cluster's scratch folder is gone. A
+    stop that fails (injected: the real close runs, then raises) is one warning line, and the
+    results, the fleet tables and the page are all there."""
+    import io
+    import tempfile
+
+    import psutil
+    from distributed import LocalCluster
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))     # the scratch folder lands here
+    (tmp_path / "tmp").mkdir()
+    real_close = LocalCluster.close
+
+    def failing_close(self, *args, **kwargs):
+        out = real_close(self, *args, **kwargs)
+        raise RuntimeError("injected: the scheduler did not answer")
+
+    logs = [str(fleet_dir / "V1" / f"flight_0{i}.ulg") for i in (1, 2, 3)]
+    for inject in (False, True):
+        if inject:
+            monkeypatch.setattr(LocalCluster, "close", failing_close)
+        err = io.StringIO()
+        out = tmp_path / f"out{int(inject)}"
+        s = run_fleet(logs, FleetOptions(out=str(out), workers=2, quiet=True), progress_stream=err)
+        assert (s.audited, s.n_failed) == (3, 0) and s.analysis_s > 0
+        workers = [p for p in psutil.Process().children(recursive=True)
+                   if "resource_tracker" not in " ".join(p.cmdline())]
+        assert workers == []
+        assert list((tmp_path / "tmp").iterdir()) == []
+        lines = err.getvalue().splitlines()
+        if inject:
+            assert len(lines) == 1 and lines[0].startswith("warning: stopping the local Dask cluster failed")
+            assert "injected: the scheduler did not answer" in lines[0]
+        else:
+            assert lines == []
+        assert _con(out).execute("SELECT count(*) FROM flights").fetchone()[0] == 3
+        assert (out / "index.html").exists() and (out / "baselines" / f"_fleet.v{SCHEMA_VERSION}.parquet").exists()
