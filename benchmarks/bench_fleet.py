@@ -13,17 +13,20 @@
                 this machine without Dask (and without its isolation: one crashing log loses every
                 pending task of a bare pool);
      fleet w=1  ``run_fleet(..., workers=1)`` into a fresh folder (LocalCluster start, hashing,
-                scheduling, Parquet writes, the analysis and the page included);
+                scheduling, Parquet writes, the analysis and the page included; the cluster stops
+                in a thread while the client writes the analysis and the page);
      fleet w=2  the same with 2 workers;
      fleet w=2 half  the same on the first half of the logs (client memory vs number of logs).
    The parent samples the RSS of the client process and of each of its descendants (the Dask
    workers) every 50 ms with psutil and keeps the peaks.
 3. Prints wall time, logs/s, MB/s, the speed-up over serial, the peak RSS of the client and of each
    worker, and the per-log overhead of the fleet machinery:
-     overhead/log = (wall(w=1) - cluster start/stop - analysis+page - sum of the worker audit times) / logs
-   (the worker audit times come from flights.audit_s; cluster start/stop and analysis are timed
-   in the child), and the steady-state speed-up: serial wall / (w=2 wall - cluster start/stop -
-   analysis+page), the rate a fleet of thousands of logs sees once the fixed costs are paid.
+     overhead/log = (recorded(w=1) - cluster start - sum of the worker audit times) / logs
+   where recorded is run_fleet's time until every log is recorded (``Summary.wall_s``; the
+   analysis and page come after it, ``Summary.analysis_s``), the worker audit times come from
+   flights.audit_s and the cluster's start and stop are timed in the child on a cluster of its
+   own; and the steady-state speed-up: serial wall / (recorded(w=2) - cluster start), the rate a
+   fleet of thousands of logs sees once the fixed costs are paid.
 4. The peer, side by side: Auterion's ``batch_process_logdata_ekf`` (ecl_ekf_analysis, a serial
    loop, PX4 ULog only) over the ULog logs, against our serial loop and ``--workers 2`` on the same
    ULog logs. ``--peer`` names the Python that has it installed (not on PyPI: install it from its
@@ -144,25 +147,20 @@ def child(mode: str, listfile: str, out: str, workers) -> None:
         res["peer_rc"] = cp.returncode
         res["peer_json"] = len(glob.glob(os.path.join(folder, "*.json")))
     else:
-        from auditor.fleet.baselines import analyse
-        from auditor.fleet.page import write_page
         from auditor.fleet.run import FleetOptions, dask_client, run_fleet
         from auditor.fleet.store import Store
 
-        t = time.perf_counter()
         workers = int(workers)
+        t = time.perf_counter()
         with dask_client(None, workers):
-            pass
-        res["cluster_start_stop_s"] = time.perf_counter() - t
+            res["cluster_start_s"] = time.perf_counter() - t
+            t = time.perf_counter()
+        res["cluster_stop_s"] = time.perf_counter() - t
         t0 = time.perf_counter()
         # the logs are given as files: discovery by content, hashing and resume bookkeeping included
-        s = run_fleet(paths, FleetOptions(out=out, workers=workers, quiet=True, analyse=False))
-        t = time.perf_counter()
-        store = Store(out)
-        analyse(store)
-        write_page(store)
-        res["analysis_page_s"] = time.perf_counter() - t
-        con = store.connect()
+        s = run_fleet(paths, FleetOptions(out=out, workers=workers, quiet=True))
+        res["recorded_s"], res["analysis_page_s"] = s.wall_s, s.analysis_s
+        con = Store(out).connect()
         res["audit_s"], res["worker_peak_rss_mb_reported"] = con.execute(
             "SELECT sum(audit_s), max(worker_peak_rss_mb) FROM flights").fetchone()
         res["audited"], res["failed"] = s.audited, s.n_failed
@@ -244,15 +242,18 @@ def main() -> None:
               f"{r['bytes'] / 1e6 / r['wall_s']:6.1f} {serial / r['wall_s'] if r['logs'] == len(paths) else float('nan'):8.2f} "
               f"{r['client_peak_mb']:9.0f}  {', '.join(f'{w:.0f}' for w in r['worker_peaks_mb'][:2])}")
     w1, w2 = runs[2], runs[3]
-    over = (w1["wall_s"] - w1["analysis_page_s"] - w1["audit_s"]) / w1["logs"]
-    steady = w2["wall_s"] - w2["cluster_start_stop_s"] - w2["analysis_page_s"]
-    print(f"cluster start+stop {w1['cluster_start_stop_s']:.2f} s (w=1), {w2['cluster_start_stop_s']:.2f} s (w=2); "
-          f"analysis+page {w1['analysis_page_s']:.2f} s (w=1), {w2['analysis_page_s']:.2f} s (w=2); serial audit "
-          f"time {runs[0]['audit_s']:.2f} s, w=1 worker audit time {w1['audit_s']:.2f} s")
-    print(f"steady state, w=2 without cluster start/stop and analysis: {steady:.2f} s, {serial / steady:.2f}x serial "
-          f"(the bare pool of 2: {serial / runs[1]['wall_s']:.2f}x)")
-    print(f"per-log overhead of the fleet machinery (w=1, cluster start/stop included in the wall): {1000 * over:.0f} ms; "
-          f"without the start/stop: {1000 * (over - w1['cluster_start_stop_s'] / w1['logs']):.0f} ms")
+    over = (w1["recorded_s"] - w1["cluster_start_s"] - w1["audit_s"]) / w1["logs"]
+    steady = w2["recorded_s"] - w2["cluster_start_s"]
+    print(f"cluster start {w1['cluster_start_s']:.2f} s + stop {w1['cluster_stop_s']:.2f} s (w=1), "
+          f"{w2['cluster_start_s']:.2f} + {w2['cluster_stop_s']:.2f} s (w=2); analysis+page {w1['analysis_page_s']:.2f} s "
+          f"(w=1), {w2['analysis_page_s']:.2f} s (w=2), the stop meanwhile; after the last log recorded, "
+          f"{w1['wall_s'] - w1['recorded_s']:.2f} s (w=1), {w2['wall_s'] - w2['recorded_s']:.2f} s (w=2) to the end; "
+          f"serial audit time {runs[0]['audit_s']:.2f} s, w=1 worker audit time {w1['audit_s']:.2f} s")
+    print(f"steady state, w=2 from the cluster up to the last log recorded: {steady:.2f} s, {serial / steady:.2f}x "
+          f"serial (the bare pool of 2: {serial / runs[1]['wall_s']:.2f}x)")
+    print(f"per-log overhead of the fleet machinery (w=1, beyond the audits, cluster start excluded): "
+          f"{1000 * over:.0f} ms; with every fixed cost (end-to-end wall): "
+          f"{1000 * (w1['wall_s'] - w1['audit_s']) / w1['logs']:.0f} ms")
     print(f"client peak RSS: {runs[4]['client_peak_mb']:.0f} MB for {runs[4]['logs']} logs, "
           f"{w2['client_peak_mb']:.0f} MB for {w2['logs']} logs")
     ulogs = [p for p in paths if p.endswith(".ulg")]

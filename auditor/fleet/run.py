@@ -250,6 +250,8 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None, progress_strea
     if first is not None:
         cluster = contextlib.ExitStack()
         client = cluster.enter_context(dask_client(opts.scheduler, opts.workers, opts.memory_limit))
+        if opts.analyse:                # its imports while the workers audit, not after the last log
+            threading.Thread(target=_import_analysis, name="ekf-audit-imports", daemon=True).start()
         try:
             summary.workers = len(client.nthreads())
             _drive(client, itertools.chain([first], queue), opts, task, record, tick)
@@ -279,6 +281,19 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None, progress_strea
         if closing is not None:
             closing.join()
     return summary
+
+
+def _import_analysis() -> None:
+    """Import what the analysis and the page need and the run does not (DuckDB, jinja2: 0.2-0.3 s
+    of the client's CPU): in a thread during the audits, this costs the workers a little of a core;
+    after the last log it is the run's critical path, with the workers gone and a core idle."""
+    try:
+        import duckdb  # noqa: F401
+        import jinja2  # noqa: F401
+
+        from . import baselines, page  # noqa: F401
+    except ImportError:                 # the analysis imports them again, and says what is missing
+        pass
 
 
 def _close_in_background(cluster: contextlib.ExitStack, stream) -> threading.Thread:

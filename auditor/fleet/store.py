@@ -21,7 +21,9 @@ of logs whose flights file exists, so a half-recorded log is never visible.
 
 from __future__ import annotations
 
+import array
 import datetime as dt
+import itertools
 import json
 import math
 import operator
@@ -201,31 +203,29 @@ def to_array(values: list, typ):
     import pyarrow as pa
 
     n = len(values)
-    valid = np.array([v is not None for v in values], bool)
-    nulls = n - int(valid.sum())
-    bitmap = pa.py_buffer(np.packbits(valid, bitorder="little")) if nulls else None
+    nulls = sum(v is None for v in values)
+    bitmap = pa.py_buffer(np.packbits([v is not None for v in values], bitorder="little")) if nulls else None
 
     def offsets(lengths):
-        return pa.py_buffer(np.concatenate(([0], np.cumsum(lengths, dtype=np.int64))).astype(np.int32))
+        return pa.py_buffer(array.array("i", itertools.accumulate(lengths, initial=0)))
 
     if pa.types.is_string(typ):
         data = [b"" if v is None else str.encode(v) for v in values]
-        return pa.Array.from_buffers(typ, n, [bitmap, offsets([len(b) for b in data]), pa.py_buffer(b"".join(data))],
-                                     nulls)
-    if pa.types.is_list(typ):
-        child = to_array([x for v in values if v is not None for x in v], typ.value_type)
-        return pa.Array.from_buffers(typ, n, [bitmap, offsets([0 if v is None else len(v) for v in values])], nulls,
-                                     children=[child])
-    if pa.types.is_boolean(typ):
-        data = np.packbits(np.array([bool(v) for v in values], bool), bitorder="little")
-    elif pa.types.is_timestamp(typ) and typ.unit == "us":     # since 1970 UTC (a naive datetime is UTC)
-        data = np.array([0 if v is None else (v.replace(tzinfo=v.tzinfo or dt.timezone.utc) - _EPOCH) // _US
-                         for v in values], np.int64)
+        return pa.Array.from_buffers(typ, n, [bitmap, offsets(map(len, data)), pa.py_buffer(b"".join(data))], nulls)
+    if pa.types.is_float64(typ):
+        data = array.array("d", [0.0 if v is None else v for v in values])
     elif pa.types.is_int64(typ):
-        data = np.array([0 if v is None else int(v) if isinstance(v, float) and v.is_integer() else operator.index(v)
-                         for v in values], np.int64)
-    elif pa.types.is_float64(typ):
-        data = np.array([0.0 if v is None else v for v in values], np.float64)
+        data = array.array("q", [0 if v is None else int(v) if isinstance(v, float) and v.is_integer()
+                                 else operator.index(v) for v in values])
+    elif pa.types.is_boolean(typ):
+        data = np.packbits([bool(v) for v in values], bitorder="little")
+    elif pa.types.is_list(typ):
+        child = to_array([x for v in values if v is not None for x in v], typ.value_type)
+        return pa.Array.from_buffers(typ, n, [bitmap, offsets(0 if v is None else len(v) for v in values)], nulls,
+                                     children=[child])
+    elif pa.types.is_timestamp(typ) and typ.unit == "us":     # since 1970 UTC (a naive datetime is UTC)
+        data = array.array("q", [0 if v is None else (v.replace(tzinfo=v.tzinfo or dt.timezone.utc) - _EPOCH) // _US
+                                 for v in values])
     else:
         raise TypeError(f"no store column of type {typ}")
     return pa.Array.from_buffers(typ, n, [bitmap, pa.py_buffer(data)], nulls)
