@@ -204,7 +204,8 @@ def to_array(values: list, typ):
 
     n = len(values)
     nulls = sum(v is None for v in values)
-    bitmap = pa.py_buffer(np.packbits([v is not None for v in values], bitorder="little")) if nulls else None
+    bitmap = pa.py_buffer(np.packbits(np.array([v is not None for v in values], bool), bitorder="little")) \
+        if nulls else None
 
     def offsets(lengths):
         return pa.py_buffer(array.array("i", itertools.accumulate(lengths, initial=0)))
@@ -218,7 +219,7 @@ def to_array(values: list, typ):
         data = array.array("q", [0 if v is None else int(v) if isinstance(v, float) and v.is_integer()
                                  else operator.index(v) for v in values])
     elif pa.types.is_boolean(typ):
-        data = np.packbits([bool(v) for v in values], bitorder="little")
+        data = np.packbits(np.array([bool(v) for v in values], bool), bitorder="little")
     elif pa.types.is_list(typ):
         child = to_array([x for v in values if v is not None for x in v], typ.value_type)
         return pa.Array.from_buffers(typ, n, [bitmap, offsets(0 if v is None else len(v) for v in values)], nulls,

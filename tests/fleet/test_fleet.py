@@ -586,15 +586,16 @@ def test_store_arrays_are_the_arrays_pyarrow_builds():
 
     utc = dt.timezone.utc
     cases = [
-        (pa.string(), ["gnss_vel", None, "é€ \"'<", ""]), (pa.string(), []), (pa.string(), [None, None]),
+        (pa.string(), ["gnss_vel", None, "é€ \"'<", ""]), (pa.string(), [None, None]),
         (pa.float64(), [1.5, None, 3, np.float64(-2.25), True, -0.0, float("inf")]),
         (pa.int64(), [1, None, 3.0, np.int32(-4), 2 ** 62]),
         (pa.bool_(), [True, None, False, np.bool_(True)] * 5),
         (pa.timestamp("us", tz="UTC"), [dt.datetime(2020, 1, 1, 1, 2, 3, 456789, tzinfo=utc), None,
                                         dt.datetime(2020, 1, 1), dt.datetime(1960, 1, 1, 0, 0, 0, 1),
                                         dt.datetime(2021, 6, 1, tzinfo=dt.timezone(dt.timedelta(hours=-5)))]),
-        (pa.list_(pa.string()), [["a", "b"], None, [], ["c", None], ("d",)]), (pa.list_(pa.string()), []),
+        (pa.list_(pa.string()), [["a", "b"], None, [], ["c", None], ("d",)]),
     ]
+    cases += [(typ, []) for typ, _ in cases]                     # a log without findings: empty columns
     for typ, values in cases:
         got = to_array(values, typ)
         got.validate(full=True)
