@@ -164,13 +164,17 @@ def trends(flights: list[dict], metrics) -> tuple[list[dict], list[dict]]:
     return rows, findings
 
 
-def analyse(store) -> dict:
-    """Compute and write baselines, trends and the fleet findings; returns counts."""
-    con = store.connect(("sensors",), memory=("flights",))
+def analyse(store, con=None) -> dict:
+    """Compute and write baselines, trends and the fleet findings; returns counts. ``con``: an open
+    :meth:`Store.connect` connection with ``flights`` and ``sensors`` to use (else one is opened
+    and closed)."""
+    own = con is None
+    con = store.connect(("sensors",), memory=("flights",)) if own else con
     try:
         flights, metrics = _frames(con)
     finally:
-        con.close()
+        if own:
+            con.close()
     base, out_f, trend, trend_f = [], [], [], []
     if flights is not None:
         base, out_f = baselines(flights, metrics)

@@ -117,8 +117,10 @@ def _href(store, sha: str) -> str:
     return os.path.join("results", f"{file_key(sha)}.json")
 
 
-def write_page(store, *, top: int = 200) -> str:
-    """Write ``DIR/index.html``; returns its path."""
+def write_page(store, *, top: int = 200, con=None) -> str:
+    """Write ``DIR/index.html``; returns its path. ``con``: an open :meth:`.Store.connect`
+    connection with ``flights`` and ``sensors`` to use (the analysis's: the fleet tables are
+    defined on it again), else one is opened and closed."""
     import jinja2
 
     from .. import __version__
@@ -127,7 +129,12 @@ def write_page(store, *, top: int = 200) -> str:
     from .baselines import largest_groups
     from .rules import MIN_BASELINE_FLIGHTS, MIN_TREND_FLIGHTS, OUTLIER_Z
 
-    con = store.connect(("sensors", "findings", "baselines", "trends"), memory=("flights", "findings"))
+    own = con is None
+    fleet_tables = ("findings", "baselines", "trends")
+    if own:
+        con = store.connect(("sensors", *fleet_tables), memory=("flights", "findings"))
+    else:
+        store.define(con, fleet_tables, memory=("findings",))
     try:
         ranking = rank(store, con=con)
         n_vehicles = con.execute("SELECT count(DISTINCT vehicle_id) FROM flights").fetchone()[0]
@@ -140,7 +147,8 @@ def write_page(store, *, top: int = 200) -> str:
         # what the "not evaluated" notes of an empty table need (a second read of every sensor row)
         largest_airframe, largest_vehicle = largest_groups(con) if not baselines or not trends else (0, 0)
     finally:
-        con.close()
+        if own:
+            con.close()
     for r in ranking:
         r["href"], r["name"] = _href(store, r["sha256"]), os.path.basename(r["path"] or "")
     fleet_findings = [dict(code=r["code"], severity=r["severity"], vehicle_id=r["vehicle_id"], message=r["message"],

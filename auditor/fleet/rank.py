@@ -61,25 +61,25 @@ def rank(store, top: int | None = None, con=None) -> list[dict]:
 
 
 def _per_flight(con):
-    """Per sha256, each from one query over the whole table: (|log2 effect|, sensor, instance,
-    verdict, effect) of the sensor row of the worst |log2 effect|, (seconds, sensor) of the longest
-    rejected burst, the sorted distinct diagnoses, and (fail, warn, fleet codes). Rows and lists
-    from DuckDB directly: pandas (0.45 s to import) is not needed by the fleet client. Of rows
-    that tie, the first in the table's order wins."""
-    worst, burst = {}, {}
-    ev = con.execute("SELECT sha256, sensor, instance, verdict, effect FROM sensors "
-                     "WHERE verdict IS DISTINCT FROM 'not_evaluated' AND effect > 0").fetchall()
+    """Per sha256: (|log2 effect|, sensor, instance, verdict, effect) of the sensor row of the worst
+    |log2 effect|, (seconds, sensor) of the longest rejected burst, the sorted distinct diagnoses,
+    and (fail, warn, fleet codes). One read of each table (a query through the sensors view reads
+    every file again), plain rows: the fleet client does not import pandas (0.45 s). Of rows that
+    tie, the first in the table's order wins."""
+    worst, burst, diags = {}, {}, {}
+    rows = con.execute("SELECT sha256, sensor, instance, verdict, effect, rejected_longest_s, diagnoses "
+                       "FROM sensors").fetchall()
+    ev = [r for r in rows if r[3] != "not_evaluated" and r[4] is not None and r[4] > 0]
     lgs = np.abs(np.log2(np.array([r[4] for r in ev], float))).tolist()
-    for (sha, *row), lg in zip(ev, lgs):
+    for (sha, sensor, instance, verdict, effect, *_), lg in zip(ev, lgs):
         if sha not in worst or lg > worst[sha][0]:
-            worst[sha] = (lg, *row)
-    for sha, longest, sensor in con.execute(
-            "SELECT sha256, rejected_longest_s, sensor FROM sensors WHERE rejected_longest_s > 0").fetchall():
-        if sha not in burst or longest > burst[sha][0]:
+            worst[sha] = (lg, sensor, instance, verdict, effect)
+    for sha, sensor, _, _, _, longest, ds in rows:
+        if longest is not None and longest > 0 and (sha not in burst or longest > burst[sha][0]):
             burst[sha] = (longest, sensor)
-    diags = {sha: sorted(ds) for sha, ds in con.execute(
-        "SELECT sha256, list(DISTINCT d) FROM (SELECT sha256, unnest(diagnoses) AS d FROM sensors) GROUP BY sha256"
-    ).fetchall()}
+        if ds:
+            diags.setdefault(sha, set()).update(ds)
+    diags = {sha: sorted(ds) for sha, ds in diags.items()}
     counts = {sha: (n_fail, n_warn, sorted(fleet or [])) for sha, n_fail, n_warn, fleet in con.execute(
         "SELECT sha256, count(*) FILTER (WHERE severity = 'fail'), count(*) FILTER (WHERE severity = 'warn'), "
         "list(DISTINCT code) FILTER (WHERE origin = 'fleet') FROM findings GROUP BY sha256").fetchall()}

@@ -274,8 +274,12 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None, progress_strea
             from .page import write_page
 
             t = time.monotonic()
-            analyse(store)
-            write_page(store)
+            con = store.connect(("sensors",), memory=("flights",))    # one connection for both
+            try:
+                analyse(store, con=con)
+                write_page(store, con=con)
+            finally:
+                con.close()
             summary.analysis_s = time.monotonic() - t
     finally:                            # also on Ctrl-C: the cluster is stopped before we return
         if closing is not None:

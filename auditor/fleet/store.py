@@ -351,17 +351,24 @@ class Store:
         per-file cost, 1-4 ms with thousands of logs, that a query's projection keeps small
         (measured on 3,180 logs: all sensor columns 10 s, two of them 3 s)."""
         con = _duckdb()
-        for t in ("flights", *(t for t in VIEWS if t in tables and t != "flights")):
+        self.define(con, ("flights", *tables), memory)
+        return con
+
+    def define(self, con, tables: tuple, memory: tuple = ()) -> None:
+        """Define ``tables`` (again) on an open :meth:`connect` connection, as :meth:`connect` does
+        (``flights`` only when named, and first). The page reads the fleet tables the analysis
+        has just rewritten over the analysis's own connection: a new one costs 0.2 s at 45 logs
+        (DuckDB's start, the flights table, the footers of every sensors file)."""
+        for t in (t for t in VIEWS if t in tables):
             if any((self.out / t).glob(f"*.v{SCHEMA_VERSION}.parquet")):
                 src = self._read(con, t)
                 kind = "TEMP TABLE" if t in memory else "VIEW"
-                con.execute(f"CREATE {kind} {t} AS SELECT * FROM {src} "
+                con.execute(f"CREATE OR REPLACE {kind} {t} AS SELECT * FROM {src} "
                             + ("" if t in ("flights", "baselines", "trends") else
                                "WHERE sha256 IN (SELECT sha256 FROM flights)"))
             else:
                 cols = ", ".join(f"NULL::{_duck(typ)} AS {n}" for n, typ in _types().get(t, {"sha256": None}).items())
-                con.execute(f"CREATE VIEW {t} AS SELECT {cols} WHERE false")
-        return con
+                con.execute(f"CREATE OR REPLACE VIEW {t} AS SELECT {cols} WHERE false")
 
 
 def _duckdb():
