@@ -23,7 +23,9 @@ worker, bound to 127.0.0.1, no dashboard) or for ``--scheduler ADDR``; :func:`ru
   as another log crashes it or a timeout restart takes it down. Suspects are audited again at the
   end of the run, one at a time with nothing else in flight, so a death there is the log's own; only
   then is it recorded as failed (``killed``). A finished result lost with its worker before the
-  client fetched it is audited again. Every other log completes.
+  client fetched it is audited again. Every other log completes;
+* then writes the baselines, trends and the page, while a LocalCluster stops in a thread of its
+  own (joined before returning). The client never imports pandas (the workers do).
 
 Scheduler settings the run relies on (set for a LocalCluster; set them on a real cluster's
 scheduler and workers, see README): ``distributed.scheduler.allowed-failures = 1`` (one retry
