@@ -89,6 +89,9 @@ class InnovationStream:
     ratio_quantum: float | None = None  # the logged sqrt(test ratio) is truncated to multiples of this
     # why no chi-square verdict can be drawn from this stream whatever its samples (None: it can)
     not_evaluable: str | None = None
+    # (n,) S_test / S_fused where the firmware gates against another variance than it fuses with
+    # (ArduPilot GNSS velocity): the ratio-based NIS times this is the NIS against the fused S
+    ratio_variance_scale: np.ndarray | None = None
 
     @property
     def dim(self) -> int:
@@ -116,6 +119,7 @@ class InnovationStream:
             noise_param=self.noise_param, delay_param=self.delay_param,
             observation=pick(self.observation), observation_variance=pick(self.observation_variance),
             rate_note=self.rate_note, ratio_quantum=self.ratio_quantum, not_evaluable=self.not_evaluable,
+            ratio_variance_scale=pick(self.ratio_variance_scale),
         )
 
 

@@ -48,6 +48,9 @@ RULES = (
          "follow the manoeuvres; fix the heading first"),
     Rule("gnss_vel", frozenset({"time_delay"}), ("gnss_pos",), frozenset({"non_white", "overconfident"}),
          "the receiver's delay shows in its position as well; fix the delay first"),
+    Rule("gnss_vel", frozenset({"time_delay"}), ("heading",), frozenset({"non_white"}),
+         "the filter corrects its yaw against late velocities in every turn, so the heading wanders with the "
+         "turns too; fix the delay first", slow_only=True),
     Rule("baro_hgt", frozenset({"drifting"}), ("gnss_vel",), frozenset({"biased"}),
          "the filter follows the drifting barometer, so its vertical velocity disagrees with GNSS"),
     Rule("gnss_vel", frozenset({"overconfident", "non_white"}), ("baro_hgt",), frozenset({"non_white", "overconfident"}),
@@ -123,7 +126,8 @@ class RootCause(Check):
     One fault seen on several streams. Rules, per EKF instance: a biased heading (EKF301/EKF303)
     explains GNSS velocity and position that are non-white, overconfident, biased or delayed (a yaw
     error rotates the accelerometer's thrust); a GNSS-velocity delay explains the GNSS position's
-    non-whiteness; a drifting barometer explains a GNSS vertical-velocity bias; GNSS velocity that
+    non-whiteness, and a heading non-white by the variance ratio alone (the filter corrects its yaw
+    against late velocities in every turn: slow wander, no large correlation); a drifting barometer explains a GNSS vertical-velocity bias; GNSS velocity that
     is overconfident or non-white explains a non-white or overconfident barometer *when the baro
     innovations carry the same vertical error as the GNSS vertical-velocity innovations*
     (correlation of the normalised baro innovation with the mean normalised GNSS vertical-velocity

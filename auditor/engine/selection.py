@@ -35,7 +35,9 @@ def stream_nis(s: InnovationStream) -> tuple[np.ndarray, int]:
     * ``worst_axis`` (ArduPilot 3-axis mag): m = gate^2 * r = max_i nu_i^2/S_ii, mapped to an
       equivalent chi2(1) value (:func:`worst_axis_to_chi2_1`), dof 1.
 
-    The ArduPilot kinds use the ratio, not nu^2/S: rows whose truncated ratio reads 0 have no
+    Where the firmware gates against another variance than it fuses with, the stream's
+    ``ratio_variance_scale`` (S_test / S_fused per row) turns the ratio's NIS into the NIS against
+    the fused S.  The ArduPilot kinds use the ratio, not nu^2/S: rows whose truncated ratio reads 0 have no
     implied S but a known, tiny NIS, and dropping them would bias the test high.
     ``worst_axis`` is also PX4 ``estimator_status``'s maximum over axes (dim = the axes in the max).
     ``filtered`` (a low-pass filtered test ratio): no NIS can be rebuilt, NaN.
@@ -46,6 +48,8 @@ def stream_nis(s: InnovationStream) -> tuple[np.ndarray, int]:
         return nis(s.innovation, s.innovation_variance), s.dim
     r = s.test_ratio[:, 0] if s.test_ratio.ndim == 2 else s.test_ratio
     value = dequantised_ratio(r, s.ratio_quantum) * s.gate**2
+    if s.ratio_variance_scale is not None:
+        value = value * s.ratio_variance_scale
     if s.nis_kind == "exact":
         return value, 1
     if s.nis_kind == "pooled":

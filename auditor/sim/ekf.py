@@ -222,6 +222,7 @@ def run_filter(traj: Trajectory, sens: Sensors, cfg: FilterConfig) -> FilterRun:
     a_nav = np.zeros((n, 3))
     roll, pitch = traj.euler[:, 0], traj.euler[:, 1]
     acc_mag = 0.0
+    spd_acc = 0.0                                              # EKF3 gpsSpdAccuracy
     lever = np.asarray(cfg.lever_arm, float)
 
     # initialise from the first measurements (like EKF alignment on the ground)
@@ -251,9 +252,14 @@ def run_filter(traj: Trajectory, sens: Sensors, cfg: FilterConfig) -> FilterRun:
                 if np.any(lever):
                     zv = zv - rot @ np.cross(traj.rate_body[k], lever)
                 if ap:
+                    # EKF3 FuseVelPosNED: gated against VELNE^2 + manoeuvre term on every axis, fused
+                    # with the receiver's (peak-held) speed accuracy floored at VELNE / VELD
+                    if j > 0:
+                        spd_acc *= 1.0 - min(0.2 * (sens.gnss_t[j] - sens.gnss_t[j - 1]), 1.0)
+                    spd_acc = max(spd_acc, sens.gnss_sacc[j], cfg.gnss_vel_noise)
                     r_chk = cfg.gnss_vel_noise ** 2 + (0.05 * acc_mag) ** 2
-                    rv = np.array([max(sens.gnss_sacc[j], cfg.gnss_vel_noise) ** 2 + (0.05 * acc_mag) ** 2] * 2
-                                  + [cfg.gnss_veld_noise ** 2 + (0.07 * acc_mag) ** 2])
+                    rv = np.array([max(spd_acc, cfg.gnss_vel_noise) ** 2] * 2
+                                  + [max(spd_acc, cfg.gnss_veld_noise) ** 2])
                     rchk = np.array([r_chk] * 3)
                 else:
                     sv = max(sens.gnss_sacc[j], cfg.gnss_vel_noise, 0.01)

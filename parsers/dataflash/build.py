@@ -36,7 +36,8 @@ import re
 
 import numpy as np
 
-from .ekf import EkfParams, core_streams, gnss_vel_axes, height_sensor
+from .ekf import (EkfParams, VelocityFusionInputs, apply_velocity_fusion_noise, core_streams, gnss_vel_axes,
+                  height_sensor, nav_acceleration)
 from .records import DataFlash, MissingColumn, Table, text
 from ..intervals import time_intervals
 from ..model import (
@@ -60,12 +61,14 @@ WANTED: dict[str, list[str] | None] = {
     **{f"{fam}{i}": None for fam in ("XKF", "NKF") for i in (1, 3, 4, 5, 6, 8, 9)},
     # the output predictor rows: only what _states reads (a third of XKF1's bytes at 500 MB)
     **{name: ["TimeUS", "C", "PN", "PE", "PD", "VN", "VE", "VD", "Yaw"] for name in ("XKF1", "NKF1", "NKF6")},
+    # accelerometer bias estimates: the IMU reference is corrected with them (_acceleration_ned)
+    "XKF2": ["TimeUS", "C", "AX", "AY", "AZ"], "NKF2": ["TimeUS", "C", "AZbias"],
     "XKFS": None, "XKV1": None, "NKFS": None, "XKQ": None, "NKQ": None,
     "XKY0": ["TimeUS", "C", "YC", "YCS"], "NKY0": ["TimeUS", "C", "YC", "YCS"],
     "IMU": ["TimeUS", "I", "GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ"], "RATE": ["TimeUS", "R", "P", "Y"],
     "ATT": ["TimeUS", "Roll", "Pitch", "Yaw"],
     "SIM": ["TimeUS", "Lat", "Lng", "Alt", "Yaw"], "SIM2": ["TimeUS", "VN", "VE", "VD"],
-    "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status", "Alt", "GMS", "GWk"],
+    "ORGN": None, "STAT": ["TimeUS", "isFlying"], "GPS": ["TimeUS", "I", "Status", "Alt", "GMS", "GWk", "NSats"],
     "GPA": ["TimeUS", "I", "HAcc", "SAcc", "VAcc"], "BARO": ["TimeUS", "I", "Alt"], "RFND": None,
     "PARM": None, "MSG": None, "EV": None, "ERR": None, "MODE": None, "VER": None,
 }
@@ -144,6 +147,7 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
         warnings.append(f"height innovations not exported: {hgt_note}")
 
     log.heights = _heights(df)          # before _gps_fixes, which releases the GPS records
+    receiver = _part(warnings, "receiver speed accuracy", None, _receiver_speed, df)
     fixes = _gps_fixes(df)
     for core, t in sorted(cores.items()):
         x3, x4 = t.get("3"), t.get("4")
@@ -177,6 +181,7 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     log.states = _part(warnings, "states", {}, _states, cores, family)
     cores.clear()     # peak memory: the per-core tables are copied into the model by now
     log.motion = _part(warnings, "motion", None, _motion, df, log)
+    _part(warnings, "GNSS velocity fusion noise", None, _velocity_fusion_noise, log, receiver, ep)
     log.truth = _part(warnings, "truth", None, _truth, df, log, warnings)
     log.receiver = _part(warnings, "receiver accuracy", None, _receiver, df)
     log.in_air, log.in_air_source = _part(warnings, "in-air time", ([], "unknown: damaged records"),
@@ -414,6 +419,49 @@ def _heights(df: DataFlash) -> list[SensorHeight]:
     return out
 
 
+def _velocity_fusion_noise(log: FlightLog, receiver, ep: EkfParams) -> None:
+    """Every pooled GNSS velocity stream moved to its fused variance (``ekf.apply_velocity_fusion_noise``),
+    with ``accNavMag`` from the IMU's NED acceleration (``log.motion``), else from the core's velocity."""
+    mo = log.motion
+    imu = mo is not None and mo.acceleration_ned is not None and np.isfinite(mo.acceleration_ned).any()
+    for s in log.streams:
+        if s.sensor != "gnss_vel" or s.nis_kind != "pooled":
+            continue
+        inputs, src = None, ""
+        if receiver is not None and imu:
+            ok = np.isfinite(mo.acceleration_ned).all(axis=1)
+            inputs = VelocityFusionInputs(*receiver, acc_us=mo.time_us[ok],
+                                          acc=np.sqrt((mo.acceleration_ned[ok] ** 2).sum(axis=1)))
+            src = "the IMU's NED acceleration"
+        elif receiver is not None and s.instance in log.states:
+            st = log.states[s.instance]
+            inputs = VelocityFusionInputs(*receiver, acc_us=st.time_us,
+                                          acc=nav_acceleration(st.time_us, st.velocity_ned))
+            src = "the core's XKF1 velocity (no IMU logged; its resets included)"
+        apply_velocity_fusion_noise(s, ep, inputs, acc_source=src)
+
+
+def _receiver_speed(df: DataFlash):
+    """(times, GPA.SAcc, GPS.NSats held onto them or None) of receiver 0, in time order; None
+    without GPA.SAcc.  What the fused GNSS velocity noise depends on (``ekf.velocity_fusion_scale``)."""
+    gpa = df.decode("GPA")  # kept: _receiver takes it later
+    if gpa is None or not len(gpa) or "SAcc" not in gpa:
+        return None
+    sel = gpa["I"] == 0 if "I" in gpa else np.ones(len(gpa), bool)
+    tg = gpa["TimeUS"][sel].astype(np.int64)
+    order = np.argsort(tg, kind="stable")
+    tg, sacc = tg[order], np.asarray(gpa["SAcc"][sel], float)[order]
+    nsats = None
+    gps = df.decode("GPS")  # kept for _gps_fixes
+    if gps is not None and "NSats" in gps and len(gps):
+        gs = gps["I"] == 0 if "I" in gps else np.ones(len(gps), bool)
+        tn = gps["TimeUS"][gs].astype(np.int64)
+        o2 = np.argsort(tn, kind="stable")
+        nsats = hold_onto(tn[o2], np.asarray(gps["NSats"][gs], float)[o2], tg, 1_000_000)
+        nsats = np.where(np.isfinite(nsats), nsats, 6.0)
+    return tg, sacc, nsats
+
+
 def _gps_fixes(df: DataFlash) -> np.ndarray | None:
     """Arrival times of the 3-D fixes of GPS instance 0 (None when GPS is not logged)."""
     gps = df.take("GPS")
@@ -591,9 +639,11 @@ def _motion(df: DataFlash, log: FlightLog) -> Motion | None:
             rate_t = rt["TimeUS"].astype(np.int64)
             rate = np.radians(np.column_stack([rt["R"], rt["P"], rt["Y"]]).astype(np.float64))
             src += "; RATE R/P/Y (deg/s -> rad/s)"
-    acc = _acceleration_ned(df, imu, t[order])
+    bias, bias_src = _accel_bias(df, "NKF" if log.estimator == "EKF2" else "XKF")
+    acc = _acceleration_ned(df, imu, t[order], bias)
     if acc is not None:
-        src += "; IMU[0] accel rotated to NED with ATT, plus gravity, averaged between XKF1 rows"
+        src += (f"; IMU[0] accel{bias_src} rotated to NED with ATT, plus gravity, averaged between "
+                "XKF1 rows")
     return Motion(time_us=t[order], velocity_ned=vel, angular_rate=rate,
                   angular_rate_time_us=rate_t, acceleration_ned=acc, yaw=yaw, source=src)
 
@@ -602,12 +652,39 @@ GRAVITY = 9.80665
 ACC_BLOCK = 1 << 16   # IMU rows per block of the acceleration rotation
 
 
-def _acceleration_ned(df: DataFlash, imu, t_out: np.ndarray) -> np.ndarray | None:
+def _accel_bias(df: DataFlash, fam: str):
+    """((times, (n, 3) body-frame accelerometer bias in m/s^2) of EKF core 0, the core on IMU 0, and
+    a note) from XKF2.AX..AZ (EKF2 NKF2: the z bias alone), or (None, "") where not logged."""
+    x2 = df.take(fam + "2")
+    if x2 is None or not len(x2):
+        return None, ""
+    sel = x2["C"] == 0 if "C" in x2 else np.ones(len(x2), bool)
+    t = x2["TimeUS"][sel].astype(np.int64)
+    if fam == "XKF" and all(c in x2 for c in ("AX", "AY", "AZ")):
+        b = np.column_stack([x2[c][sel] for c in ("AX", "AY", "AZ")]).astype(np.float64)
+        note = " less core 0's bias estimate (XKF2.AX..AZ)"
+    elif fam == "NKF" and "AZbias" in x2:
+        z = np.asarray(x2["AZbias"][sel], np.float64)
+        if not x2.fmtu_scaled.get("AZbias"):
+            z = z / 100.0   # logged as 100 x m/s^2 (int8) without FMTU multipliers
+        b = np.column_stack([np.zeros(len(t)), np.zeros(len(t)), z])
+        note = " less core 0's z bias estimate (NKF2.AZbias)"
+    else:
+        return None, ""
+    order = np.argsort(t, kind="stable")
+    return (t[order], b[order]), note
+
+
+def _acceleration_ned(df: DataFlash, imu, t_out: np.ndarray, bias=None) -> np.ndarray | None:
     """Kinematic NED acceleration from the IMU, on the ``t_out`` time base (or None).
 
-    ``a_ned = R(roll, pitch, yaw) f_body + (0, 0, g)`` with R the body-to-NED rotation of ATT (ZYX
-    Euler). It contains no EKF corrections, which makes it the unbiased reference for delay
-    estimation. The IMU (25-400 Hz) is integrated to velocity and differenced between output
+    ``a_ned = R(roll, pitch, yaw) (f_body - b) + (0, 0, g)`` with R the body-to-NED rotation of ATT
+    (ZYX Euler) and ``b`` the filter's accelerometer bias estimate (``bias``: (times, (n, 3)), held
+    onto the IMU samples; none where not given). A body-frame bias left in turns with the heading and
+    integrates to a velocity error that moves with the turns like an antenna offset (simulated
+    180 s DataFlash flights, 0.05 m/s^2 turn-on bias: 0.3-0.6 m, 5 of 30 healthy flights flagged by
+    EKF502). Besides the bias it contains no EKF corrections, which makes it the unbiased reference
+    for delay estimation. The IMU (25-400 Hz) is integrated to velocity and differenced between output
     times, so the average over each interval is taken instead of aliasing vibration.
     """
     att = df.take("ATT")
@@ -629,6 +706,8 @@ def _acceleration_ned(df: DataFlash, imu, t_out: np.ndarray) -> np.ndarray | Non
         pitch = np.radians(np.interp(ti[blk], ta, att_pitch))
         yaw = np.interp(ti[blk], ta, att_yaw)
         f = np.column_stack([x[blk] for x in acc]).astype(np.float64)
+        if bias is not None:
+            f -= np.nan_to_num(hold_onto(bias[0], bias[1], ti[blk]))
         cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
         a[blk, 0] = cy * cp * f[:, 0] + (cy * sp * sr - sy * cr) * f[:, 1] + (cy * sp * cr + sy * sr) * f[:, 2]
         a[blk, 1] = sy * cp * f[:, 0] + (sy * sp * sr + cy * cr) * f[:, 1] + (sy * sp * cr - cy * sr) * f[:, 2]

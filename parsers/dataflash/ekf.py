@@ -42,14 +42,27 @@ innovations are 0.00-0.02) is credited back to the first row after its arrival
 the GNSS *velocity* innovations only when velocity is fused, so while velocity is rejected SV
 changes and IVN..IVD stay frozen: such rows are kept (the ratio is a new test) but their
 innovation and variance are set to NaN (stale), counted in the provenance notes.
+
+GNSS velocity is gated against another variance than it is fused with (EKF2/EKF3
+``FuseVelPosNED``; :func:`velocity_fusion_scale`).  The test uses, on every axis,
+``R_chk = VELNE_M_NSE^2 + (0.05 accNavMag)^2`` ("we don't want the acceptance radius to increase
+with reported GPS accuracy"); the fusion uses ``max(sAcc_env, VELNE_M_NSE)^2`` on N and E and
+``max(sAcc_env, VELD_M_NSE)^2`` on D when the receiver reports a speed accuracy (``sAcc_env``:
+:func:`speed_accuracy_envelope`), else ``VELNE^2 + (0.05 a)^2`` and ``VELD^2 + (0.07 a)^2``, times
+the satellite-count scaler squared.  So ``sum S`` from SV is rebuilt as ``sum P + k R_chk`` and
+moved to ``sum P + sum R_fuse`` (:func:`apply_velocity_fusion_noise`, once the log's IMU
+acceleration is known); the stream's variance is the fused one and its
+``ratio_variance_scale`` carries ``sum S_chk / sum S_fuse`` into the ratio-based NIS.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from dataclasses import dataclass
+
 from .records import Table
-from ..model import InnovationStream, Provenance
+from ..model import InnovationStream, Provenance, hold_onto
 
 # (sensor) -> (gate param suffix, default gate in hundredths of sigma, noise suffix, delay param)
 # EKF3 and EKF2 share suffixes; the prefix is EK3_ or EK2_.
@@ -74,6 +87,16 @@ TIMEOUT_BIT = {"gnss_pos": 0, "gnss_vel": 1, "baro_hgt": 2, "gnss_hgt": 2, "rng_
 SS_CONST_POS_MODE = 1 << 7       # nav_filter_status.const_pos_mode (AID_NONE)
 SS_USING_GPS = 1 << 13           # position fused from GPS within the last 4 s
 SS_REJECTING_AIRSPEED = 1 << 17  # EKF3 only
+
+
+#: the manoeuvre terms of the GNSS velocity noise (EKF2/EKF3 gpsNEVelVarAccScale, gpsDVelVarAccScale)
+VEL_ACC_SCALE_NE, VEL_ACC_SCALE_D = 0.05, 0.07
+#: firmware defaults of (VELNE_M_NSE, VELD_M_NSE), used where the log lacks them
+VEL_NOISE_DEFAULT = {"EK3_": (0.3, 0.5), "EK2_": (0.5, 0.7)}
+#: above this share of the check variance the manoeuvre term makes the fused variance unrecoverable
+MANOEUVRE_SHARE_MAX = 0.5
+#: a receiver accuracy this old at a fusion is not used (the firmware times GPS out after 1 s)
+RECEIVER_MAX_AGE_US = 1_000_000
 
 
 class EkfParams:
@@ -193,6 +216,145 @@ def implied_variance(nu: np.ndarray, ratio: np.ndarray, gate: float, kind: str) 
         s = num / (gate * gate * ratio)
     s[~(ratio > 0) | ~(num > 0) | ~np.isfinite(s)] = np.nan
     return np.repeat(s[:, None], k, axis=1)
+
+
+def speed_accuracy_envelope(t_us: np.ndarray, sacc: np.ndarray, floor: float) -> np.ndarray:
+    """The firmware's ``gpsSpdAccuracy`` after each fix: a decaying peak-hold of the receiver's sAcc.
+
+    ``readGpsData``: ``a = clip(0.0002 dt_ms, 0, 1)`` with ``dt_ms`` the time since the previous
+    fix (a 5 s time constant), ``e = max(e (1 - a), sAcc)``, capped at 50 m/s and floored at
+    ``floor`` (VELNE_M_NSE); 0 while the receiver reports no accuracy (sAcc <= 0).  A recursive
+    maximum, so a loop (one step per fix, ~10 k per hour).
+    """
+    out = np.empty(len(sacc))
+    e, prev = 0.0, None
+    for i, (t, s) in enumerate(zip(t_us.tolist(), np.asarray(sacc, float).tolist())):
+        if prev is not None:
+            e *= 1.0 - min(max(0.0002 * (t - prev) / 1000.0, 0.0), 1.0)
+        prev = t
+        e = max(min(max(e, s), 50.0), floor) if s > 0 else 0.0
+        out[i] = e
+    return out
+
+
+def gnss_noise_scaler(nsats: np.ndarray) -> np.ndarray:
+    """``gpsNoiseScaler``: the fused GNSS R is multiplied by its square; 1 with 6 or more
+    satellites, 1.4 with 5, 2 with fewer."""
+    return np.where(nsats >= 6, 1.0, np.where(nsats == 5, 1.4, 2.0))
+
+
+@dataclass
+class VelocityFusionInputs:
+    """What the fused GNSS velocity R depends on besides the parameters (:func:`velocity_fusion_scale`).
+
+    ``fix_us``/``sacc``/``nsats``: the receiver's fixes (GPA.SAcc, GPS.NSats of instance 0;
+    ``nsats`` None where not logged); ``acc_us``/``acc``: the magnitude of the vehicle's kinematic
+    NED acceleration (``accNavMag``: the firmware low-passes the IMU's, gravity removed).
+    """
+
+    fix_us: np.ndarray
+    sacc: np.ndarray
+    nsats: np.ndarray | None
+    acc_us: np.ndarray
+    acc: np.ndarray
+
+
+def nav_acceleration(t_us: np.ndarray, vel_ned: np.ndarray) -> np.ndarray:
+    """``|d v_NED / dt|`` between rows: ``accNavMag`` where no IMU acceleration is logged (it carries
+    the filter's velocity resets, which the IMU's does not)."""
+    if len(t_us) < 2:
+        return np.zeros(len(t_us))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = np.gradient(np.asarray(vel_ned, float), t_us * 1e-6, axis=0)
+    mag = np.sqrt((a * a).sum(axis=1))
+    return np.where(np.isfinite(mag), mag, 0.0)
+
+
+def velocity_fusion_scale(t_us: np.ndarray, nu: np.ndarray, ratio: np.ndarray, gate: float,
+                          params: EkfParams, inputs: VelocityFusionInputs,
+                          usable: np.ndarray | None = None, sacc_source: str = "GPA.SAcc",
+                          acc_source: str = "IMU") -> tuple[np.ndarray, np.ndarray, str]:
+    """Per row: (``sum S_chk / sum S_fuse``, ``sum S_fuse / k``, a note) of the pooled velocity test.
+
+    ``sum S_chk = sum nu^2 / (g^2 r)`` (the logged ratio), ``sum P = sum S_chk - k R_chk``, and
+    ``sum S_fuse = sum P + sum_i R_fuse_i`` (module docstring).  Rows where ``sum S_chk`` is
+    undefined (ratio or innovations 0) take ``sum P`` from the nearest defined row before them
+    (the next one at the start), as do rows not ``usable`` (frozen innovations); ``sum P`` is
+    floored at 0 against quantisation.  Rows whose manoeuvre term ``k (0.05 a)^2`` is over
+    ``MANOEUVRE_SHARE_MAX`` of ``sum S_chk`` keep ``sum S_chk`` (scale 1).
+    """
+    k = nu.shape[1]
+    pre = params.prefix
+    ne_default, d_default = VEL_NOISE_DEFAULT.get(pre, VEL_NOISE_DEFAULT["EK3_"])
+    vne = float(params.p.get(pre + "VELNE_M_NSE", ne_default))
+    vd = float(params.p.get(pre + "VELD_M_NSE", d_default))
+    vne_c, vd_c = min(max(vne, 0.05), 5.0), min(max(vd, 0.05), 5.0)
+    acc = np.interp(t_us, inputs.acc_us, inputs.acc) if len(inputs.acc_us) else np.zeros(len(t_us))
+    r_chk = vne_c ** 2 + (VEL_ACC_SCALE_NE * acc) ** 2
+    env = speed_accuracy_envelope(inputs.fix_us, inputs.sacc, vne)
+    held = hold_onto(inputs.fix_us, env, t_us, RECEIVER_MAX_AGE_US)
+    reported = np.nan_to_num(held) > 0
+    r_ne = np.where(reported, np.clip(np.nan_to_num(held), vne, 50.0) ** 2, r_chk)
+    r_d = np.where(reported, np.clip(np.nan_to_num(held), vd, 50.0) ** 2,
+                   vd_c ** 2 + (VEL_ACC_SCALE_D * acc) ** 2)
+    scaler = np.ones(len(t_us))
+    if inputs.nsats is not None and len(inputs.nsats):
+        ns = hold_onto(inputs.fix_us, inputs.nsats, t_us, RECEIVER_MAX_AGE_US)
+        scaler = np.where(np.isfinite(ns), gnss_noise_scaler(np.nan_to_num(ns, nan=6)), 1.0)
+    r_fuse_sum = (2 * r_ne + (r_d if k == 3 else 0.0)) * scaler ** 2
+    nu2 = (nu.astype(np.float64) ** 2).sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        p_sum = nu2 / (gate * gate * ratio) - k * r_chk
+    ok = np.isfinite(p_sum) & (ratio > 0) & (nu2 > 0)
+    if usable is not None:
+        ok &= usable
+    if ok.any():
+        idx = np.flatnonzero(ok)
+        j = np.clip(np.searchsorted(idx, np.arange(len(t_us)), side="right") - 1, 0, None)
+        p_sum = np.where(ok, p_sum, p_sum[idx[j]])
+    else:
+        p_sum = np.zeros(len(t_us))
+    p_sum = np.maximum(p_sum, 0.0)
+    s_chk_sum = p_sum + k * r_chk
+    s_fuse_sum = p_sum + r_fuse_sum
+    # where the manoeuvre term dominates the check variance, sum P is the difference of two large,
+    # uncertain numbers (accNavMag is the firmware's low-passed IMU acceleration, not ours): the
+    # row keeps the test's own variance instead of a move the log cannot support
+    shaky = k * (VEL_ACC_SCALE_NE * acc) ** 2 > MANOEUVRE_SHARE_MAX * s_chk_sum
+    s_fuse_sum = np.where(shaky, s_chk_sum, s_fuse_sum)
+    scale = s_chk_sum / s_fuse_sum
+    src = (f"receiver sAcc ({sacc_source}, envelope) floored at {pre}VELNE_M_NSE={vne:g}/"
+           f"{pre}VELD_M_NSE={vd:g}" if reported.any() else
+           f"no receiver sAcc: {pre}VELNE_M_NSE={vne:g}/{pre}VELD_M_NSE={vd:g} plus the manoeuvre terms")
+    note = (f"SV is gated against R_chk = {pre}VELNE_M_NSE^2 + (0.05 accNavMag)^2 on every axis, "
+            f"the fusion uses {src}; S and the NIS are moved to the fused variance "
+            f"(median sum S_chk / sum S_fuse {float(np.median(scale)):.2f}; accNavMag from {acc_source})")
+    if shaky.any():
+        note += (f"; {int(shaky.sum())} rows where the manoeuvre term is over {MANOEUVRE_SHARE_MAX:g} of the "
+                 "check variance keep the test's variance (the move is not recoverable there)")
+    return scale, s_fuse_sum / k, note
+
+
+def apply_velocity_fusion_noise(s: InnovationStream, params: EkfParams, inputs: VelocityFusionInputs | None,
+                                sacc_source: str = "GPA.SAcc", acc_source: str = "IMU") -> None:
+    """Move a pooled GNSS velocity stream from its test variance to its fused one, in place
+    (:func:`velocity_fusion_scale` on its rows; frozen innovations are not used).  Without
+    innovations (ratios-only streams) the covariance share is taken as 0, the largest move;
+    without ``inputs`` a note says the NIS is the gate test's."""
+    if inputs is None:
+        s.provenance.notes.append("no receiver accuracy (GPA.SAcc) logged: S and the NIS are those of the gate "
+                                  "test (R_chk = VELNE_M_NSE^2 + manoeuvre term), not of the fusion")
+        return
+    nu = s.innovation
+    usable = np.isfinite(nu).all(axis=1)
+    scale, fused, note = velocity_fusion_scale(s.time_us, np.where(usable[:, None], nu, 0.0),
+                                               s.test_ratio[:, 0], s.gate, params, inputs, usable,
+                                               sacc_source, acc_source)
+    if not usable.any():
+        note += "; without innovations sum P is taken as 0 (the largest move)"
+    s.innovation_variance = np.where(np.isfinite(s.innovation_variance), fused[:, None], np.nan)
+    s.ratio_variance_scale = scale
+    s.provenance.notes.append(note)
 
 
 def _stream(sensor, core, t, nu, ratio, gate, gate_name, gate_notes, kind, trk, axes, units,
@@ -410,5 +572,6 @@ def gnss_vel_axes(params: dict[str, float], prefix: str) -> tuple[int, str]:
     return k, note
 
 
-__all__ = ["core_streams", "EkfParams", "height_sensor", "gnss_vel_axes", "changed_rows",
+__all__ = ["core_streams", "EkfParams", "VelocityFusionInputs", "velocity_fusion_scale", "apply_velocity_fusion_noise",
+           "speed_accuracy_envelope", "nav_acceleration", "height_sensor", "gnss_vel_axes", "changed_rows",
            "implied_variance", "GATES"]

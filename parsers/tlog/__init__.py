@@ -41,7 +41,7 @@ MAV_TYPE_GCS = 6
 MAV_STATE_ACTIVE = 4
 LANDED_IN_AIR = (2, 3, 4)                   # MAV_LANDED_STATE in air, takeoff, landing
 TYPES = ["HEARTBEAT", "EKF_STATUS_REPORT", "ESTIMATOR_STATUS", "EXTENDED_SYS_STATE", "AUTOPILOT_VERSION",
-         "PARAM_VALUE", "STATUSTEXT", "SYSTEM_TIME"]
+         "PARAM_VALUE", "STATUSTEXT", "SYSTEM_TIME", "GPS_RAW_INT", "LOCAL_POSITION_NED"]
 TELEMETRY_NOTE = ("telemetry log: once-a-second summaries of the primary EKF instance's test ratios, "
                   "no innovation, no variance, no per-axis values, no core index")
 
@@ -163,7 +163,6 @@ def _read_messages(path: str) -> dict[str, list]:
             payload = data[a + head:b - 2 - (13 if data[a] == 0xFD and data[a + 2] & 1 else 0)]
             if len(payload) >= 4:
                 out["_boot_ms"].append((t, sysid, u32(payload, 0)[0]))
-            continue
         if msgid not in wanted:
             continue
         if msgid in state_ids:
@@ -258,7 +257,8 @@ def _in_air(msgs, sysid, to_boot, start_us, end_us):
 
 
 def _ratio_stream(sensor, t_us, root, gate, gate_param, noise, delay, kind, dim, field, topic, notes,
-                  axes, units, not_evaluable=None) -> InnovationStream | None:
+                  axes, units, not_evaluable=None, variance_scale=None) -> InnovationStream | None:
+    """A ratios-only stream; ``variance_scale`` (per message, optional): S_test / S_fused."""
     root = np.asarray(root, dtype=float)
     present = np.isfinite(root) & (root > 0)      # 0: not in use (or just reset)
     held = np.zeros(len(root), bool)
@@ -282,11 +282,36 @@ def _ratio_stream(sensor, t_us, root, gate, gate_param, noise, delay, kind, dim,
         nis_kind=kind, test_ratio_kind="per_axis" if dim == 1 or kind == "pooled" else "max_over_axes",
         gate_param=gate_param, noise_param=noise, delay_param=delay,
         rate_note="telemetry rate (about 1 Hz), not every fusion", not_evaluable=not_evaluable,
+        ratio_variance_scale=None if variance_scale is None else np.asarray(variance_scale, float)[keep],
     )
 
 
-def _ardupilot_streams(rows, to_boot, params) -> list[InnovationStream]:
-    from ..dataflash.ekf import EkfParams, gnss_vel_axes, height_sensor
+def _velocity_inputs(mine, to_boot):
+    """GPS_RAW_INT (vel_acc, satellites) and LOCAL_POSITION_NED velocity: what moves ArduPilot's GNSS
+    velocity ratio from its test variance to its fused one (``dataflash.ekf.velocity_fusion_scale``)."""
+    from ..dataflash.ekf import VelocityFusionInputs, nav_acceleration
+
+    gps = [(t, m) for t, m in mine["GPS_RAW_INT"] if m.fix_type >= 3]
+    if not gps:
+        return None, "no GPS_RAW_INT 3-D fixes in the telemetry"
+    fix_us = to_boot(np.array([t for t, _ in gps]))
+    order = np.argsort(fix_us, kind="stable")
+    sacc = np.array([getattr(m, "vel_acc", 0) or 0 for _, m in gps], float)[order] / 1000.0
+    nsats = np.array([m.satellites_visible for _, m in gps], float)[order]
+    lp = mine["LOCAL_POSITION_NED"]
+    if len(lp) >= 2:
+        acc_us = to_boot(np.array([t for t, _ in lp]))
+        o2 = np.argsort(acc_us, kind="stable")
+        acc = nav_acceleration(acc_us[o2], np.array([(m.vx, m.vy, m.vz) for _, m in lp], float)[o2])
+        note = "LOCAL_POSITION_NED velocity at the telemetry rate"
+    else:
+        acc_us, o2, acc = np.zeros(0, np.int64), np.zeros(0, int), np.zeros(0)
+        note = "nothing (no LOCAL_POSITION_NED: taken as 0)"
+    return VelocityFusionInputs(fix_us[order], sacc, nsats, acc_us[o2], acc), note
+
+
+def _ardupilot_streams(rows, to_boot, params, mine=None) -> list[InnovationStream]:
+    from ..dataflash.ekf import EkfParams, gnss_vel_axes, height_sensor, velocity_fusion_scale
 
     prefix = "EK2_" if int(params.get("AHRS_EKF_TYPE", 3)) == 2 else "EK3_"
     ep = EkfParams(params, prefix, "unknown")
@@ -313,8 +338,20 @@ def _ardupilot_streams(rows, to_boot, params) -> list[InnovationStream]:
         g, gname, gnotes = ep.gate(sensor)
         vals = [getattr(r[1], field, np.nan) for r in rows]
         delay, _ = ep.delay(sensor)
+        scale = None
+        if sensor == "gnss_vel":
+            inputs, in_note = _velocity_inputs(mine, to_boot) if mine else (None, "no GPS_RAW_INT")
+            if inputs is None:
+                notes = notes + [f"{in_note}: the NIS is that of the gate test (R_chk = VELNE_M_NSE^2 + "
+                                 "manoeuvre term), not of the fusion, which reads high where VELD > VELNE"]
+            else:
+                root = np.asarray(vals, float)
+                scale, _, fnote = velocity_fusion_scale(t, np.full((len(t), dim), np.nan), root ** 2, g, ep, inputs,
+                                                        sacc_source="GPS_RAW_INT.vel_acc", acc_source=in_note)
+                notes = notes + [fnote + "; without innovations sum P is taken as 0 (the largest move)"]
         s = _ratio_stream(sensor, t, vals, g, gname, ep.noise(sensor), delay, kind, dim,
-                          f"EKF_STATUS_REPORT.{field}", "EKF_STATUS_REPORT", notes + gnotes, axes, units)
+                          f"EKF_STATUS_REPORT.{field}", "EKF_STATUS_REPORT", notes + gnotes, axes, units,
+                          variance_scale=scale)
         if s is not None:
             out.append(s)
     return out
@@ -381,8 +418,8 @@ def read_tlog(path: str) -> FlightLog:
     else:
         autopilot = "ArduPilot"
         estimator = "EKF2" if int(params.get("AHRS_EKF_TYPE", 3)) == 2 else "EKF3"
-        streams = _ardupilot_streams(mine["EKF_STATUS_REPORT"], to_boot, params) if mine["EKF_STATUS_REPORT"] \
-            else []
+        streams = _ardupilot_streams(mine["EKF_STATUS_REPORT"], to_boot, params, mine) \
+            if mine["EKF_STATUS_REPORT"] else []
     if not streams:
         warnings.append("no EKF test ratios in the telemetry (EKF_STATUS_REPORT / ESTIMATOR_STATUS not streamed)")
     if not params:

@@ -7,9 +7,12 @@ import pytest
 from known_faults import diag_findings
 
 
-@pytest.mark.parametrize("fmt,seed", [("ulog", 21), ("ulog", 22), ("dataflash", 21)])
-def test_healthy_flight_is_quiet(audited, fmt, seed):
-    report, label, _ = audited("healthy", fmt=fmt, seed=seed)
+@pytest.mark.parametrize("fmt,seed,duration", [("ulog", 21, 150), ("ulog", 22, 150), ("dataflash", 21, 150),
+                                                ("dataflash", 22, 300)])
+def test_healthy_flight_is_quiet(audited, fmt, seed, duration):
+    """A longer DataFlash flight too: the rules whose spread shrinks with time (the antenna offset,
+    the delays) meet their biases there first."""
+    report, label, _ = audited("healthy", fmt=fmt, seed=seed, duration=duration)
     for s in report["sensors"]:
         if s["verdict"] == "not_evaluated":
             continue

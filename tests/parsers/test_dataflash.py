@@ -669,3 +669,34 @@ def test_dataflash_head_then_random_bytes_is_bounded(tmp_path):
     gap = [w for w in log.warnings if "not part of any complete record" in w]
     assert gap and f"the first at byte {head_end}" in gap[0], log.warnings
     assert log.streams == []
+
+
+def test_imu_reference_is_corrected_with_the_filter_accelerometer_bias(tmp_path):
+    """The IMU acceleration reference (motion.acceleration_ned) subtracts core 0's XKF2 bias estimate:
+    a simulated flight with a large turn-on accelerometer bias (0.3 m/s^2 per axis drawn) leaves a
+    body-frame mean error near 0 instead of the bias itself (which, turning with the heading, would
+    read as an antenna offset)."""
+    from scipy.spatial.transform import Rotation
+
+    from auditor.sim import write_log
+    from auditor.sim.ekf import FilterConfig
+    from auditor.sim.run import SimResult, make_sensors, make_trajectory, resolve_knobs, run_filter
+    from auditor.sim.truth import BOOT_US, SensorModel
+
+    seed = 5
+    traj = make_trajectory(120.0, np.random.default_rng([seed, 1]))
+    sens = make_sensors(traj, SensorModel(accel_bias_sigma=0.3), np.random.default_rng([seed, 2]))
+    res = SimResult("healthy", resolve_knobs("healthy", {}), seed, 120.0, traj, sens,
+                    run_filter(traj, sens, FilterConfig.for_autopilot("ardupilot")))
+    path = tmp_path / "bias.bin"
+    write_log(res, str(path), "dataflash", "10hz", truth_json=False)
+    mo = open_log(str(path)).motion
+    assert "XKF2.AX..AZ" in mo.source
+    assert np.linalg.norm(sens.accel_bias) > 0.3            # the error the correction removes
+    t = mo.time_us * 1e-6 - BOOT_US * 1e-6
+    a_true = np.gradient(traj.vel, traj.t, axis=0)
+    err = mo.acceleration_ned - np.column_stack([np.interp(t, traj.t, a_true[:, j]) for j in range(3)])
+    eul = np.column_stack([np.interp(t, traj.t, np.unwrap(traj.euler[:, j])) for j in (2, 1, 0)])
+    body = np.einsum("nji,nj->ni", Rotation.from_euler("ZYX", eul).as_matrix(), err)
+    air = (t > traj.takeoff_s + 5) & (t < traj.land_s)
+    assert np.all(np.abs(np.nanmean(body[air], axis=0)) < 0.03)

@@ -111,7 +111,8 @@ def test_real_v1_15_beta_filtered_ratios_exceed_where_the_innovations_were_rejec
 def test_real_dataflash_without_xkf3_audits_the_xkf4_ratios(tmp_path):
     """The shared ArduCopter SITL log with every XKF3 record cut out (what EK3_LOG_LEVEL = 1 logs):
     the XKF4 ratios alone give the GNSS streams the same fusions (changed rows plus the GPS fixes
-    credited back), the same NIS and verdicts as the full log, and the compass the same verdict."""
+    credited back), the same verdicts and NIS as the full log (the velocity NIS up to its unknown
+    covariance share, see ``velocity_fusion_scale``), and the compass the same verdict."""
     from parsers.dataflash.records import DataFlash
 
     src = real_log_path("masterthesis-target-system__baseline_20260406_010254__00000001.BIN")
@@ -130,6 +131,11 @@ def test_real_dataflash_without_xkf3_audits_the_xkf4_ratios(tmp_path):
         for sensor in ("gnss_vel", "gnss_pos"):
             a, b = ratios.sensor(sensor, inst), full.sensor(sensor, inst)
             assert (a.samples, a.verdict) == (b.samples, b.verdict)
-            assert a.nis_mean == pytest.approx(b.nis_mean, rel=1e-6)
+            if sensor == "gnss_pos":
+                assert a.nis_mean == pytest.approx(b.nis_mean, rel=1e-6)
+            else:
+                # moved to the fused variance with sum P unknown (taken as 0, the largest move)
+                # instead of sum P rebuilt from the innovations: lower, within P's share of S
+                assert 0.85 * b.nis_mean <= a.nis_mean <= b.nis_mean
         assert ratios.sensor("mag", inst).verdict == full.sensor("mag", inst).verdict
     assert not any(f.code in ("EKF201", "EKF301", "EKF501") for f in ratios.findings)

@@ -154,6 +154,12 @@ def test_real_tlog_agrees_with_the_dataflash_log_of_the_same_flight():
         same = np.abs(truncated - held[ok]) < 1e-6
         assert same.mean() >= exact, (sensor, same.mean())
         assert np.mean(np.abs(truncated - held[ok]) <= 0.0100001) >= 0.7
+    # the velocity ratio is moved to the fused variance from each file's own receiver accuracy
+    # (GPS_RAW_INT.vel_acc against GPA.SAcc): the same share, about (3 R_chk) / (2 VELNE^2 + VELD^2)
+    # = 0.27 / 0.43 with sAcc below VELNE = 0.3 and VELD = 0.5
+    vt, vb = tlog.stream("gnss_vel", 0), binlog.stream("gnss_vel", 0)
+    assert np.median(vt.ratio_variance_scale) == pytest.approx(0.27 / 0.43, abs=0.02)
+    assert np.median(vb.ratio_variance_scale) == pytest.approx(0.27 / 0.43, abs=0.02)
     # and the audits agree on every sensor both evaluate
     rt, rb = audit(tlog), audit(binlog)
     for s in rt.sensors:
