@@ -124,3 +124,22 @@ def test_a_height_that_moves_against_the_baro_vetoes_the_shared_error(tmp_path_f
         assert ev["against"]["sensor"] == "gnss_hgt" and ev["against"]["r"] < -0.5
     else:
         assert "against" not in ev
+
+
+def test_a_gnss_delay_explains_a_slow_heading_wander():
+    """The bundled delayed-GNSS DataFlash sample (0.18 s uncompensated): its honest compass shows a
+    long tail of small correlations (5 s sums about 2x what S claims, no large lag correlation):
+    the filter turns its yaw towards the late velocities in every turn. The heading's non-whiteness
+    is marked as the delay's consequence, and the delay stays the root's own diagnosis."""
+    from pathlib import Path
+
+    from auditor import audit
+    from parsers import open_log
+
+    path = Path(__file__).resolve().parents[2] / "sample_logs" / "sim_gnss_delay.bin"
+    report = audit(open_log(path)).to_dict()
+    heading, vel = _rec(report, "heading"), _rec(report, "gnss_vel")
+    assert "time_delay" in vel["diagnoses"]
+    assert heading["diagnoses"] == [] and heading["consequences"] == ["non_white"]
+    assert heading["consequence_of"]["sensor"] == "gnss_vel"
+    assert all(f["severity"] == "info" for f in report["findings"] if f["sensor"] == "heading")
