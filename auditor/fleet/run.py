@@ -263,9 +263,9 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None, progress_strea
         if opts.scheduler or not opts.analyse:
             cluster.close()             # an existing cluster: only our client to close, at once
         else:
-            # stopping a LocalCluster (its nannies, worker processes, scheduler) is about half a
-            # second of waiting, a fixed cost of every run: every result is written by now, so it
-            # runs in a thread while this one does the analysis and the page, and is joined below
+            # stopping a LocalCluster (its nannies, worker processes, scheduler) is 0.2-0.4 s of
+            # waiting, a fixed cost of every run: every result is written by now, so it runs in a
+            # thread while this one does the analysis and the page, and is joined below
             closing = _close_in_background(cluster, progress.stream)
     try:
         tick()
