@@ -53,6 +53,20 @@ def main(argv: list[str] | None = None, out=None, err=None) -> int:
         return ExitCode.INTERRUPTED
     except BrokenPipeError:
         return ExitCode.OK
+    except Exception as exc:
+        if not _interrupted_query(exc):
+            raise
+        (err or sys.stderr).write("ekf-audit: interrupted\n")
+        return ExitCode.INTERRUPTED
+
+
+def _interrupted_query(exc: Exception) -> bool:
+    """Ctrl-C inside a DuckDB query: DuckDB turns the signal into its own exception (an
+    ``InterruptException``, or a ``RuntimeError('Query interrupted')`` from some calls)."""
+    duckdb = sys.modules.get("duckdb")
+    if duckdb is not None and isinstance(exc, getattr(duckdb, "InterruptException", ())):
+        return True
+    return isinstance(exc, RuntimeError) and str(exc).startswith("Query interrupted")
 
 
 if __name__ == "__main__":  # pragma: no cover

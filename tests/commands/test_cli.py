@@ -97,3 +97,25 @@ def test_an_audit_crash_on_one_log_is_one_line_and_exit_2(tmp_path, monkeypatch)
     assert str(bad_log) in lines[0]
     results = json.loads(report.read_text())
     assert results[0]["status"] == "error" and results[1]["sensors"]
+
+
+@pytest.mark.parametrize("make", ["runtime", "duckdb"])
+def test_ctrl_c_inside_a_duckdb_query_is_an_interrupt(monkeypatch, make):
+    """DuckDB turns SIGINT into its own exception (InterruptException, or RuntimeError('Query
+    interrupted') where the fleet analysis reads results): exit 130 with one line, no traceback."""
+    import io
+
+    import duckdb
+
+    from auditor.cli import main
+    from auditor.commands import ExitCode, explain
+
+    def run(args, out=None, err=None):
+        if make == "runtime":
+            raise RuntimeError("Query interrupted")
+        raise duckdb.InterruptException("INTERRUPT Error: Interrupted!")
+
+    monkeypatch.setattr(explain, "run", run)
+    err = io.StringIO()
+    assert main(["explain", "EKF101"], out=io.StringIO(), err=err) == ExitCode.INTERRUPTED
+    assert err.getvalue() == "ekf-audit: interrupted\n"
