@@ -127,8 +127,8 @@ class RootCause(Check):
     explains GNSS velocity and position that are non-white, overconfident, biased or delayed (a yaw
     error rotates the accelerometer's thrust); a GNSS-velocity delay explains the GNSS position's
     non-whiteness, and a heading non-white by the variance ratio alone (the filter corrects its yaw
-    against late velocities in every turn: slow wander, no large correlation); a drifting barometer explains a GNSS vertical-velocity bias; GNSS velocity that
-    is overconfident or non-white explains a non-white or overconfident barometer *when the baro
+    against late velocities in every turn: slow wander, no large correlation); a drifting barometer
+    explains a GNSS vertical-velocity bias; GNSS velocity that is overconfident or non-white explains a non-white or overconfident barometer *when the baro
     innovations carry the same vertical error as the GNSS vertical-velocity innovations*
     (correlation of the normalised baro innovation with the mean normalised GNSS vertical-velocity
     innovation of the last ${SHARED_MEMORY_S} s, the velocity error a height error accumulates,

@@ -37,8 +37,8 @@ def stream_nis(s: InnovationStream) -> tuple[np.ndarray, int]:
 
     Where the firmware gates against another variance than it fuses with, the stream's
     ``ratio_variance_scale`` (S_test / S_fused per row) turns the ratio's NIS into the NIS against
-    the fused S.  The ArduPilot kinds use the ratio, not nu^2/S: rows whose truncated ratio reads 0 have no
-    implied S but a known, tiny NIS, and dropping them would bias the test high.
+    the fused S.  The ArduPilot kinds use the ratio, not nu^2/S: rows whose truncated ratio reads 0
+    have no implied S but a known, tiny NIS, and dropping them would bias the test high.
     ``worst_axis`` is also PX4 ``estimator_status``'s maximum over axes (dim = the axes in the max).
     ``filtered`` (a low-pass filtered test ratio): no NIS can be rebuilt, NaN.
     """

@@ -258,8 +258,7 @@ def run_filter(traj: Trajectory, sens: Sensors, cfg: FilterConfig) -> FilterRun:
                         spd_acc *= 1.0 - min(0.2 * (sens.gnss_t[j] - sens.gnss_t[j - 1]), 1.0)
                     spd_acc = max(spd_acc, sens.gnss_sacc[j], cfg.gnss_vel_noise)
                     r_chk = cfg.gnss_vel_noise ** 2 + (0.05 * acc_mag) ** 2
-                    rv = np.array([max(spd_acc, cfg.gnss_vel_noise) ** 2] * 2
-                                  + [max(spd_acc, cfg.gnss_veld_noise) ** 2])
+                    rv = np.array([spd_acc ** 2] * 2 + [max(spd_acc, cfg.gnss_veld_noise) ** 2])
                     rchk = np.array([r_chk] * 3)
                 else:
                     sv = max(sens.gnss_sacc[j], cfg.gnss_vel_noise, 0.01)

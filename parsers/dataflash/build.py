@@ -147,7 +147,7 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
         warnings.append(f"height innovations not exported: {hgt_note}")
 
     log.heights = _heights(df)          # before _gps_fixes, which releases the GPS records
-    receiver = _part(warnings, "receiver speed accuracy", None, _receiver_speed, df)
+    satellites = _part(warnings, "GPS satellites", None, _gps_satellites, df)
     fixes = _gps_fixes(df)
     for core, t in sorted(cores.items()):
         x3, x4 = t.get("3"), t.get("4")
@@ -181,9 +181,9 @@ def _build(df: DataFlash, path: str, sha: str) -> FlightLog:
     log.states = _part(warnings, "states", {}, _states, cores, family)
     cores.clear()     # peak memory: the per-core tables are copied into the model by now
     log.motion = _part(warnings, "motion", None, _motion, df, log)
-    _part(warnings, "GNSS velocity fusion noise", None, _velocity_fusion_noise, log, receiver, ep)
-    log.truth = _part(warnings, "truth", None, _truth, df, log, warnings)
     log.receiver = _part(warnings, "receiver accuracy", None, _receiver, df)
+    _part(warnings, "GNSS velocity fusion noise", None, _velocity_fusion_noise, log, satellites, ep)
+    log.truth = _part(warnings, "truth", None, _truth, df, log, warnings)
     log.in_air, log.in_air_source = _part(warnings, "in-air time", ([], "unknown: damaged records"),
                                           _in_air, df, end_us, vehicle, log.motion)
     for s in log.streams:
@@ -419,47 +419,43 @@ def _heights(df: DataFlash) -> list[SensorHeight]:
     return out
 
 
-def _velocity_fusion_noise(log: FlightLog, receiver, ep: EkfParams) -> None:
-    """Every pooled GNSS velocity stream moved to its fused variance (``ekf.apply_velocity_fusion_noise``),
-    with ``accNavMag`` from the IMU's NED acceleration (``log.motion``), else from the core's velocity."""
-    mo = log.motion
-    imu = mo is not None and mo.acceleration_ned is not None and np.isfinite(mo.acceleration_ned).any()
+def _velocity_fusion_noise(log: FlightLog, satellites, ep: EkfParams) -> None:
+    """Every pooled GNSS velocity stream moved to its fused variance (``ekf.apply_velocity_fusion_noise``)
+    from the receiver's speed accuracy (``log.receiver``), its satellites (``satellites``: times and
+    GPS.NSats, or None) and ``accNavMag`` from the IMU's NED acceleration (``log.motion``), else from
+    the core's velocity."""
+    rx, mo = log.receiver, log.motion
+    nsats = None
+    if rx is not None and satellites is not None:
+        nsats = hold_onto(satellites[0], satellites[1], rx.time_us, 1_000_000)
+        nsats = np.where(np.isfinite(nsats), nsats, 6.0)
+    imu = None
+    if mo is not None and mo.acceleration_ned is not None and np.isfinite(mo.acceleration_ned).any():
+        ok = np.isfinite(mo.acceleration_ned).all(axis=1)
+        imu = mo.time_us[ok], np.sqrt((mo.acceleration_ned[ok] ** 2).sum(axis=1))
     for s in log.streams:
         if s.sensor != "gnss_vel" or s.nis_kind != "pooled":
             continue
         inputs, src = None, ""
-        if receiver is not None and imu:
-            ok = np.isfinite(mo.acceleration_ned).all(axis=1)
-            inputs = VelocityFusionInputs(*receiver, acc_us=mo.time_us[ok],
-                                          acc=np.sqrt((mo.acceleration_ned[ok] ** 2).sum(axis=1)))
+        if rx is not None and imu is not None:
+            inputs = VelocityFusionInputs(rx.time_us, rx.speed_m_s, nsats, *imu)
             src = "the IMU's NED acceleration"
-        elif receiver is not None and s.instance in log.states:
+        elif rx is not None and s.instance in log.states:
             st = log.states[s.instance]
-            inputs = VelocityFusionInputs(*receiver, acc_us=st.time_us,
-                                          acc=nav_acceleration(st.time_us, st.velocity_ned))
+            inputs = VelocityFusionInputs(rx.time_us, rx.speed_m_s, nsats, st.time_us,
+                                          nav_acceleration(st.time_us, st.velocity_ned))
             src = "the core's XKF1 velocity (no IMU logged; its resets included)"
         apply_velocity_fusion_noise(s, ep, inputs, acc_source=src)
 
 
-def _receiver_speed(df: DataFlash):
-    """(times, GPA.SAcc, GPS.NSats held onto them or None) of receiver 0, in time order; None
-    without GPA.SAcc.  What the fused GNSS velocity noise depends on (``ekf.velocity_fusion_scale``)."""
-    gpa = df.decode("GPA")  # kept: _receiver takes it later
-    if gpa is None or not len(gpa) or "SAcc" not in gpa:
-        return None
-    sel = gpa["I"] == 0 if "I" in gpa else np.ones(len(gpa), bool)
-    tg = gpa["TimeUS"][sel].astype(np.int64)
-    order = np.argsort(tg, kind="stable")
-    tg, sacc = tg[order], np.asarray(gpa["SAcc"][sel], float)[order]
-    nsats = None
+def _gps_satellites(df: DataFlash):
+    """(times, GPS.NSats) of GPS instance 0, or None where not logged (read before ``_gps_fixes``
+    releases the GPS records)."""
     gps = df.decode("GPS")  # kept for _gps_fixes
-    if gps is not None and "NSats" in gps and len(gps):
-        gs = gps["I"] == 0 if "I" in gps else np.ones(len(gps), bool)
-        tn = gps["TimeUS"][gs].astype(np.int64)
-        o2 = np.argsort(tn, kind="stable")
-        nsats = hold_onto(tn[o2], np.asarray(gps["NSats"][gs], float)[o2], tg, 1_000_000)
-        nsats = np.where(np.isfinite(nsats), nsats, 6.0)
-    return tg, sacc, nsats
+    if gps is None or "NSats" not in gps or not len(gps):
+        return None
+    sel = gps["I"] == 0 if "I" in gps else np.ones(len(gps), bool)
+    return gps["TimeUS"][sel].astype(np.int64), np.asarray(gps["NSats"][sel], float)
 
 
 def _gps_fixes(df: DataFlash) -> np.ndarray | None:

@@ -57,9 +57,9 @@ acceleration is known); the stream's variance is the fused one and its
 
 from __future__ import annotations
 
-import numpy as np
-
 from dataclasses import dataclass
+
+import numpy as np
 
 from .records import Table
 from ..model import InnovationStream, Provenance, hold_onto
@@ -292,15 +292,14 @@ def velocity_fusion_scale(t_us: np.ndarray, nu: np.ndarray, ratio: np.ndarray, g
     acc = np.interp(t_us, inputs.acc_us, inputs.acc) if len(inputs.acc_us) else np.zeros(len(t_us))
     r_chk = vne_c ** 2 + (VEL_ACC_SCALE_NE * acc) ** 2
     env = speed_accuracy_envelope(inputs.fix_us, inputs.sacc, vne)
-    held = hold_onto(inputs.fix_us, env, t_us, RECEIVER_MAX_AGE_US)
-    reported = np.nan_to_num(held) > 0
-    r_ne = np.where(reported, np.clip(np.nan_to_num(held), vne, 50.0) ** 2, r_chk)
-    r_d = np.where(reported, np.clip(np.nan_to_num(held), vd, 50.0) ** 2,
-                   vd_c ** 2 + (VEL_ACC_SCALE_D * acc) ** 2)
+    held = np.nan_to_num(hold_onto(inputs.fix_us, env, t_us, RECEIVER_MAX_AGE_US))
+    reported = held > 0
+    r_ne = np.where(reported, np.clip(held, vne, 50.0) ** 2, r_chk)
+    r_d = np.where(reported, np.clip(held, vd, 50.0) ** 2, vd_c ** 2 + (VEL_ACC_SCALE_D * acc) ** 2)
     scaler = np.ones(len(t_us))
     if inputs.nsats is not None and len(inputs.nsats):
         ns = hold_onto(inputs.fix_us, inputs.nsats, t_us, RECEIVER_MAX_AGE_US)
-        scaler = np.where(np.isfinite(ns), gnss_noise_scaler(np.nan_to_num(ns, nan=6)), 1.0)
+        scaler = np.where(np.isfinite(ns), gnss_noise_scaler(ns), 1.0)
     r_fuse_sum = (2 * r_ne + (r_d if k == 3 else 0.0)) * scaler ** 2
     nu2 = (nu.astype(np.float64) ** 2).sum(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -336,14 +335,15 @@ def velocity_fusion_scale(t_us: np.ndarray, nu: np.ndarray, ratio: np.ndarray, g
 
 
 def apply_velocity_fusion_noise(s: InnovationStream, params: EkfParams, inputs: VelocityFusionInputs | None,
-                                sacc_source: str = "GPA.SAcc", acc_source: str = "IMU") -> None:
+                                sacc_source: str = "GPA.SAcc", acc_source: str = "IMU",
+                                missing: str = "no receiver accuracy (GPA.SAcc) logged") -> None:
     """Move a pooled GNSS velocity stream from its test variance to its fused one, in place
     (:func:`velocity_fusion_scale` on its rows; frozen innovations are not used).  Without
     innovations (ratios-only streams) the covariance share is taken as 0, the largest move;
-    without ``inputs`` a note says the NIS is the gate test's."""
+    without ``inputs`` a note (``missing``: why) says the NIS is the gate test's."""
     if inputs is None:
-        s.provenance.notes.append("no receiver accuracy (GPA.SAcc) logged: S and the NIS are those of the gate "
-                                  "test (R_chk = VELNE_M_NSE^2 + manoeuvre term), not of the fusion")
+        s.provenance.notes.append(f"{missing}: S and the NIS are those of the gate test (R_chk = "
+                                  "VELNE_M_NSE^2 + manoeuvre term), not of the fusion")
         return
     nu = s.innovation
     usable = np.isfinite(nu).all(axis=1)

@@ -257,8 +257,7 @@ def _in_air(msgs, sysid, to_boot, start_us, end_us):
 
 
 def _ratio_stream(sensor, t_us, root, gate, gate_param, noise, delay, kind, dim, field, topic, notes,
-                  axes, units, not_evaluable=None, variance_scale=None) -> InnovationStream | None:
-    """A ratios-only stream; ``variance_scale`` (per message, optional): S_test / S_fused."""
+                  axes, units, not_evaluable=None) -> InnovationStream | None:
     root = np.asarray(root, dtype=float)
     present = np.isfinite(root) & (root > 0)      # 0: not in use (or just reset)
     held = np.zeros(len(root), bool)
@@ -282,7 +281,6 @@ def _ratio_stream(sensor, t_us, root, gate, gate_param, noise, delay, kind, dim,
         nis_kind=kind, test_ratio_kind="per_axis" if dim == 1 or kind == "pooled" else "max_over_axes",
         gate_param=gate_param, noise_param=noise, delay_param=delay,
         rate_note="telemetry rate (about 1 Hz), not every fusion", not_evaluable=not_evaluable,
-        ratio_variance_scale=None if variance_scale is None else np.asarray(variance_scale, float)[keep],
     )
 
 
@@ -310,8 +308,8 @@ def _velocity_inputs(mine, to_boot):
     return VelocityFusionInputs(fix_us[order], sacc, nsats, acc_us[o2], acc), note
 
 
-def _ardupilot_streams(rows, to_boot, params, mine=None) -> list[InnovationStream]:
-    from ..dataflash.ekf import EkfParams, gnss_vel_axes, height_sensor, velocity_fusion_scale
+def _ardupilot_streams(rows, to_boot, params, mine) -> list[InnovationStream]:
+    from ..dataflash.ekf import EkfParams, apply_velocity_fusion_noise, gnss_vel_axes, height_sensor
 
     prefix = "EK2_" if int(params.get("AHRS_EKF_TYPE", 3)) == 2 else "EK3_"
     ep = EkfParams(params, prefix, "unknown")
@@ -338,20 +336,12 @@ def _ardupilot_streams(rows, to_boot, params, mine=None) -> list[InnovationStrea
         g, gname, gnotes = ep.gate(sensor)
         vals = [getattr(r[1], field, np.nan) for r in rows]
         delay, _ = ep.delay(sensor)
-        scale = None
-        if sensor == "gnss_vel":
-            inputs, in_note = _velocity_inputs(mine, to_boot) if mine else (None, "no GPS_RAW_INT")
-            if inputs is None:
-                notes = notes + [f"{in_note}: the NIS is that of the gate test (R_chk = VELNE_M_NSE^2 + "
-                                 "manoeuvre term), not of the fusion, which reads high where VELD > VELNE"]
-            else:
-                root = np.asarray(vals, float)
-                scale, _, fnote = velocity_fusion_scale(t, np.full((len(t), dim), np.nan), root ** 2, g, ep, inputs,
-                                                        sacc_source="GPS_RAW_INT.vel_acc", acc_source=in_note)
-                notes = notes + [fnote + "; without innovations sum P is taken as 0 (the largest move)"]
         s = _ratio_stream(sensor, t, vals, g, gname, ep.noise(sensor), delay, kind, dim,
-                          f"EKF_STATUS_REPORT.{field}", "EKF_STATUS_REPORT", notes + gnotes, axes, units,
-                          variance_scale=scale)
+                          f"EKF_STATUS_REPORT.{field}", "EKF_STATUS_REPORT", notes + gnotes, axes, units)
+        if s is not None and sensor == "gnss_vel":
+            inputs, in_note = _velocity_inputs(mine, to_boot)
+            apply_velocity_fusion_noise(s, ep, inputs, sacc_source="GPS_RAW_INT.vel_acc", acc_source=in_note,
+                                        missing=in_note)
         if s is not None:
             out.append(s)
     return out
