@@ -1,6 +1,6 @@
 """Fleet benchmark (issue 12, "Benchmark"): serial in-process loop vs ``ekf-audit fleet --workers 1/2``.
 
-    /work/venv/bin/python benchmarks/bench_fleet.py [--sim 32] [--durations 60,240,900] [--peer PYTHON]
+    /work/venv/bin/python benchmarks/bench_fleet.py [--sim 32] [--durations 60,240,900] [--repeat 3] [--peer PYTHON]
     /work/venv/bin/python benchmarks/bench_fleet.py --scale 3000     # the fleet tables at thousands of logs
 
 1. Builds benchmarks/_work/fleet/ (gitignored): ``--sim`` simulated logs of mixed sizes (PX4 ULog
@@ -16,7 +16,11 @@
                 scheduling, Parquet writes, the analysis and the page included; the cluster stops
                 in a thread while the client writes the analysis and the page);
      fleet w=2  the same with 2 workers;
-     fleet w=2 half  the same on the first half of the logs (client memory vs number of logs).
+     fleet w=2 half  the same on the first half of the logs (client memory vs number of logs);
+     cluster    a LocalCluster's start (up, with the workers' imports done) and stop, timed in a
+                process of its own, so that each fleet run starts cold, as a user's does.
+   ``--repeat N`` runs the cases in turn N times and reports each case's median run. The children
+   import the tree with its bytecode cached (see ``child_env``), as an installed package does.
    The parent samples the RSS of the client process and of each of its descendants (the Dask
    workers) every 50 ms with psutil and keeps the peaks.
 3. Prints wall time, logs/s, MB/s, the speed-up over serial, the peak RSS of the client and of each
@@ -24,8 +28,8 @@
      overhead/log = (recorded(w=1) - cluster start - sum of the worker audit times) / logs
    where recorded is run_fleet's time until every log is recorded (``Summary.wall_s``; the
    analysis and page come after it, ``Summary.analysis_s``), the worker audit times come from
-   flights.audit_s and the cluster's start and stop are timed in the child on a cluster of its
-   own; and the steady-state speed-up: serial wall / (recorded(w=2) - cluster start), the rate a
+   flights.audit_s and the cluster's start and stop come from the "cluster" case; and the
+   steady-state speed-up: serial wall / (recorded(w=2) - cluster start), the rate a
    fleet of thousands of logs sees once the fixed costs are paid.
 4. The peer, side by side: Auterion's ``batch_process_logdata_ekf`` (ecl_ekf_analysis, a serial
    loop, PX4 ULog only) over the ULog logs, against our serial loop and ``--workers 2`` on the same
@@ -146,17 +150,22 @@ def child(mode: str, listfile: str, out: str, workers) -> None:
         cp = subprocess.run([exe, folder, "--overwrite"], capture_output=True, text=True)
         res["peer_rc"] = cp.returncode
         res["peer_json"] = len(glob.glob(os.path.join(folder, "*.json")))
+    elif mode == "cluster":                       # a cluster's start and stop, in a process of its own
+        from auditor.fleet.run import dask_client
+
+        with dask_client(None, int(workers)) as client:
+            from auditor.fleet.task import warm_up
+            client.run(warm_up)                   # as run_fleet does: up and its imports done
+            res["cluster_start_s"] = time.perf_counter() - t0
+            t = time.perf_counter()
+        res["cluster_stop_s"] = time.perf_counter() - t
     else:
-        from auditor.fleet.run import FleetOptions, dask_client, run_fleet
+        from auditor.fleet.run import FleetOptions, run_fleet
         from auditor.fleet.store import Store
 
         workers = int(workers)
-        t = time.perf_counter()
-        with dask_client(None, workers):
-            res["cluster_start_s"] = time.perf_counter() - t
-            t = time.perf_counter()
-        res["cluster_stop_s"] = time.perf_counter() - t
-        t0 = time.perf_counter()
+        # a cold process, as a user's run: the cluster's start is timed by the "cluster" mode in
+        # another (the fork server its workers come from outlives a cluster, and would be warm)
         # the logs are given as files: discovery by content, hashing and resume bookkeeping included
         s = run_fleet(paths, FleetOptions(out=out, workers=workers, quiet=True))
         res["recorded_s"], res["analysis_page_s"] = s.wall_s, s.analysis_s
@@ -173,6 +182,14 @@ def pa_array(values):
     return pa.array(values, pa.string())
 
 
+def child_env() -> dict:
+    """The children's environment: the source tree on the path, and its modules' bytecode cached
+    (under _work/) as a pip install compiles it, even where PYTHONDONTWRITEBYTECODE is set (as on
+    the machine this was written on: each process would compile the auditor anew, 0.2 s)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    return {**env, "PYTHONPATH": str(ROOT), "PYTHONPYCACHEPREFIX": str(WORK.parent / "pycache")}
+
+
 def measure(mode: str, paths: list[str], workers=0) -> dict:
     import psutil
 
@@ -180,8 +197,7 @@ def measure(mode: str, paths: list[str], workers=0) -> dict:
         listfile = os.path.join(tmp, "logs.txt")
         Path(listfile).write_text("\n".join(paths))
         proc = subprocess.Popen([sys.executable, __file__, "--child", mode, listfile, os.path.join(tmp, "out"),
-                                 str(workers)], stdout=subprocess.PIPE, text=True,
-                                env={**os.environ, "PYTHONPATH": str(ROOT)})
+                                 str(workers)], stdout=subprocess.PIPE, text=True, env=child_env())
         me = psutil.Process(proc.pid)
         client_peak, worker_peak = 0, {}
         while proc.poll() is None:
@@ -212,6 +228,8 @@ def main() -> None:
     ap.add_argument("--scale", type=int, default=0,
                     help="instead of the runs: time the analysis, the page and a query over a store of "
                          "this many logs (the set's results copied under new keys), with the client's RSS")
+    ap.add_argument("--repeat", type=int, default=1, help="run every case this many times, in turn; "
+                    "report each case's median run")
     ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -230,8 +248,29 @@ def main() -> None:
               f"{r['analysis_page_peak_mb']:.0f} MB; a query {r['query_s']:.1f} s, peak RSS {r['query_peak_mb']:.0f} MB "
               "(each in its own process, imports included)")
         return
-    runs = [measure("serial", paths), measure("pool", paths, 2), measure("fleet", paths, 1),
-            measure("fleet", paths, 2), measure("fleet", paths[: len(paths) // 2], 2)]
+    # bytecode compiled once, before any case is timed
+    compile_all = ("from auditor.fleet.task import warm_up; import auditor.fleet.run, auditor.fleet.baselines, "
+                   "auditor.fleet.page, distributed; warm_up()")
+    subprocess.run([sys.executable, "-c", compile_all], env=child_env(), check=True)
+    cases = [("serial", paths, 0), ("pool", paths, 2), ("fleet", paths, 1), ("fleet", paths, 2),
+             ("fleet", paths[: len(paths) // 2], 2), ("cluster", paths[:1], 1), ("cluster", paths[:1], 2)]
+    # the cases in turn, --repeat times: the machine's speed drifts (10-30 % between minutes here),
+    # so each case's figures are those of its median run
+    done = [[] for _ in cases]
+    for _ in range(args.repeat):
+        for i, (mode, subset, w) in enumerate(cases):
+            done[i].append(measure(mode, subset, w))
+    runs = [sorted(d, key=lambda r: r["wall_s"])[len(d) // 2] for d in done]
+    w1_start, w2_start = runs[5], runs[6]
+    for r, c in ((runs[2], w1_start), (runs[3], w2_start), (runs[4], w2_start)):
+        r["cluster_start_s"], r["cluster_stop_s"] = c["cluster_start_s"], c["cluster_stop_s"]
+    if args.repeat > 1:
+        walls = ["/".join(f"{r['wall_s']:.1f}" for r in d) for d in done[:5]]
+        walls += ["/".join(f"{r['cluster_start_s']:.2f}" for r in d) for d in done[5:]]
+        print(f"each case run {args.repeat} times in turn, the median run's figures below; walls (s): serial "
+              f"{walls[0]}, pool {walls[1]}, w=1 {walls[2]}, w=2 {walls[3]}, w=2 half {walls[4]}; cluster "
+              f"start w=1 {walls[5]}, w=2 {walls[6]}")
+    runs = runs[:5]
     serial = runs[0]["wall_s"]
     names = ["serial loop", "bare process pool, 2", "fleet --workers 1", "fleet --workers 2",
              "fleet --workers 2 (half)"]

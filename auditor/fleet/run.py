@@ -54,6 +54,8 @@ from .progress import Progress
 from .store import Store
 
 ALLOWED_FAILURES = 1
+#: one thread per worker is the layout: the math libraries' pools capped to one thread too
+WORKER_THREAD_CAPS = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}
 NO_WORKER_GRACE_S = 60.0   # a cluster without any worker this long: the remaining logs are failed
 DASK_CONFIG = {
     "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
@@ -66,7 +68,15 @@ DASK_CONFIG = {
     # unmaps every large numpy buffer, +13 % CPU on the same audits) cost the workers 15-25 % more
     # CPU than the serial loop spends; the thread caps stay (one thread per worker is the layout)
     "distributed.worker.profile.enabled": False,
-    "distributed.nanny.pre-spawn-environ": {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1},
+    "distributed.nanny.pre-spawn-environ": WORKER_THREAD_CAPS,
+    # the client's process hosts the scheduler and the nannies: their periodic callbacks (event-loop
+    # health ticks every 20 ms in each server, dashboard samples every 0.5 s, work stealing and the
+    # memory manager, both idle with one task per worker and no data kept) cost it 0.8 s of CPU per
+    # 45-log run (4.9 -> 4.1 s, 3 runs each), CPU the two workers need on a 2-core machine
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.scheduler.work-stealing": False,
+    "distributed.scheduler.active-memory-manager.start": False,
 }
 #: status of a log whose task timed out or killed its worker: it depends on the machine, so the
 #: next run tries it again (an unreadable log is "error" and stays done)
@@ -123,13 +133,45 @@ def _default_memory_limit(workers: int) -> str:
     return f"{min(4 << 30, total // max(workers, 1)) // (1 << 20)}MiB"
 
 
+def start_fork_server() -> bool:
+    """Start the fork server the local cluster's workers are forked from, if it is not running.
+
+    It is a fresh single-threaded process that loads :mod:`.worker_preload` (distributed and the
+    audit, with the math libraries capped to one thread) while this process loads distributed, so a
+    worker, and a worker restarted after a timeout or a crash, starts with its imports done: measured
+    on the 45-log benchmark, the cluster is up and warm 1.1-1.4 s after the run starts instead of
+    2.0 s (spawned workers each import distributed, 0.9 s, then the audit). Forking the client
+    instead would copy its threads' locks (its event loop runs by then); the server has none.
+
+    distributed sets its own preload on first use and imports for it numpy, pandas and lz4 in this
+    process (the client never needs pandas); ``distributed.utils._forkserver_preload_set``, not
+    public API, tells it the server is set up. Without that flag: False, and the workers are
+    spawned as before."""
+    import multiprocessing
+    import multiprocessing.forkserver
+
+    # started before distributed is imported here: the two imports run side by side
+    multiprocessing.get_context("forkserver").set_forkserver_preload([f"{__package__}.worker_preload"])
+    multiprocessing.forkserver.ensure_running()
+    import distributed.utils as dutils
+
+    if not hasattr(dutils, "_forkserver_preload_set"):
+        return False
+    dutils._forkserver_preload_set = True
+    return True
+
+
 @contextlib.contextmanager
 def dask_client(scheduler: str | None = None, workers: int | None = None, memory_limit: str | None = None):
-    """A ``distributed.Client``: an existing cluster's (``scheduler``) or a new LocalCluster's."""
+    """A ``distributed.Client``: an existing cluster's (``scheduler``) or a new LocalCluster's, whose
+    workers are forked from a preloaded server (:func:`start_fork_server`)."""
+    config = dict(DASK_CONFIG)
+    if not scheduler and start_fork_server():
+        config["distributed.worker.multiprocessing-method"] = "forkserver"
     import dask
     from distributed import Client, LocalCluster
 
-    with dask.config.set(DASK_CONFIG):
+    with dask.config.set(config):
         if scheduler:
             client = Client(scheduler, timeout="30s")
             try:

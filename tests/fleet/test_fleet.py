@@ -530,6 +530,29 @@ def test_local_cluster_listens_on_loopback_only():
     assert 8787 not in {a.port for a in listening}
 
 
+def test_local_workers_are_forked_from_the_preloaded_server():
+    """The local cluster's workers, and a worker restarted, are children of the fork server (not of
+    this process), start with the audit already imported and the math libraries capped to one
+    thread (set in the server before numpy loaded: the nanny's environment does not reach them)."""
+    import multiprocessing.forkserver
+
+    from auditor.fleet.run import WORKER_THREAD_CAPS, dask_client
+
+    def probe():
+        return (os.getppid(), "auditor.checks.timing" in sys.modules,
+                {k: os.environ.get(k) for k in WORKER_THREAD_CAPS})
+
+    with dask_client(None, 2) as client:
+        server = multiprocessing.forkserver._forkserver._forkserver_pid
+        first = client.run(probe)
+        client.restart_workers(list(first)[:1], timeout=60)
+        again = client.run(probe)
+    assert server not in (None, os.getpid())
+    caps = {k: str(v) for k, v in WORKER_THREAD_CAPS.items()}
+    assert len(first) == 2 and len(again) == 2 and set(again) != set(first)
+    assert all(r == (server, True, caps) for r in [*first.values(), *again.values()])
+
+
 def test_resume_does_not_rehash_unchanged_files(fleet_dir, tmp_path, monkeypatch):
     """The client hashes nothing into an empty folder; a re-run takes a file recorded under the same
     path, size and modification time as done without reading it; a changed file (new size and
@@ -612,6 +635,7 @@ def test_cluster_stopped_while_the_page_is_written_and_a_failed_stop_loses_nothi
     stop that fails (injected: the real close runs, then raises) is one warning line, and the
     results, the fleet tables and the page are all there."""
     import io
+    import multiprocessing.forkserver
     import tempfile
 
     import psutil
@@ -633,8 +657,10 @@ def test_cluster_stopped_while_the_page_is_written_and_a_failed_stop_loses_nothi
         out = tmp_path / f"out{int(inject)}"
         s = run_fleet(logs, FleetOptions(out=str(out), workers=2, quiet=True), progress_stream=err)
         assert (s.audited, s.n_failed) == (3, 0) and s.analysis_s > 0
+        # the fork server the workers come from stays for the next run; under it, no worker is left
+        server = multiprocessing.forkserver._forkserver._forkserver_pid
         workers = [p for p in psutil.Process().children(recursive=True)
-                   if "resource_tracker" not in " ".join(p.cmdline())]
+                   if "resource_tracker" not in " ".join(p.cmdline()) and p.pid != server]
         assert workers == []
         assert list((tmp_path / "tmp").iterdir()) == []
         lines = err.getvalue().splitlines()

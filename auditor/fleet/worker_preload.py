@@ -1,0 +1,25 @@
+"""What the local cluster's fork server loads once, before it forks each worker process.
+
+Imported only in that server (see :func:`.run.start_fork_server`), a fresh single-threaded Python
+process started at the beginning of a run: it caps the math libraries' thread pools (the caps must be
+in the environment before numpy loads them, and the nanny's ``pre-spawn-environ`` does not reach a
+process forked from the server), then imports distributed and everything an audit needs, so a worker
+forked from it starts with its imports done. A failure here only costs that head start: the server
+must live, and a worker imports what it lacks itself.
+"""
+
+import os
+
+from .run import WORKER_THREAD_CAPS
+
+for _name, _value in WORKER_THREAD_CAPS.items():
+    os.environ[_name] = str(_value)
+
+try:
+    import distributed  # noqa: F401
+
+    from .task import warm_up
+
+    warm_up()
+except Exception:  # noqa: BLE001, S110 - the fork server only ignores ImportError, and must not die
+    pass
