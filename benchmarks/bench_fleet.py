@@ -23,8 +23,10 @@
    import the tree with its bytecode cached (see ``child_env``), as an installed package does.
    The parent samples the RSS of the client process and of each of its descendants (the Dask
    workers) every 50 ms with psutil and keeps the peaks.
-3. Prints wall time, logs/s, MB/s, the speed-up over serial, the peak RSS of the client and of each
-   worker, and the per-log overhead of the fleet machinery:
+3. Prints first how much one process slows with a second beside it on this machine (a pure-Python
+   and a numpy kernel: :func:`machine_reference`), then wall time, logs/s, MB/s, the speed-up over
+   serial, the peak RSS of the client and of each worker, and the per-log overhead of the fleet
+   machinery:
      overhead/log = (recorded(w=1) - cluster start - sum of the worker audit times) / logs
    where recorded is run_fleet's time until every log is recorded (``Summary.wall_s``; the
    analysis and page come after it, ``Summary.analysis_s``), the worker audit times come from
@@ -182,6 +184,40 @@ def pa_array(values):
     return pa.array(values, pa.string())
 
 
+def _python_kernel(n: int = 6_000_000) -> float:
+    t = time.perf_counter()
+    acc = 0
+    for i in range(n):
+        acc += i * i
+    return time.perf_counter() - t
+
+
+def _numpy_kernel(n: int = 40) -> float:
+    import numpy as np
+
+    a = np.random.default_rng(0).random(8_000_000)      # 64 MB: beyond the caches, as a log's arrays
+    t = time.perf_counter()
+    for _ in range(n):
+        a = a * 1.0001 + 0.5
+    return time.perf_counter() - t
+
+
+def machine_reference() -> str:
+    """How much one process slows when a second runs beside it, for a pure-Python loop and for
+    numpy streaming 64 MB arrays (each kernel alone, best of 2, then two at once, mean of 4): the
+    ceiling any two-process run of the audits (numpy over large arrays) meets on this machine."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    out = []
+    with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as pool:
+        for name, kernel in (("pure Python", _python_kernel), ("numpy on 64 MB arrays", _numpy_kernel)):
+            alone = min(pool.submit(kernel).result() for _ in range(2))
+            both = list(pool.map(kernel, [kernel.__defaults__[0]] * 4))
+            out.append(f"{name} {sum(both) / len(both) / alone:.2f}x")
+    return "one process's time with a second beside it: " + ", ".join(out)
+
+
 def child_env() -> dict:
     """The children's environment: the source tree on the path, and its modules' bytecode cached
     (under _work/) as a pip install compiles it, even where PYTHONDONTWRITEBYTECODE is set (as on
@@ -248,6 +284,7 @@ def main() -> None:
               f"{r['analysis_page_peak_mb']:.0f} MB; a query {r['query_s']:.1f} s, peak RSS {r['query_peak_mb']:.0f} MB "
               "(each in its own process, imports included)")
         return
+    print(machine_reference())
     # bytecode compiled once, before any case is timed
     compile_all = ("from auditor.fleet.task import warm_up; import auditor.fleet.run, auditor.fleet.baselines, "
                    "auditor.fleet.page, distributed; warm_up()")
