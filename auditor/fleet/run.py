@@ -2,7 +2,8 @@
 
 One code path for a local cluster and an existing one: :func:`dask_client` gives a
 ``distributed.Client`` for a ``LocalCluster`` of processes (one thread each, a memory limit per
-worker, bound to 127.0.0.1, no dashboard) or for ``--scheduler ADDR``; :func:`run_fleet` then
+worker, bound to 127.0.0.1, no dashboard, forked from a server with the audit loaded) or for
+``--scheduler ADDR``; :func:`run_fleet` then
 
 * hashes each log on the client (the resume key is its sha256 and the result schema version) and
   skips logs already recorded (``--force`` re-audits; logs whose last attempt timed out or killed
