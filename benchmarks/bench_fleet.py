@@ -235,13 +235,17 @@ def measure(mode: str, paths: list[str], workers=0) -> dict:
         proc = subprocess.Popen([sys.executable, __file__, "--child", mode, listfile, os.path.join(tmp, "out"),
                                  str(workers)], stdout=subprocess.PIPE, text=True, env=child_env())
         me = psutil.Process(proc.pid)
-        client_peak, worker_peak = 0, {}
+        client_peak, worker_peak, server_peak = 0, {}, 0
         while proc.poll() is None:
             try:
                 client_peak = max(client_peak, me.memory_info().rss)
                 for c in me.children(recursive=True):
                     try:
-                        worker_peak[c.pid] = max(worker_peak.get(c.pid, 0), c.memory_info().rss)
+                        rss = c.memory_info().rss
+                        if "multiprocessing.forkserver" in " ".join(c.cmdline()) and c.ppid() == me.pid:
+                            server_peak = max(server_peak, rss)     # the fork server, not a worker
+                        else:
+                            worker_peak[c.pid] = max(worker_peak.get(c.pid, 0), rss)
                     except psutil.NoSuchProcess:
                         pass
             except psutil.NoSuchProcess:
@@ -251,6 +255,7 @@ def measure(mode: str, paths: list[str], workers=0) -> dict:
     line = next(l for l in out.splitlines() if l.startswith("RESULT "))
     res = json.loads(line[7:])
     res["client_peak_mb"] = client_peak / 2**20
+    res["fork_server_peak_mb"] = server_peak / 2**20
     # worker processes: the big ones (the nanny's spawned worker); tiny helpers (resource tracker) left out
     res["worker_peaks_mb"] = sorted((v / 2**20 for v in worker_peak.values() if v > 60 * 2**20), reverse=True)
     return res
@@ -331,7 +336,8 @@ def main() -> None:
           f"{1000 * over:.0f} ms; with every fixed cost (end-to-end wall): "
           f"{1000 * (w1['wall_s'] - w1['audit_s']) / w1['logs']:.0f} ms")
     print(f"client peak RSS: {runs[4]['client_peak_mb']:.0f} MB for {runs[4]['logs']} logs, "
-          f"{w2['client_peak_mb']:.0f} MB for {w2['logs']} logs")
+          f"{w2['client_peak_mb']:.0f} MB for {w2['logs']} logs; the fork server the workers come from "
+          f"{w2['fork_server_peak_mb']:.0f} MB")
     ulogs = [p for p in paths if p.endswith(".ulg")]
     if args.peer:
         peer = measure("peer", ulogs, args.peer)
