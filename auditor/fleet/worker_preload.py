@@ -3,17 +3,22 @@
 Imported only in that server (see :func:`.run.start_fork_server`), a fresh single-threaded Python
 process started at the beginning of a run: it caps the math libraries' thread pools (the caps must be
 in the environment before numpy loads them, and the nanny's ``pre-spawn-environ`` does not reach a
-process forked from the server), then imports distributed and everything an audit needs, so a worker
-forked from it starts with its imports done. A failure here only costs that head start: the server
-must live, and a worker imports what it lacks itself.
+process forked from the server), leaves Ctrl-C to the client, then imports distributed and
+everything an audit needs, so a worker forked from it starts with its imports done. A failure here
+only costs that head start: the server must live, and a worker imports what it lacks itself.
 """
 
 import os
+import signal
 
 from .run import WORKER_THREAD_CAPS
 
 for _name, _value in WORKER_THREAD_CAPS.items():
     os.environ[_name] = str(_value)
+# Ctrl-C in a terminal reaches the whole process group: the client stops the cluster and says so in
+# one line, and a worker that took it too would print a traceback of its own (the server hands its
+# forks the handlers it had before it started serving: these)
+signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 try:
     import distributed  # noqa: F401

@@ -408,6 +408,33 @@ def test_sigkilled_client_then_resume_every_log_exactly_once(fleet_dir, tmp_path
     assert not list(out.glob("*/.*.part"))
 
 
+def test_ctrl_c_in_a_terminal_stops_the_run_in_one_line(fleet_dir, tmp_path):
+    """Ctrl-C in a terminal signals the whole process group (client, fork server, workers): the run
+    exits 130 with one line and no worker's traceback, leaves no process behind and no partial file."""
+    import psutil
+
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "auditor", "fleet", str(fleet_dir), "--out", str(out), "--workers", "2"]
+    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)            # its own group, as a shell gives a job
+    deadline = time.monotonic() + 120
+    while not list((out / "flights").glob("*.parquet")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    kids = _children(proc.pid)
+    assert kids                                               # the cluster was up
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == "ekf-audit: interrupted"
+    deadline = time.monotonic() + 30
+    while [k for k in kids if psutil.pid_exists(k)] and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not [k for k in kids if psutil.pid_exists(k) and psutil.Process(k).status() != psutil.STATUS_ZOMBIE]
+    for f in out.glob("*/*.parquet"):
+        pq.read_table(f)
+    assert not list(out.glob("*/.*.part"))
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
