@@ -4,14 +4,14 @@ Every file the auditor writes for a user (``--json``, ``--rrd``, ``--html``, the
 tables and pages) goes through :func:`atomic_write` or :func:`atomic_path`: the data is written to
 a temporary name in the same folder, flushed to disk, then renamed over the final name (``rename``
 is atomic within one file system). The file gets the permissions ``open()`` would give it (the
-existing file's mode, else 0666 less the umask), not ``mkstemp``'s private 0600.
+existing file's mode, else 0666 less the umask), not the temporary file's private 0600.
 """
 
 from __future__ import annotations
 
 import os
+import secrets
 import stat
-import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Iterator
@@ -24,10 +24,12 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     must exist (``open()`` would not create it either: a mistyped ``--json /typo/x.json`` is an
     error, not a new folder)."""
     final = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".part", dir=final.parent)
-    os.close(fd)
+    # named here and created inside the ``try`` (not by mkstemp): a Ctrl-C that lands just after the
+    # file is created (in the open call) still finds its name to remove
+    tmp = final.with_name(f".{final.name}.{secrets.token_hex(8)}.part")
     try:
-        yield Path(tmp)
+        os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+        yield tmp
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
             os.fchmod(fh.fileno(), _mode_for(final))

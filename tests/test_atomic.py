@@ -52,3 +52,19 @@ def test_missing_folder_is_an_error_like_open_and_creates_nothing(tmp_path):
         with atomic_write(tmp_path / "typo" / "report.json") as fh:
             fh.write("{}")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_ctrl_c_just_after_the_temporary_file_is_created_leaves_nothing(tmp_path, monkeypatch):
+    """SIGINT delivered during the open() that creates the temporary file raises KeyboardInterrupt
+    as that call returns, the file made: it is removed all the same (a fleet run stopped by Ctrl-C)."""
+    real_open = os.open
+
+    def open_then_interrupted(*args, **kwargs):
+        real_open(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "open", open_then_interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_write(tmp_path / "result.json") as fh:
+            fh.write("{}")
+    assert list(tmp_path.iterdir()) == []

@@ -140,15 +140,19 @@ def start_fork_server() -> bool:
     It is a fresh single-threaded process that loads :mod:`.worker_preload` (distributed and the
     audit, with the math libraries capped to one thread) while this process loads distributed, so a
     worker, and a worker restarted after a timeout or a crash, starts with its imports done: measured
-    on the 45-log benchmark, the cluster is up and warm 1.1-1.4 s after the run starts instead of
-    2.0 s (spawned workers each import distributed, 0.9 s, then the audit). Forking the client
-    instead would copy its threads' locks (its event loop runs by then); the server has none.
+    (benchmarks/bench_fleet.py), two workers are up with their imports done 0.8-1.1 s after the
+    process starts instead of 1.6-2.2 s (spawned workers each import distributed, 0.9 s, then the
+    audit); the server holds 60 MB. Forking the client instead would copy its threads' locks (its
+    event loop runs by then); the server has no thread.
 
     distributed sets its own preload on first use and imports for it numpy, pandas and lz4 in this
     process (the client never needs pandas); ``distributed.utils._forkserver_preload_set``, not
     public API, tells it the server is set up. Without that flag: False, and the workers are
     spawned as before."""
     import multiprocessing
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():     # Windows: spawned workers
+        return False
     import multiprocessing.forkserver
 
     # started before distributed is imported here: the two imports run side by side
