@@ -11,14 +11,15 @@ only costs that head start: the server must live, and a worker imports what it l
 import os
 import signal
 
+# Ctrl-C in a terminal reaches the whole process group: the client stops the cluster and says so in
+# one line, and a worker that took it too would print a traceback of its own (the server hands its
+# forks the handlers it had before it started serving: these); first, so the imports below are covered
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+
 from .run import WORKER_THREAD_CAPS
 
 for _name, _value in WORKER_THREAD_CAPS.items():
     os.environ[_name] = str(_value)
-# Ctrl-C in a terminal reaches the whole process group: the client stops the cluster and says so in
-# one line, and a worker that took it too would print a traceback of its own (the server hands its
-# forks the handlers it had before it started serving: these)
-signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 try:
     import distributed  # noqa: F401
