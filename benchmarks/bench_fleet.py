@@ -204,17 +204,22 @@ def _numpy_kernel(n: int = 40) -> float:
 
 def machine_reference() -> str:
     """How much one process slows when a second runs beside it, for a pure-Python loop and for
-    numpy streaming 64 MB arrays (each kernel alone, best of 2, then two at once, mean of 4): the
-    ceiling any two-process run of the audits (numpy over large arrays) meets on this machine."""
+    numpy streaming 64 MB arrays: the ceiling any two-process run of the audits (numpy over large
+    arrays) meets on this machine. Each round runs the kernel alone, then two at once (their mean);
+    the median of the rounds' ratios, as the machine's speed drifts between rounds."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     out = []
     with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as pool:
         for name, kernel in (("pure Python", _python_kernel), ("numpy on 64 MB arrays", _numpy_kernel)):
-            alone = min(pool.submit(kernel).result() for _ in range(2))
-            both = list(pool.map(kernel, [kernel.__defaults__[0]] * 4))
-            out.append(f"{name} {sum(both) / len(both) / alone:.2f}x")
+            pool.submit(kernel).result()                  # both processes started, numpy loaded
+            ratios = []
+            for _ in range(5):
+                alone = pool.submit(kernel).result()
+                both = list(pool.map(kernel, [kernel.__defaults__[0]] * 2))
+                ratios.append(sum(both) / 2 / alone)
+            out.append(f"{name} {sorted(ratios)[2]:.2f}x (rounds {min(ratios):.2f}-{max(ratios):.2f})")
     return "one process's time with a second beside it: " + ", ".join(out)
 
 
