@@ -131,8 +131,8 @@ def child(mode: str, listfile: str, out: str, workers) -> None:
         res["logs"] = len(shas) + n
         # each in its own process, which prints its own peak RSS (this one's includes the copying)
         peak = "import resource, sys; print('PEAK', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)"
-        steps = {"analysis_page": "from auditor.fleet.store import Store; from auditor.fleet.baselines import analyse; "
-                                  f"from auditor.fleet.page import write_page; s = Store({out!r}); analyse(s); write_page(s)",
+        steps = {"analysis_page": "from auditor.fleet.store import Store; from auditor.fleet.run import write_analysis; "
+                                  f"write_analysis(Store({out!r}))",
                  "query": "from auditor.cli import main; main(['fleet', 'query', "
                           f"{out!r}, 'SELECT sensor, median(effect) FROM sensors GROUP BY ALL'])"}
         for name, code in steps.items():

@@ -25,6 +25,10 @@ METRICS = {  # column -> (label, transform, inverse, outlier rule, trend rule, l
 }
 
 
+#: the sensors columns :func:`analyse` and :func:`largest_groups` read
+SENSOR_COLUMNS = ("sha256", "sensor", "primary", "verdict", *METRICS)
+
+
 def _usable(rows: list[dict], m: str) -> list[dict]:
     """The rows with a finite ``m`` (and, for the effect, a positive one: it is logged)."""
     return [r for r in rows if r[m] is not None and math.isfinite(r[m]) and (m != "effect" or r[m] > 0)]

@@ -141,9 +141,10 @@ def write_page(store, *, top: int = 200, con=None) -> str:
         counts = ", ".join(f"{n} {s}" for s, n in con.execute(
             "SELECT status, count(*) FROM flights GROUP BY status ORDER BY status").fetchall())
         ff = records(con, "SELECT f.code, f.severity, f.vehicle_id, f.message, f.sha256, fl.path FROM findings f "
-                          "JOIN flights fl USING (sha256) WHERE f.origin = 'fleet' ORDER BY f.code, f.vehicle_id")
+                          "JOIN flights fl USING (sha256) WHERE f.origin = 'fleet' "
+                          "ORDER BY f.code, f.vehicle_id, fl.path, f.sha256, f.sensor")
         baselines = records(con, "SELECT * FROM baselines ORDER BY airframe, sensor, metric")
-        trends = records(con, "SELECT * FROM trends ORDER BY p_adjusted, vehicle_id, sensor")
+        trends = records(con, "SELECT * FROM trends ORDER BY p_adjusted, vehicle_id, sensor, metric")
         # what the "not evaluated" notes of an empty table need (a second read of every sensor row)
         largest_airframe, largest_vehicle = largest_groups(con) if not baselines or not trends else (0, 0)
     finally:

@@ -20,6 +20,8 @@ import math
 import numpy as np
 
 W_EFFECT, W_BURST, W_DIAG, W_FAIL, W_WARN, W_ERROR = 4.0, 2.0, 1.0, 3.0, 1.0, 10.0
+#: the sensors columns :func:`rank` reads (in this order)
+SENSOR_COLUMNS = ("sha256", "sensor", "instance", "verdict", "effect", "rejected_longest_s", "diagnoses")
 
 
 def rank(store, top: int | None = None, con=None) -> list[dict]:
@@ -54,7 +56,7 @@ def rank(store, top: int | None = None, con=None) -> list[dict]:
         reason = "; ".join(text for _, text in sorted(terms, key=lambda t: -t[0])[:3]) or "nothing found"
         out.append({"sha256": sha, "path": path, "vehicle_id": vehicle_id, "airframe": airframe,
                     "status": status, "score": round(score, 3), "reason": reason})
-    out.sort(key=lambda r: (-r["score"], r["path"]))
+    out.sort(key=lambda r: (-r["score"], r["path"], r["sha256"]))    # ties: the same order every run
     for i, r in enumerate(out, 1):
         r["rank"] = i
     return out[:top] if top else out
@@ -65,10 +67,9 @@ def _per_flight(con):
     |log2 effect|, (seconds, sensor) of the longest rejected burst, the sorted distinct diagnoses,
     and (fail, warn, fleet codes). One read of each table (a query through the sensors view reads
     every file again), plain rows: the fleet client does not import pandas (0.45 s). Of rows that
-    tie, the first in the table's order wins."""
+    tie, the first by sensor and instance wins."""
     worst, burst, diags = {}, {}, {}
-    rows = con.execute("SELECT sha256, sensor, instance, verdict, effect, rejected_longest_s, diagnoses "
-                       "FROM sensors").fetchall()
+    rows = con.execute(f"SELECT {', '.join(SENSOR_COLUMNS)} FROM sensors ORDER BY sha256, sensor, instance").fetchall()
     ev = [r for r in rows if r[3] != "not_evaluated" and r[4] is not None and r[4] > 0]
     lgs = np.abs(np.log2(np.array([r[4] for r in ev], float))).tolist()
     for (sha, sensor, instance, verdict, effect, *_), lg in zip(ev, lgs):

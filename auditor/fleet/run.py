@@ -319,21 +319,31 @@ def run_fleet(paths: list[str], opts: FleetOptions, *, task=None, progress_strea
         progress.close()
         summary.wall_s = time.monotonic() - t0      # every log recorded (the analysis not included)
         if opts.analyse:
-            from .baselines import analyse
-            from .page import write_page
-
             t = time.monotonic()
-            con = store.connect(("sensors",), memory=("flights",))    # one connection for both
-            try:
-                analyse(store, con=con)
-                write_page(store, con=con)
-            finally:
-                con.close()
+            write_analysis(store)
             summary.analysis_s = time.monotonic() - t
     finally:                            # also on Ctrl-C: the cluster is stopped before we return
         if closing is not None:
             closing.join()
     return summary
+
+
+def write_analysis(store: Store) -> None:
+    """The baselines, trends and fleet findings, then the page, on one DuckDB connection, with the
+    sensors files read once for the baselines, the ranking and the page's notes (each query through
+    the view would open every file again)."""
+    from .baselines import SENSOR_COLUMNS as BASELINE_COLUMNS, analyse
+    from .page import write_page
+    from .rank import SENSOR_COLUMNS as RANK_COLUMNS
+    from .store import hold
+
+    con = store.connect(("sensors",), memory=("flights",))
+    try:
+        hold(con, "sensors", (*BASELINE_COLUMNS, *RANK_COLUMNS))
+        analyse(store, con=con)
+        write_page(store, con=con)
+    finally:
+        con.close()
 
 
 def _import_analysis() -> None:

@@ -188,6 +188,58 @@ def test_connect_memory_tables_hold_the_views_rows(fleet_run):
     assert views.execute("SELECT current_setting('enable_progress_bar')").fetchone()[0] is False
 
 
+def test_held_sensors_are_the_views_columns_read_once(fleet_run, tmp_path):
+    """``hold`` (the fleet run's analysis, ranking and page share one read of the sensors files):
+    the asked columns the view has, its rows exactly, and no file opened again afterwards."""
+    import pandas as pd
+
+    from auditor.fleet.store import hold
+
+    out, _ = fleet_run
+    copy = tmp_path / "store"
+    shutil.copytree(out, copy)
+    cols = ("sha256", "sensor", "primary", "effect", "no_such_column")
+    view = Store(copy).connect(("sensors",))
+    held = Store(copy).connect(("sensors",))
+    hold(held, "sensors", cols)
+    shutil.rmtree(copy / "sensors")                      # the held table needs no file any more
+    q = 'SELECT sha256, sensor, "primary", effect FROM sensors ORDER BY ALL'
+    assert [r[0] for r in held.execute("DESCRIBE sensors").fetchall()] == ["sha256", "sensor", "primary", "effect"]
+    got = held.execute(q).df()
+    assert len(got) > N_LOGS
+    shutil.copytree(out / "sensors", copy / "sensors")
+    pd.testing.assert_frame_equal(got, view.execute(q).df())
+
+
+def test_ranking_ties_are_ordered_the_same_every_time(fleet_run, tmp_path):
+    """Flights of equal score and path (a file recorded again under new content) rank by sha256,
+    whatever order DuckDB reads the files in: here copies of one flight whose files are named in
+    the reverse order of the keys they hold."""
+    import pyarrow as pa
+
+    from auditor.fleet.rank import rank
+    from auditor.fleet.store import TABLES
+
+    out, _ = fleet_run
+    copy = tmp_path / "store"
+    shutil.copytree(out, copy)
+    # a flight without fleet findings (those are in the fleet's own file, not copied with it)
+    top = _con(copy).execute("SELECT min(sha256) FROM flights WHERE sha256 NOT IN "
+                             "(SELECT sha256 FROM findings WHERE origin = 'fleet')").fetchone()[0]
+    shas = sorted([top, *(f"{k:x}{top[1:]}" for k in (3, 6, 9, 12) if f"{k:x}" != top[0])])
+    tables = {t: pq.read_table(table_file(copy, t, top)) for t in TABLES if table_file(copy, t, top).exists()}
+    for name, key in zip(shas, reversed(shas)):           # file order = reversed key order
+        for t, tab in tables.items():
+            tab = tab.set_column(tab.schema.get_field_index("sha256"), "sha256",
+                                 pa.array([key] * tab.num_rows, pa.string()))
+            pq.write_table(tab, table_file(copy, t, name))
+    for _ in range(3):
+        tied = [r for r in rank(Store(copy)) if r["sha256"][1:] == top[1:]]    # the flight and its copies
+        assert len(tied) == len(shas) and len({(r["score"], r["path"]) for r in tied}) == 1   # a tie indeed
+        assert [r["sha256"] for r in tied] == shas
+        assert [r["rank"] for r in tied] == list(range(tied[0]["rank"], tied[0]["rank"] + len(shas)))
+
+
 def test_closed_schemas_and_a_store_written_before(tmp_path):
     """Every table but sensors is written with exactly its fixed columns (read without unifying
     names); a store written before that (no marker) is still read by name."""
