@@ -354,7 +354,7 @@ def _import_analysis() -> None:
         import duckdb  # noqa: F401
         import jinja2  # noqa: F401
 
-        from . import baselines, page  # noqa: F401
+        from . import baselines, page, rank  # noqa: F401
     except ImportError:                 # the analysis imports them again, and says what is missing
         pass
 

@@ -375,8 +375,8 @@ def hold(con, table: str, columns) -> None:
     """Replace the view ``table`` on ``con`` by a temporary table of those of ``columns`` it has,
     for a run of queries that each need some of them: every query through the view opens every
     file again, so the files are read once instead of once per query."""
-    have = [r[0] for r in con.execute(f"DESCRIBE {table}").fetchall()]
-    keep = ", ".join(f'"{c}"' for c in have if c in set(columns))
+    wanted = set(columns)
+    keep = ", ".join(f'"{r[0]}"' for r in con.execute(f"DESCRIBE {table}").fetchall() if r[0] in wanted)
     con.execute(f"CREATE OR REPLACE TEMP TABLE {table}_held AS SELECT {keep} FROM {table}")
     con.execute(f"DROP VIEW {table}")
     con.execute(f"ALTER TABLE {table}_held RENAME TO {table}")
